@@ -1,0 +1,202 @@
+"""Assemble a simulation from a scene: particles, derived numbers and the stage pipeline.
+
+Only what the scene requires is built: each registered stage is asked ``needed(scene, facts)``
+and says why; :func:`describe` prints the result.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import physics
+from .config.schema import Scene
+from .pipeline import STEP_ORDER, Pipeline
+from .scenes import InitialParticles, generate, wall_planes
+from .stages.forces import ContactForces
+from .stages.integrate import IntegrateFinal, IntegrateFirst
+from .stages.neighbours import ContactSearch, HistoryRemap, RebuildCheck
+from .stages.snapshots import Snapshots
+from .stages.walls import Gravity, Walls
+from .state import Particles, RunContext, SimState
+
+# registered stage classes; their order in the step is STEP_ORDER
+REGISTRY = {cls.key: cls for cls in (IntegrateFirst, RebuildCheck, ContactSearch, HistoryRemap,
+                                     ContactForces, Walls, Gravity, IntegrateFinal, Snapshots)}
+
+FORCE_WRITERS = ("contact_forces", "walls", "gravity")
+
+# fields present before any stage runs
+INITIAL_FIELDS = ("gid", "x", "v", "omega", "radius", "mass", "inv_mass", "inv_inertia",
+                  "material", "x_ref", "force", "torque", "spring", "wall_spring", "order")
+
+
+def _make_stage(cls, scene: Scene):
+    if cls is Snapshots:
+        return Snapshots(scene.output.snapshots.every)
+    return cls()
+
+
+def time_step(scene: Scene, init: InitialParticles) -> float:
+    """dt (s): given, or a fraction of the smallest Rayleigh time of the particles."""
+    if scene.time.dt is not None:
+        return float(scene.time.dt)
+    return scene.time.rayleigh_fraction * min_rayleigh_time(scene, init)
+
+
+def min_rayleigh_time(scene: Scene, init: InitialParticles) -> float:
+    names = list(scene.materials)
+    best = math.inf
+    for k, name in enumerate(names):
+        sel = init.material == k
+        if sel.any():
+            m = scene.materials[name]
+            best = min(best, physics.rayleigh_time(float(init.radius[sel].min()), m.density,
+                                                   m.youngs_modulus, m.poisson_ratio))
+    return best
+
+
+def n_steps(scene: Scene, dt: float) -> int:
+    if scene.time.steps is not None:
+        return int(scene.time.steps)
+    return int(round(scene.time.end_time / dt))
+
+
+@dataclass
+class Simulation:
+    pipeline: Pipeline
+    state: SimState
+    ctx: RunContext
+    reasons: dict
+    steps: int
+    init: InitialParticles
+    started: bool = False
+
+    def start(self, n_steps: int) -> None:
+        self.ctx.last_step = self.state.step + n_steps
+        self.pipeline.setup(self.state, self.ctx)
+        self.pipeline.prime(self.state, self.ctx)
+        for s in self.pipeline.stages:
+            if s.key in ("snapshots",) and s.trigger(self.state, self.ctx):
+                s.run(self.state, self.ctx)
+        self.started = True
+
+    def run(self, n_steps: int | None = None, progress=None) -> None:
+        n_steps = self.steps if n_steps is None else n_steps
+        if not self.started:
+            self.start(n_steps)
+        self.pipeline.run(self.state, self.ctx, n_steps, progress)
+
+    def close(self) -> None:
+        self.pipeline.teardown(self.state, self.ctx)
+
+    def owned_sorted(self):
+        """Owned particle arrays ordered by global id (for tests and output)."""
+        p = self.state.particles
+        n = p.n_owned
+        order = np.argsort(p.gid[:n], kind="stable")
+        return {k: getattr(p, k)[:n][order] for k in ("gid", "x", "v", "omega", "force", "torque")}
+
+
+def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
+          out_dir: str | Path | None = None, init: InitialParticles | None = None,
+          replace: dict | None = None) -> Simulation:
+    """Build the simulation of a validated scene. ``replace`` maps stage keys to objects."""
+    base = Path(scene_path).parent if scene_path and not scene_path.startswith("<") else Path(".")
+    if init is None:
+        init = generate(scene, base, scene_path)
+    dt = time_step(scene, init)
+    real = np.float64 if scene.precision == "float64" else np.float32
+    points, normals = wall_planes(scene)
+    history = physics.needs_history(scene)
+    rotate = physics.needs_rotation(scene)
+    p = Particles(init.n, real=real, n_walls=points.shape[0], wall_history=history)
+    p.gid[:] = np.arange(init.n)
+    p.x[:] = init.x
+    p.v[:] = init.v
+    p.omega[:] = init.omega
+    p.radius[:] = init.radius
+    p.material[:] = init.material
+    tables = physics.contact_tables(scene, dt)
+    p.set_mass_properties(tables.density)
+    p.x_ref[:] = p.x
+    state = SimState(particles=p, dt=dt)
+    out = Path(out_dir) if out_dir is not None else Path(scene.output.dir or f"out/{scene.name}")
+    ctx = RunContext(scene=scene, scene_text=scene_text, scene_path=scene_path, tables=tables,
+                     wall_points=points, wall_normals=normals,
+                     gravity=np.asarray(scene.gravity, dtype=np.float64), out_dir=out,
+                     history=history, rotate=rotate)
+    facts = {"n_particles": init.n, "n_walls": points.shape[0]}
+    stages, reasons = [], {}
+    for key in STEP_ORDER:
+        cls = REGISTRY.get(key)
+        if cls is None:
+            continue
+        ok, why = cls.needed(scene, facts)
+        reasons[key] = (ok, why)
+        if ok:
+            stage = (replace or {}).get(key) or _make_stage(cls, scene)
+            stages.append(stage)
+    ctx.assigning_force_stage = next((s.key for s in stages if s.key in FORCE_WRITERS), "")
+    pipeline = Pipeline(stages, INITIAL_FIELDS)
+    return Simulation(pipeline, state, ctx, reasons, n_steps(scene, dt), init)
+
+
+def describe(sim: Simulation) -> str:
+    """The assembled pipeline and the derived numbers of a scene, in SI units."""
+    scene, init, p = sim.ctx.scene, sim.init, sim.state.particles
+    dt = sim.state.dt
+    lines = [f"scene '{scene.name}' ({sim.ctx.scene_path})", "", "pipeline (in step order):"]
+    for key, (ok, why) in sim.reasons.items():
+        mark = "+" if ok else "-"
+        stage = sim.pipeline[key] if ok else None
+        when = f" [{stage.trigger!r}]" if stage is not None else ""
+        lines.append(f"  {mark} {key:<16}{when}  {why}")
+    lines.append(f"  rotation: {'integrated' if sim.ctx.rotate else 'off (no friction or rolling resistance: no torque can arise)'}")
+    lines.append(f"  contact history: {'per contact, remapped at rebuilds' if sim.ctx.history else 'none'}")
+    mass = float(p.mass[:p.n_owned].sum())
+    t_r = min_rayleigh_time(scene, init)
+    v_max = float(np.linalg.norm(init.v, axis=1).max()) if init.n else 0.0
+    g = float(np.linalg.norm(scene.gravity))
+    height = float(np.asarray(scene.domain.hi)[2] - np.asarray(scene.domain.lo)[2])
+    impact, impact_note = 2.0 * v_max, "twice the fastest initial speed (head-on)"
+    if impact == 0.0 and g > 0.0:
+        impact, impact_note = math.sqrt(2.0 * g * height), "free fall over the domain height"
+    lines += ["", "derived numbers:",
+              f"  particles            {init.n:,}",
+              f"  total mass           {mass:.6g} kg",
+              f"  radius               {init.radius.min():.6g} .. {init.radius.max():.6g} m",
+              f"  time step dt         {dt:.6g} s ({sim.steps:,} steps, {sim.steps * dt:.6g} s)",
+              f"  Rayleigh time T_R    {t_r:.6g} s (dt = {dt / t_r:.3g} T_R)"]
+    warnings = []
+    if dt > 0.2 * t_r:
+        warnings.append(f"dt is {dt / t_r:.2f} of the Rayleigh time; above 0.2 the packing may "
+                        f"be inaccurate or unstable")
+    if impact > 0.0:
+        k = int(np.argmin(init.radius))
+        name = list(scene.materials)[int(init.material[k])]
+        e_star = sim.ctx.tables.e_star[int(init.material[k]), int(init.material[k])]
+        r, m = float(init.radius[k]), float(p.mass[np.argmin(p.radius[:p.n_owned])])
+        if scene.contact.law == "hertz_mindlin":
+            t_c = physics.hertz_contact_time(e_star, r / 2, m / 2, impact)
+        else:
+            t_c = math.pi / math.sqrt(float(sim.ctx.tables.prm[0]) / (m / 2))
+        lines.append(f"  contact time t_c     {t_c:.6g} s at {impact:.3g} m/s ({impact_note}; "
+                     f"smallest '{name}' particles) (dt = {dt / t_c:.3g} t_c)")
+        if dt > t_c / 20.0:
+            warnings.append(f"dt resolves a contact in only {t_c / dt:.1f} steps (fewer than 20)")
+    n_entries_est = 14 * init.n
+    per_particle = sum(a.itemsize * (a.size // max(p.n_owned, 1))
+                       for a in p.per_particle_arrays().values())
+    per_entry = 8 + 8 + 8 + 1 + (3 * p.real.itemsize if sim.ctx.history else 0) + \
+        (9 * p.real.itemsize if scene.neighbour.kernel == "two_pass" else 0)
+    est = init.n * per_particle + n_entries_est * per_entry
+    lines.append(f"  memory estimate      {est / 2**20:.1f} MiB ({per_particle} B/particle + "
+                 f"~14 list entries x {per_entry} B)")
+    lines.append(f"  precision            {scene.precision}")
+    if warnings:
+        lines += ["", "warnings:"] + [f"  ! {w}" for w in warnings]
+    return "\n".join(lines)

@@ -1,0 +1,231 @@
+"""The scene schema: what a YAML scene may say, with units and allowed ranges.
+
+Every quantity is in SI units. Models are frozen and forbid unknown keys, so a misspelt key
+is an error (with the near miss suggested by :mod:`demflow.config.load`), never ignored.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, List, Literal, Optional
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+Vec3 = tuple[float, float, float]
+PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+NonNegativeFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+FiniteVec3 = tuple[FiniteFloat, FiniteFloat, FiniteFloat]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+
+class Box(Strict):
+    """An axis-aligned box [lo, hi] in metres."""
+
+    lo: FiniteVec3
+    hi: FiniteVec3
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        for axis, (a, b) in enumerate(zip(self.lo, self.hi)):
+            if not b > a:
+                raise ValueError(f"hi[{axis}] = {b} must be greater than lo[{axis}] = {a}")
+        return self
+
+
+class Material(Strict):
+    """Bulk properties of a particle or wall material."""
+
+    density: PositiveFloat = Field(description="kg/m^3")
+    youngs_modulus: PositiveFloat = Field(description="Pa")
+    poisson_ratio: Annotated[float, Field(ge=0.0, lt=0.5)] = Field(description="dimensionless, [0, 0.5)")
+
+
+class LinearStiffness(Strict):
+    """Constant spring stiffnesses of the linear spring-dashpot law, in N/m."""
+
+    normal: PositiveFloat
+    tangential: Optional[PositiveFloat] = Field(
+        default=None, description="N/m; default 2/7 of the normal stiffness")
+
+
+class Contact(Strict):
+    """Contact law between particles and between particles and walls.
+
+    ``hertz_mindlin`` is LIGGGHTS' ``gran model hertz tangential history``; ``linear`` is a
+    spring-dashpot law with constant stiffnesses. Damping follows from the restitution
+    coefficient in both.
+    """
+
+    law: Literal["hertz_mindlin", "linear"] = "hertz_mindlin"
+    restitution: Annotated[float, Field(gt=0.0, le=1.0)] = 0.5
+    friction: NonNegativeFloat = 0.5
+    rolling_friction: NonNegativeFloat = 0.0
+    tangential: Literal["history", "no_history"] = "history"
+    clip_attraction: bool = Field(
+        default=True, description="clip the normal force to be repulsive (LIGGGHTS limitForce)")
+    tangential_damping: bool = True
+    stiffness: Optional[LinearStiffness] = None
+
+    @model_validator(mode="after")
+    def _law_parameters(self):
+        if self.law == "linear" and self.stiffness is None:
+            raise ValueError("the linear law needs 'stiffness: {normal: <N/m>}'")
+        if self.law == "hertz_mindlin" and self.stiffness is not None:
+            raise ValueError("'stiffness' belongs to the linear law; Hertz-Mindlin derives it "
+                             "from the materials")
+        return self
+
+
+class Plane(Strict):
+    """An infinite plane wall through ``point`` whose ``normal`` points into the domain."""
+
+    point: FiniteVec3
+    normal: FiniteVec3
+
+    @field_validator("normal")
+    @classmethod
+    def _unit(cls, n):
+        norm = math.sqrt(sum(c * c for c in n))
+        if norm == 0.0:
+            raise ValueError("the normal must not be the zero vector")
+        return tuple(c / norm for c in n)
+
+
+class Walls(Strict):
+    """Planar walls: the six planes of the domain box and/or a list of planes.
+
+    Without ``material`` the walls are rigid (E = infinity); with it, the wall is an
+    infinite sphere of that material.
+    """
+
+    box: bool = False
+    planes: list[Plane] = Field(default_factory=list)
+    material: Optional[str] = None
+
+
+class Time(Strict):
+    """The time step, in seconds or as a fraction of the Rayleigh time, and the run length."""
+
+    dt: Optional[PositiveFloat] = Field(default=None, description="s")
+    rayleigh_fraction: Optional[Annotated[float, Field(gt=0.0, le=1.0)]] = None
+    steps: Optional[Annotated[int, Field(ge=0)]] = None
+    end_time: Optional[PositiveFloat] = Field(default=None, description="s")
+
+    @model_validator(mode="after")
+    def _one_of_each(self):
+        if (self.dt is None) == (self.rayleigh_fraction is None):
+            raise ValueError("give exactly one of 'dt' (s) and 'rayleigh_fraction'")
+        if (self.steps is None) == (self.end_time is None):
+            raise ValueError("give exactly one of 'steps' and 'end_time' (s)")
+        return self
+
+
+class Neighbour(Strict):
+    """Neighbour-list settings. ``skin`` in metres; default 0.1 of the largest diameter."""
+
+    skin: Optional[PositiveFloat] = None
+    kernel: Literal["two_pass", "gather"] = Field(
+        default="two_pass",
+        description="two_pass: each pair once into a pair buffer, then a gather; "
+                    "gather: each particle computes each of its pairs itself")
+
+
+class Lattice(Strict):
+    """Spheres at the centres of the cubic cells that fill ``region``.
+
+    The reference gravity-packing generator: ``cells`` per axis, diameter = ``diameter_fraction``
+    times the smallest cell edge, speeds uniform in ``speed`` = [a, b] m/s in uniformly random
+    directions, drawn from a PCG64 generator seeded with ``seed``.
+    """
+
+    region: Box
+    cells: tuple[Annotated[int, Field(ge=1)], Annotated[int, Field(ge=1)], Annotated[int, Field(ge=1)]]
+    diameter_fraction: Annotated[float, Field(gt=0.0, le=1.0)] = 0.9
+    speed: tuple[NonNegativeFloat, NonNegativeFloat] = (0.0, 0.0)
+    seed: Annotated[int, Field(ge=0)] = 0
+    material: str
+
+    @field_validator("speed")
+    @classmethod
+    def _interval(cls, s):
+        if s[1] < s[0]:
+            raise ValueError(f"speed = [{s[0]}, {s[1]}] must satisfy a <= b")
+        return s
+
+
+class ExplicitParticle(Strict):
+    position: FiniteVec3
+    velocity: FiniteVec3 = (0.0, 0.0, 0.0)
+    angular_velocity: FiniteVec3 = (0.0, 0.0, 0.0)
+    radius: PositiveFloat
+    material: str
+
+
+class ParticleFile(Strict):
+    """Particles from an HDF5 (datasets x, radius, optional v, omega) or CSV file."""
+
+    path: str
+    material: str
+    group: Optional[str] = Field(default=None, description="HDF5 group holding the datasets")
+
+
+class ParticleSource(Strict):
+    """One source of particles: exactly one of ``lattice``, ``list`` or ``file``."""
+
+    lattice: Optional[Lattice] = None
+    list: Optional[List[ExplicitParticle]] = None
+    file: Optional[ParticleFile] = None
+
+    @model_validator(mode="after")
+    def _exactly_one(self):
+        given = [k for k in ("lattice", "list", "file") if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError("each particle source needs exactly one of 'lattice', 'list', "
+                             f"'file' (got {given or 'none'})")
+        return self
+
+
+class Snapshots(Strict):
+    """HDF5 snapshots every ``every`` steps (plus the first and the last step)."""
+
+    every: Annotated[int, Field(ge=1)]
+
+
+class Output(Strict):
+    dir: Optional[str] = Field(default=None, description="default: out/<scene name>")
+    snapshots: Optional[Snapshots] = None
+
+
+class Checks(Strict):
+    """Tolerances of the load-time checks, as fractions of the smaller radius."""
+
+    max_initial_overlap: Annotated[float, Field(ge=0.0, lt=1.0)] = 1e-3
+
+
+class Scene(Strict):
+    """A whole scene. Units: SI throughout."""
+
+    name: str = "scene"
+    domain: Box
+    materials: dict[str, Material]
+    contact: Contact = Field(default_factory=Contact)
+    walls: Walls = Field(default_factory=Walls)
+    gravity: FiniteVec3 = (0.0, 0.0, -9.81)
+    time: Time
+    neighbour: Neighbour = Field(default_factory=Neighbour)
+    precision: Literal["float64", "float32"] = "float64"
+    particles: list[ParticleSource]
+    output: Output = Field(default_factory=Output)
+    checks: Checks = Field(default_factory=Checks)
+
+    @model_validator(mode="after")
+    def _references(self):
+        if not self.materials:
+            raise ValueError("at least one material is needed")
+        if not self.particles:
+            raise ValueError("at least one particle source is needed")
+        return self

@@ -1,0 +1,54 @@
+"""Error types and the exit status each maps to.
+
+``ConfigError`` (status 2) is raised before any output is touched; ``PhysicsError``
+(status 3) stops a running simulation and names the step, the particle and the rank.
+"""
+
+from __future__ import annotations
+
+EXIT_CONFIG = 2
+EXIT_PHYSICS = 3
+
+
+class DemflowError(Exception):
+    """Base of all errors that demflow reports to the user without a traceback."""
+
+    exit_status = 1
+
+
+class ConfigError(DemflowError):
+    """A scene, a particle file or a command-line value is invalid.
+
+    The message names the file, the key path, what was expected and what was found.
+    """
+
+    exit_status = EXIT_CONFIG
+
+    def __init__(self, problems: list[str] | str):
+        if isinstance(problems, str):
+            problems = [problems]
+        self.problems = list(problems)
+        super().__init__("\n".join(self.problems))
+
+
+class PhysicsError(DemflowError):
+    """The simulation reached a state it cannot continue from (NaN, coincident particles, ...)."""
+
+    exit_status = EXIT_PHYSICS
+
+    def __init__(self, message: str, *, step: int | None = None, particle: int | None = None,
+                 rank: int = 0, cause: str = "", fix: str = ""):
+        self.step, self.particle, self.rank = step, particle, rank
+        parts = [message]
+        where = []
+        if step is not None:
+            where.append(f"step {step}")
+        if particle is not None:
+            where.append(f"particle id {particle}")
+        where.append(f"rank {rank}")
+        parts.append("at " + ", ".join(where))
+        if cause:
+            parts.append(f"likely cause: {cause}")
+        if fix:
+            parts.append(f"fix: {fix}")
+        super().__init__("; ".join(parts))

@@ -1,0 +1,196 @@
+"""The step skeleton: stage objects, triggers and the pipeline that runs them.
+
+One step, in the order of the published method (velocity Verlet split around the forces)::
+
+    integrate_first     kernel 5a  v += F/m dt/2, x += v dt, omega += T/I dt/2
+    rebuild_check       has any particle moved more than skin/2 since the last build?
+    measure_load        (MPI) per-rank kernel time since the last decision
+    decide_repartition  (MPI) lambda > threshold, skin used up or fixed period -> rebuild
+    rcb_migrate         (MPI, rebuild steps) weighted RCB cuts; particles + history migrate
+    ghost_exchange      (MPI) positions and velocities of ghosts, every step
+    contact_search      kernel 1 (rebuild steps) cell grid -> CSR neighbour list
+    history_remap       kernel 2 (rebuild steps) old springs -> new list, by partner id
+    contact_forces      kernel 3 contact forces and moments
+    walls               kernel 4a planar walls
+    gravity             kernel 4b body force
+    integrate_final     kernel 5b v += F/m dt/2, omega += T/I dt/2
+    snapshots           output (checkpoints and the rerun log have their own stages)
+
+Before the first step, :meth:`Pipeline.prime` builds the neighbour list and evaluates the
+forces once without advancing the contact history (as LAMMPS' ``Verlet::setup``).
+
+A stage is a small class with a ``key``, the state fields it ``reads`` and ``writes``, a
+``needed(scene, ctx)`` predicate that says whether and why the scene requires it, a
+``trigger`` that says when it runs, and ``setup``, ``run``, ``teardown``. Each stage's time
+is recorded in the timer bucket of its key.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+# every key of the step skeleton, in order; MPI, checkpoint and rerun stages take their place here
+STEP_ORDER = (
+    "integrate_first", "rebuild_check", "measure_load", "decide_repartition", "rcb_migrate",
+    "ghost_exchange", "contact_search", "history_remap", "contact_forces", "walls", "gravity",
+    "integrate_final", "snapshots", "checkpoint", "rerun_log",
+)
+
+# the stages that make up the force evaluation, re-run by prime()
+FORCE_KEYS = ("contact_search", "history_remap", "contact_forces", "walls", "gravity")
+
+
+class Trigger:
+    """When a stage runs. ``__call__(state, ctx) -> bool``."""
+
+    def __call__(self, state, ctx) -> bool:  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+class EveryStep(Trigger):
+    def __call__(self, state, ctx):
+        return True
+
+    def __repr__(self):
+        return "every step"
+
+
+class OnRebuild(Trigger):
+    """Steps on which the neighbour list is rebuilt."""
+
+    def __call__(self, state, ctx):
+        return state.rebuild
+
+    def __repr__(self):
+        return "on rebuild"
+
+
+class Periodic(Trigger):
+    """Every ``period`` steps, and on the last step of the run."""
+
+    def __init__(self, period: int):
+        self.period = period
+
+    def __call__(self, state, ctx):
+        return state.step % self.period == 0 or state.step == ctx.last_step
+
+    def __repr__(self):
+        return f"every {self.period} steps and at the end"
+
+
+class Stage:
+    """Base of all stages. Subclasses set ``key``, ``reads``, ``writes`` and ``trigger``."""
+
+    key: str = ""
+    reads: tuple[str, ...] = ()
+    writes: tuple[str, ...] = ()
+    trigger: Trigger = EveryStep()
+    doc: str = ""
+
+    @classmethod
+    def needed(cls, scene, ctx) -> tuple[bool, str]:
+        """Whether the scene requires this stage, and why (for ``demflow describe``)."""
+        return True, "always"
+
+    def setup(self, state, ctx) -> None:
+        pass
+
+    def run(self, state, ctx) -> None:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def teardown(self, state, ctx) -> None:
+        pass
+
+    def __repr__(self):
+        return f"<stage {self.key}>"
+
+
+class DataFlowError(RuntimeError):
+    pass
+
+
+def check_data_flow(stages, initial_fields) -> None:
+    """Fail early if a stage reads a field that neither the initial state nor a stage writes."""
+    written = set(initial_fields)
+    for s in stages:
+        written.update(s.writes)
+    for s in stages:
+        missing = [f for f in s.reads if f not in written]
+        if missing:
+            raise DataFlowError(f"stage '{s.key}' reads {', '.join(missing)}, which no stage "
+                                f"writes and the initial state does not hold")
+
+
+class Pipeline:
+    """An ordered list of stages; runs the step skeleton."""
+
+    def __init__(self, stages, initial_fields=()):
+        self.stages = list(stages)
+        keys = [s.key for s in self.stages]
+        if len(set(keys)) != len(keys):
+            raise DataFlowError(f"duplicate stage keys in {keys}")
+        check_data_flow(self.stages, initial_fields)
+
+    def __getitem__(self, key):
+        for s in self.stages:
+            if s.key == key:
+                return s
+        raise KeyError(key)
+
+    def __contains__(self, key):
+        return any(s.key == key for s in self.stages)
+
+    def replace(self, stage) -> None:
+        """Put ``stage`` in the place of the stage with the same key."""
+        for i, s in enumerate(self.stages):
+            if s.key == stage.key:
+                self.stages[i] = stage
+                return
+        raise KeyError(f"no stage '{stage.key}' to replace")
+
+    @property
+    def keys(self):
+        return [s.key for s in self.stages]
+
+    def setup(self, state, ctx) -> None:
+        for s in self.stages:
+            s.setup(state, ctx)
+
+    def prime(self, state, ctx) -> None:
+        """Build the neighbour list and evaluate the forces at the initial state."""
+        ctx.priming = True
+        try:
+            state.rebuild = True
+            with ctx.timers.time("setup"):
+                for s in self.stages:
+                    if s.key in FORCE_KEYS:
+                        s.run(state, ctx)
+        finally:
+            ctx.priming = False
+            state.rebuild = False
+
+    def step(self, state, ctx) -> None:
+        """Advance one step. The step counter moves before the stages run, so that output
+        stages see the state at the end of the step they belong to."""
+        state.step += 1
+        state.time = state.step * state.dt
+        timers = ctx.timers
+        for s in self.stages:
+            if s.trigger(state, ctx):
+                t0 = time.perf_counter()
+                s.run(state, ctx)
+                timers.add(s.key, time.perf_counter() - t0)
+
+    def run(self, state, ctx, n_steps: int, progress: Callable[[int], None] | None = None) -> None:
+        ctx.last_step = state.step + n_steps
+        t0 = time.perf_counter()
+        for _ in range(n_steps):
+            self.step(state, ctx)
+            if progress is not None:
+                progress(state.step)
+        ctx.timers.add("loop", time.perf_counter() - t0)
+
+    def teardown(self, state, ctx) -> None:
+        for s in self.stages:
+            s.teardown(state, ctx)

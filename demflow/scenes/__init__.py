@@ -1,0 +1,173 @@
+"""Initial conditions: particles from lattices, explicit lists and files, checked on load.
+
+The load-time checks reject, with the key path of the offending source, particles that lie
+outside the domain, overlap a wall or each other by more than ``checks.max_initial_overlap``
+of the smaller radius, or have a non-positive radius or non-finite state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..config.load import format_path
+from ..config.schema import Scene
+from ..errors import ConfigError
+from .files import read_particle_file
+from .lattice import lattice_packing
+
+MAX_LISTED = 5
+
+
+@dataclass
+class InitialParticles:
+    """Particles in global-id order (id = row), SI units."""
+
+    x: np.ndarray
+    v: np.ndarray
+    omega: np.ndarray
+    radius: np.ndarray
+    material: np.ndarray
+    source: np.ndarray   # index of the particle source of each particle
+    local: np.ndarray    # index within its source
+
+    @property
+    def n(self) -> int:
+        return self.radius.shape[0]
+
+
+def wall_planes(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """Points and inward unit normals of every wall: the box's six planes, then the list."""
+    pts, nrm = [], []
+    if scene.walls.box:
+        lo, hi = scene.domain.lo, scene.domain.hi
+        for d in range(3):
+            e = [0.0, 0.0, 0.0]
+            e[d] = 1.0
+            pts.append(tuple(lo)), nrm.append(tuple(e))
+            e2 = [0.0, 0.0, 0.0]
+            e2[d] = -1.0
+            pts.append(tuple(hi)), nrm.append(tuple(e2))
+    for p in scene.walls.planes:
+        pts.append(p.point), nrm.append(p.normal)
+    return np.array(pts, dtype=np.float64).reshape(-1, 3), np.array(nrm, dtype=np.float64).reshape(-1, 3)
+
+
+def generate(scene: Scene, base_dir: Path, source_name: str) -> InitialParticles:
+    """Build all particles of the scene (global ids in source order) and check them."""
+    names = list(scene.materials)
+    parts = []
+    for s, src in enumerate(scene.particles):
+        where = f"{source_name}: in key '{format_path(('particles', s))}'"
+        if src.lattice is not None:
+            L = src.lattice
+            x, v, r = lattice_packing(L.region.lo, L.region.hi, L.cells, L.diameter_fraction,
+                                      L.speed, L.seed)
+            w = np.zeros_like(x)
+            mat = np.full(r.shape[0], names.index(L.material))
+        elif src.list is not None:
+            x = np.array([p.position for p in src.list], dtype=np.float64).reshape(-1, 3)
+            v = np.array([p.velocity for p in src.list], dtype=np.float64).reshape(-1, 3)
+            w = np.array([p.angular_velocity for p in src.list], dtype=np.float64).reshape(-1, 3)
+            r = np.array([p.radius for p in src.list], dtype=np.float64)
+            mat = np.array([names.index(p.material) for p in src.list], dtype=np.int64)
+        else:
+            F = src.file
+            x, v, w, r = read_particle_file(F.path, F.group, base_dir, where)
+            mat = np.full(r.shape[0], names.index(F.material))
+        parts.append((x, v, w, r, mat, np.full(r.shape[0], s), np.arange(r.shape[0])))
+    cols = [np.concatenate([p[k] for p in parts]) for k in range(7)]
+    init = InitialParticles(cols[0].reshape(-1, 3), cols[1].reshape(-1, 3), cols[2].reshape(-1, 3),
+                            cols[3], cols[4].astype(np.int64), cols[5], cols[6])
+    check(scene, init, source_name)
+    return init
+
+
+def _label(scene: Scene, init: InitialParticles, i: int) -> str:
+    s = int(init.source[i])
+    kind = next(k for k in ("lattice", "list", "file") if getattr(scene.particles[s], k) is not None)
+    loc = ("particles", s, kind) + ((int(init.local[i]),) if kind == "list" else ())
+    extra = "" if kind == "list" else f" (its particle {int(init.local[i])})"
+    return f"'{format_path(loc)}'{extra}, particle id {i}"
+
+
+def _raise(problems, extra):
+    if extra > 0:
+        problems.append(f"... and {extra} more")
+    raise ConfigError(problems)
+
+
+def check(scene: Scene, init: InitialParticles, source_name: str) -> None:
+    """Reject non-physical initial states; every message names the offending source."""
+    problems = []
+    if init.n == 0:
+        raise ConfigError(f"{source_name}: in key 'particles': the sources hold no particle")
+    finite = (np.isfinite(init.x).all(1) & np.isfinite(init.v).all(1)
+              & np.isfinite(init.omega).all(1) & np.isfinite(init.radius))
+    bad = np.nonzero(~finite | ~(init.radius > 0.0))[0]
+    for i in bad[:MAX_LISTED]:
+        problems.append(f"{source_name}: in {_label(scene, init, i)}: expected a radius > 0 m and "
+                        f"a finite state; got radius {init.radius[i]!r}, position {init.x[i].tolist()}")
+    if len(bad):
+        _raise(problems, len(bad) - MAX_LISTED)
+    lo = np.asarray(scene.domain.lo)
+    hi = np.asarray(scene.domain.hi)
+    outside = np.nonzero(((init.x < lo) | (init.x > hi)).any(1))[0]
+    for i in outside[:MAX_LISTED]:
+        problems.append(f"{source_name}: in {_label(scene, init, i)}: position {init.x[i].tolist()} m "
+                        f"lies outside the domain [{list(lo)}, {list(hi)}]")
+    if len(outside):
+        _raise(problems, len(outside) - MAX_LISTED)
+    tol = scene.checks.max_initial_overlap
+    pts, nrm = wall_planes(scene)
+    for q in range(pts.shape[0]):
+        d = (init.x - pts[q]) @ nrm[q]
+        over = np.nonzero(init.radius - d > tol * init.radius)[0]
+        for i in over[:MAX_LISTED]:
+            frac = (init.radius[i] - d[i]) / init.radius[i]
+            problems.append(
+                f"{source_name}: in {_label(scene, init, i)}: overlaps wall {q} (point "
+                f"{pts[q].tolist()}, normal {nrm[q].tolist()}) by {frac:.3g} of its radius; "
+                f"expected at most {tol:g} (checks.max_initial_overlap)")
+        if len(over) > MAX_LISTED:
+            problems.append(f"... and {len(over) - MAX_LISTED} more against wall {q}")
+    if problems:
+        raise ConfigError(problems)
+    pairs = overlapping_pairs(init.x, init.radius, scene.domain.lo, scene.domain.hi, tol)
+    for i, j, frac in pairs[:MAX_LISTED]:
+        what = "coincides with" if frac >= 1.0 else f"overlaps"
+        amount = "" if frac >= 1.0 else f" by {frac:.3g} of the smaller radius"
+        problems.append(f"{source_name}: in {_label(scene, init, i)}: {what} particle id {j} "
+                        f"({_label(scene, init, j)}){amount}; expected at most {tol:g} "
+                        f"(checks.max_initial_overlap)")
+    if pairs:
+        _raise(problems, len(pairs) - MAX_LISTED)
+
+
+def overlapping_pairs(x, radius, lo, hi, tol):
+    """Pairs (i, j, overlap / min radius) with i < j whose overlap exceeds tol min(r_i, r_j)."""
+    from ..kernels import cells
+
+    n = x.shape[0]
+    dims, inv_h = cells.grid_shape(lo, hi, 2.0 * float(radius.max()))
+    lo = np.asarray(lo, dtype=np.float64)
+    cell = cells.cell_index(x, n, lo, inv_h, dims)
+    start, order = cells.bin_by_cell(cell, int(np.prod(dims)))
+    counts = cells.count_neighbours(n, x, radius, 0.0, cell, start, order, dims)
+    if counts.sum() == 0:
+        return []
+    offsets = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    nbr = np.empty(offsets[-1], dtype=np.int64)
+    nbr_gid = np.empty_like(nbr)
+    cells.fill_neighbours(n, x, radius, 0.0, cell, start, order, dims, np.arange(n), offsets,
+                          nbr, nbr_gid)
+    row = np.repeat(np.arange(n), counts)
+    keep = row < nbr
+    i, j = row[keep], nbr[keep]
+    dist = np.linalg.norm(x[i] - x[j], axis=1)
+    frac = (radius[i] + radius[j] - dist) / np.minimum(radius[i], radius[j])
+    bad = frac > tol
+    return [(int(a), int(b), float(f)) for a, b, f in zip(i[bad], j[bad], frac[bad])]

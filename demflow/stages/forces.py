@@ -1,0 +1,52 @@
+"""Kernel 3: contact forces and moments between particles (DESIGN section 5).
+
+Hertz-Mindlin with tangential history, Coulomb cap and restitution damping, or a linear
+spring-dashpot; optional rolling resistance. The laws live in :mod:`demflow.kernels.laws`.
+"""
+
+from __future__ import annotations
+
+from ..errors import PhysicsError
+from ..kernels import cpu
+from ..pipeline import Stage
+
+
+class ContactForces(Stage):
+    key = "contact_forces"
+    reads = ("x", "v", "omega", "radius", "mass", "material", "gid", "neighbours")
+    writes = ("force", "torque", "spring")
+
+    @classmethod
+    def needed(cls, scene, ctx):
+        if ctx["n_particles"] < 2:
+            return False, "a single particle has no partner"
+        return True, f"{scene.contact.law} law, {scene.neighbour.kernel} kernel"
+
+    def setup(self, state, ctx):
+        self.prm = ctx.tables.prm.copy()
+        self.opt = ctx.tables.opt.copy()
+        self.opt_setup = self.opt.copy()
+        self.opt_setup[cpu.O_UPDATE] = 0
+
+    def run(self, state, ctx):
+        p = state.particles
+        nl = state.neighbours
+        t = ctx.tables
+        opt = self.opt_setup if ctx.priming else self.opt
+        if ctx.scene.neighbour.kernel == "two_pass":
+            pb = state.pairs
+            cpu.pair_pass(nl.n_rows, p.gid, p.x, p.v, p.omega, p.radius, p.mass, p.material,
+                          nl.offsets, nl.nbr, nl.nbr_gid, t.e_star, t.g_star, self.prm, opt,
+                          nl.spring, pb.force, pb.torque_a, pb.torque_b, nl.touching, state.status)
+            cpu.gather_pass(nl.n_rows, p.gid, nl.offsets, nl.nbr, nl.nbr_gid, nl.mirror,
+                            nl.touching, pb.force, pb.torque_a, pb.torque_b, ctx.history,
+                            nl.spring, p.force, p.torque)
+        else:
+            cpu.gather_contacts(nl.n_rows, p.gid, p.x, p.v, p.omega, p.radius, p.mass, p.material,
+                                nl.offsets, nl.nbr, nl.nbr_gid, t.e_star, t.g_star, self.prm, opt,
+                                nl.spring, nl.touching, p.force, p.torque, state.status)
+        if state.status[0] == cpu.STATUS_COINCIDENT:
+            raise PhysicsError(
+                "two particles have coincident centres", step=state.step,
+                particle=int(state.status[1]), rank=ctx.rank,
+                cause="particles placed at the same position", fix="move one of the particles")

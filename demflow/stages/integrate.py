@@ -1,0 +1,37 @@
+"""Kernel 5: velocity-Verlet integration of x, v and omega (Swope et al., J. Chem. Phys. 76
+(1982) 637), split around the force evaluation as LAMMPS' ``fix nve/sphere``:
+
+    v(t + dt/2) = v(t) + F(t)/m dt/2,   x(t + dt) = x(t) + v(t + dt/2) dt
+    v(t + dt)   = v(t + dt/2) + F(t + dt)/m dt/2;   omega likewise with T/I (solid sphere).
+
+Second order in dt; symplectic for conservative forces.
+"""
+
+from __future__ import annotations
+
+from ..kernels import cpu
+from ..pipeline import Stage
+
+
+class IntegrateFirst(Stage):
+    key = "integrate_first"
+    reads = ("x", "v", "omega", "force", "torque", "inv_mass", "inv_inertia")
+    writes = ("x", "v", "omega")
+    doc = "v += F/m dt/2; x += v dt; omega += T/I dt/2"
+
+    def run(self, state, ctx):
+        p = state.particles
+        cpu.verlet_first(p.n_owned, p.x, p.v, p.omega, p.force, p.torque, p.inv_mass,
+                         p.inv_inertia, state.dt, ctx.rotate)
+
+
+class IntegrateFinal(Stage):
+    key = "integrate_final"
+    reads = ("v", "omega", "force", "torque", "inv_mass", "inv_inertia")
+    writes = ("v", "omega")
+    doc = "v += F/m dt/2; omega += T/I dt/2"
+
+    def run(self, state, ctx):
+        p = state.particles
+        cpu.verlet_final(p.n_owned, p.v, p.omega, p.force, p.torque, p.inv_mass, p.inv_inertia,
+                         state.dt, ctx.rotate)

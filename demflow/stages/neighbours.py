@@ -1,0 +1,103 @@
+"""Kernels 1 and 2: the rebuild decision, contact search and contact-history remap.
+
+The neighbour list holds every pair closer than r_i + r_j + skin; it stays valid while no
+particle has moved more than skin/2 since the build (Verlet 1967), because then no pair can
+have approached by more than the skin. At each rebuild the owned particles are re-ordered by
+cell for memory locality; the order never changes a result (sums run in partner-id order).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..kernels import cells
+from ..pipeline import OnRebuild, Stage
+from ..state import NeighbourList, PairBuffer
+
+
+class RebuildCheck(Stage):
+    key = "rebuild_check"
+    reads = ("x", "x_ref")
+    writes = ("rebuild",)
+    doc = "rebuild when max |x - x_ref| > skin/2"
+
+    def run(self, state, ctx):
+        p = state.particles
+        half = 0.5 * state.neighbours.skin
+        state.rebuild = bool(cells.max_displacement_sq(p.n_owned, p.x, p.x_ref) > half * half)
+
+
+class ContactSearch(Stage):
+    key = "contact_search"
+    reads = ("x", "radius", "gid")
+    writes = ("neighbours", "x_ref", "order")
+    trigger = OnRebuild()
+    doc = "uniform cell grid (edge >= 2 r_max + skin) -> CSR list sorted by partner id"
+
+    def setup(self, state, ctx):
+        scene = ctx.scene
+        p = state.particles
+        r_max = float(p.radius[:p.n_total].max())
+        self.skin = float(scene.neighbour.skin if scene.neighbour.skin is not None else 0.2 * r_max)
+        self.lo = np.asarray(scene.domain.lo, dtype=np.float64)
+        self.hi = np.asarray(scene.domain.hi, dtype=np.float64)
+        self.dims, self.inv_h = cells.grid_shape(self.lo, self.hi, 2.0 * r_max + self.skin)
+        self.n_cells = int(np.prod(self.dims))
+        state.neighbours = NeighbourList.empty(p.n_owned, p.real, ctx.history, self.skin)
+        state.pairs = PairBuffer.sized(0, p.real)
+
+    def run(self, state, ctx):
+        p = state.particles
+        n = p.n_owned
+        old = state.neighbours
+        # spatial order of the owned rows, for locality
+        cell = cells.cell_index(p.x, n, self.lo, self.inv_h, self.dims)
+        _, perm = cells.bin_by_cell(cell, self.n_cells)
+        p.permute(perm)
+        cell = cell[perm]
+        if p.n_ghost:
+            gcell = cells.cell_index(p.x[n:], p.n_ghost, self.lo, self.inv_h, self.dims)
+            cell = np.concatenate([cell, gcell])
+        start, order = cells.bin_by_cell(cell, self.n_cells)
+        counts = cells.count_neighbours(n, p.x, p.radius, self.skin, cell, start, order, self.dims)
+        offsets = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(counts, out=offsets[1:])
+        m = int(offsets[-1])
+        nbr = np.empty(m, dtype=np.int64)
+        nbr_gid = np.empty(m, dtype=np.int64)
+        cells.fill_neighbours(n, p.x, p.radius, self.skin, cell, start, order, self.dims, p.gid,
+                              offsets, nbr, nbr_gid)
+        mirror = np.empty(m, dtype=np.int64)
+        cells.find_mirrors(n, p.gid, offsets, nbr, nbr_gid, mirror)
+        spring = np.zeros((m if ctx.history else 0, 3), dtype=p.real)
+        state.neighbours = NeighbourList(offsets, nbr, nbr_gid, mirror,
+                                         np.zeros(m, dtype=np.int8), spring, n, self.skin)
+        state.previous_neighbours = old
+        state.previous_order = perm
+        if ctx.scene.neighbour.kernel == "two_pass":
+            state.pairs = state.pairs.ensure(m, p.real)
+        p.x_ref[:n] = p.x[:n]
+        state.n_builds += 1
+
+
+class HistoryRemap(Stage):
+    key = "history_remap"
+    reads = ("neighbours", "order", "spring")
+    writes = ("spring",)
+    trigger = OnRebuild()
+    doc = "tangential springs of the old list -> new list, merged by partner global id"
+
+    @classmethod
+    def needed(cls, scene, ctx):
+        if scene.contact.friction == 0.0:
+            return False, "no friction: no tangential history"
+        if scene.contact.tangential != "history":
+            return False, "tangential: no_history"
+        return True, "friction with tangential history"
+
+    def run(self, state, ctx):
+        old = state.previous_neighbours
+        new = state.neighbours
+        cells.remap_history(new.n_rows, state.previous_order, old.offsets, old.nbr_gid, old.spring,
+                            new.offsets, new.nbr_gid, new.spring)
+        state.previous_neighbours = None

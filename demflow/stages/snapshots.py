@@ -1,0 +1,38 @@
+"""Output: HDF5 snapshots (id, x, v, omega, radius and per-snapshot totals) + XDMF."""
+
+from __future__ import annotations
+
+from ..diagnostics import totals
+from ..pipeline import Periodic, Stage
+
+
+class Snapshots(Stage):
+    key = "snapshots"
+    reads = ("gid", "x", "v", "omega", "radius")
+    writes = ()
+
+    @classmethod
+    def needed(cls, scene, ctx):
+        if scene.output.snapshots is None:
+            return False, "no output.snapshots in the scene"
+        return True, f"every {scene.output.snapshots.every} steps -> snapshots.h5 + .xdmf"
+
+    def __init__(self, every: int):
+        self.trigger = Periodic(every)
+        self.writer = None
+
+    def setup(self, state, ctx):
+        from ..io.snapshots import SnapshotWriter
+
+        ctx.out_dir.mkdir(parents=True, exist_ok=True)
+        self.writer = SnapshotWriter(ctx.out_dir / "snapshots.h5", ctx.scene_text)
+
+    def run(self, state, ctx):
+        p = state.particles
+        n = p.n_owned
+        self.writer.write(state.step, state.time, p.gid[:n], p.x[:n], p.v[:n], p.omega[:n],
+                          p.radius[:n], totals(state, ctx))
+
+    def teardown(self, state, ctx):
+        if self.writer is not None:
+            self.writer.close()

@@ -1,0 +1,58 @@
+"""Kernel 4: planar walls (the contact law with the wall as an infinite sphere) and gravity."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..kernels import cpu
+from ..pipeline import Stage
+
+
+class Walls(Stage):
+    key = "walls"
+    reads = ("x", "v", "omega", "radius", "mass", "material")
+    writes = ("force", "torque", "wall_spring")
+
+    @classmethod
+    def needed(cls, scene, ctx):
+        n = ctx["n_walls"]
+        if n == 0:
+            return False, "no walls in the scene"
+        return True, f"{n} planar wall(s)" + (", rigid" if scene.walls.material is None
+                                                else f", material {scene.walls.material}")
+
+    def setup(self, state, ctx):
+        self.prm = ctx.tables.prm.copy()
+        self.opt = ctx.tables.opt.copy()
+        self.opt_setup = self.opt.copy()
+        self.opt_setup[cpu.O_UPDATE] = 0
+        self.assign = ctx.assigning_force_stage == self.key
+
+    def run(self, state, ctx):
+        p = state.particles
+        t = ctx.tables
+        cpu.wall_forces(p.n_owned, p.x, p.v, p.omega, p.radius, p.mass, p.material,
+                        ctx.wall_points, ctx.wall_normals, t.e_wall, t.g_wall, self.prm,
+                        self.opt_setup if ctx.priming else self.opt, p.wall_spring, p.force,
+                        p.torque, self.assign)
+
+
+class Gravity(Stage):
+    key = "gravity"
+    reads = ("mass",)
+    writes = ("force",)
+    doc = "F += m g"
+
+    @classmethod
+    def needed(cls, scene, ctx):
+        if not any(scene.gravity):
+            return False, "gravity is zero"
+        return True, f"g = {list(scene.gravity)} m/s^2"
+
+    def setup(self, state, ctx):
+        self.g = np.asarray(ctx.gravity, dtype=np.float64)
+        self.assign = ctx.assigning_force_stage == self.key
+
+    def run(self, state, ctx):
+        p = state.particles
+        cpu.body_force(p.n_owned, p.mass, self.g, p.force, self.assign)

@@ -1,0 +1,175 @@
+"""Simulation state: particles as a structure of arrays, the neighbour list and contact history.
+
+Rows ``[0, n_owned)`` of every per-particle array are owned by this rank; rows
+``[n_owned, n_owned + n_ghost)`` are ghosts (exact copies of other ranks' particles).
+All quantities in SI units.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# fields that each particle carries, with their trailing shape; dtype "real" follows precision
+PARTICLE_FIELDS = {
+    "gid": ((), np.int64),
+    "x": ((3,), "real"),
+    "v": ((3,), "real"),
+    "omega": ((3,), "real"),
+    "force": ((3,), "real"),
+    "torque": ((3,), "real"),
+    "radius": ((), "real"),
+    "mass": ((), "real"),
+    "inv_mass": ((), "real"),
+    "inv_inertia": ((), "real"),
+    "material": ((), np.int64),
+    "x_ref": ((3,), "real"),  # position at the last neighbour-list build
+}
+
+
+class Particles:
+    """Per-rank particle arrays (structure of arrays)."""
+
+    def __init__(self, n: int, real=np.float64, n_walls: int = 0, wall_history: bool = False):
+        self.real = np.dtype(real)
+        self.n_owned = n
+        self.n_ghost = 0
+        for name, (shape, dt) in PARTICLE_FIELDS.items():
+            dtype = self.real if dt == "real" else dt
+            setattr(self, name, np.zeros((n,) + shape, dtype=dtype))
+        self.wall_spring = np.zeros((n, n_walls if wall_history else 0, 3), dtype=self.real)
+
+    @property
+    def n_total(self) -> int:
+        return self.n_owned + self.n_ghost
+
+    def per_particle_arrays(self):
+        names = list(PARTICLE_FIELDS) + ["wall_spring"]
+        return {k: getattr(self, k) for k in names}
+
+    def permute(self, perm: np.ndarray) -> None:
+        """Reorder the owned rows: new row i takes old row perm[i]."""
+        n = self.n_owned
+        for name, arr in self.per_particle_arrays().items():
+            arr[:n] = arr[perm]
+
+    def set_mass_properties(self, density_of_material: np.ndarray) -> None:
+        """m = rho 4/3 pi R^3, I = 2/5 m R^2 (solid sphere)."""
+        r = self.radius.astype(np.float64)
+        m = density_of_material[self.material] * (4.0 / 3.0) * np.pi * r ** 3
+        self.mass[:] = m
+        self.inv_mass[:] = 1.0 / m
+        self.inv_inertia[:] = 1.0 / (0.4 * m * r * r)
+
+
+@dataclass
+class NeighbourList:
+    """CSR neighbour list of the owned rows, rows sorted by partner global id."""
+
+    offsets: np.ndarray
+    nbr: np.ndarray
+    nbr_gid: np.ndarray
+    mirror: np.ndarray
+    touching: np.ndarray
+    spring: np.ndarray  # (entries, 3) or (0, 3) without history
+    n_rows: int
+    skin: float
+
+    @property
+    def n_entries(self) -> int:
+        return int(self.offsets[self.n_rows])
+
+    @staticmethod
+    def empty(n_rows: int, real, history: bool, skin: float) -> "NeighbourList":
+        return NeighbourList(
+            offsets=np.zeros(n_rows + 1, dtype=np.int64), nbr=np.zeros(0, dtype=np.int64),
+            nbr_gid=np.zeros(0, dtype=np.int64), mirror=np.zeros(0, dtype=np.int64),
+            touching=np.zeros(0, dtype=np.int8), spring=np.zeros((0, 3), dtype=real),
+            n_rows=n_rows, skin=skin)
+
+
+@dataclass
+class PairBuffer:
+    """Per-entry pair results of the two-pass contact kernel; grown, never per step."""
+
+    force: np.ndarray
+    torque_a: np.ndarray
+    torque_b: np.ndarray
+
+    @staticmethod
+    def sized(n: int, real) -> "PairBuffer":
+        return PairBuffer(*(np.zeros((n, 3), dtype=real) for _ in range(3)))
+
+    def ensure(self, n: int, real) -> "PairBuffer":
+        if self.force.shape[0] >= n:
+            return self
+        return PairBuffer.sized(int(n * 1.25) + 16, real)
+
+
+class Timers:
+    """Seconds spent in each named bucket (one per stage key), on this rank."""
+
+    def __init__(self):
+        self.seconds: dict[str, float] = defaultdict(float)
+        self.calls: dict[str, int] = defaultdict(int)
+
+    def add(self, key: str, seconds: float) -> None:
+        self.seconds[key] += seconds
+        self.calls[key] += 1
+
+    def time(self, key: str):
+        return _Stamp(self, key)
+
+
+class _Stamp:
+    __slots__ = ("timers", "key", "t0")
+
+    def __init__(self, timers, key):
+        self.timers, self.key = timers, key
+
+    def __enter__(self):
+        self.t0 = _time.perf_counter()
+
+    def __exit__(self, *exc):
+        self.timers.add(self.key, _time.perf_counter() - self.t0)
+
+
+@dataclass
+class SimState:
+    """Everything that evolves: particles, neighbour list, step, time."""
+
+    particles: Particles
+    dt: float
+    step: int = 0
+    time: float = 0.0
+    neighbours: NeighbourList | None = None
+    pairs: PairBuffer | None = None
+    rebuild: bool = True
+    n_builds: int = 0
+    status: np.ndarray = field(default_factory=lambda: np.zeros(2, dtype=np.int64))
+
+
+@dataclass
+class RunContext:
+    """What stays fixed during a run: the scene, derived tables, output folder, timers."""
+
+    scene: object
+    scene_text: str
+    scene_path: str
+    tables: object
+    wall_points: np.ndarray
+    wall_normals: np.ndarray
+    gravity: np.ndarray
+    out_dir: object = None
+    timers: Timers = field(default_factory=Timers)
+    last_step: int = 0
+    priming: bool = False
+    rank: int = 0
+    size: int = 1
+    comm: object = None
+    history: bool = False
+    rotate: bool = False
+    assigning_force_stage: str = ""
