@@ -70,12 +70,13 @@ def contact_tables(scene: Scene, dt: float) -> ContactTables:
     prm[cpu.P_MU] = c.friction
     prm[cpu.P_MUR] = c.rolling_friction
     prm[cpu.P_DT] = dt
-    opt = np.zeros(5, dtype=np.int64)
+    opt = np.zeros(6, dtype=np.int64)
     opt[cpu.O_LAW] = laws.LAW_HERTZ if c.law == "hertz_mindlin" else laws.LAW_LINEAR
     opt[cpu.O_CLIP] = int(c.clip_attraction)
     opt[cpu.O_DAMP] = int(c.tangential_damping)
     opt[cpu.O_HISTORY] = int(needs_history(scene))
     opt[cpu.O_UPDATE] = 1
+    opt[cpu.O_CAP_TOTAL] = int(c.coulomb_cap == "total")
     density = np.array([m.density for m in mats])
     return ContactTables(names, density, e_star, g_star, e_wall, g_wall, prm, opt)
 

@@ -68,6 +68,10 @@ class Contact(Strict):
     clip_attraction: bool = Field(
         default=True, description="clip the normal force to be repulsive (LIGGGHTS limitForce)")
     tangential_damping: bool = True
+    coulomb_cap: Literal["total", "elastic"] = Field(
+        default="total",
+        description="total: |elastic + damping| <= mu |Fn| (LAMMPS granular); "
+                    "elastic: only the spring is capped (LIGGGHTS tangential history)")
     stiffness: Optional[LinearStiffness] = None
 
     @model_validator(mode="after")

@@ -1,8 +1,7 @@
 """Uniform cell grid and CSR neighbour lists (numba, CPU).
 
-The grid covers the domain with cubic-ish cells no smaller than the largest cutoff
-2 r_max + skin, so that all partners of a particle lie in its own and the 26 adjacent cells.
-A neighbour list holds, for every owned particle i, the indices of all particles j (owned or
+The grid has cubic cells no smaller than the largest cutoff 2 r_max + skin, so that all partners of a particle lie in its own and the 26 adjacent cells.
+The grid spans the bounding box of the particles at each build. A neighbour list holds, for every owned particle i, the indices of all particles j (owned or
 ghost) with |x_i - x_j| < r_i + r_j + skin, each row sorted by the partner's global id. The
 list is counted first and then filled, so it can never overflow.
 """
@@ -10,27 +9,34 @@ list is counted first and then filled, so it can never overflow.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
-MAX_CELLS = 1 << 26
+from .dispatch import jit, parallel_kernel
 
+def grid_for(x, n, cell_size):
+    """A grid over the bounding box of the first n points, cells of edge >= ``cell_size`` (m).
 
-def grid_shape(lo, hi, cell_size):
-    """Cells per axis for a cell edge of at least ``cell_size`` (m), capped at MAX_CELLS."""
-    lo = np.asarray(lo, dtype=np.float64)
-    hi = np.asarray(hi, dtype=np.float64)
+    The cell count is bounded by a few cells per particle, so that a sparse scene (a particle
+    rolling across a large domain) never allocates a huge grid. Returns (lo, inv_h, dims).
+    """
+    if n == 0:
+        return np.zeros(3), np.ones(3), np.ones(3, dtype=np.int64)
+    pts = np.asarray(x[:n], dtype=np.float64)
+    lo = pts.min(axis=0)
+    extent = np.maximum(pts.max(axis=0) - lo, 0.0)
+    budget = 4 * n + 64
     size = float(cell_size)
     while True:
-        dims = np.maximum(np.floor((hi - lo) / size).astype(np.int64), 1)
-        if int(np.prod(dims)) <= MAX_CELLS:
+        dims = np.floor(extent / size).astype(np.int64) + 1
+        if int(np.prod(dims)) <= budget:
             break
         size *= 1.26
-    inv_h = dims / (hi - lo)
-    return dims, inv_h
+    inv_h = 1.0 / size * np.ones(3)
+    return lo, inv_h, dims
 
 
-@njit(parallel=True, cache=True)
-def cell_index(x, n, lo, inv_h, dims):
+@parallel_kernel
+def cell_index(n, x, lo, inv_h, dims):
     """Linear cell index (x fastest) of the first n particles; outside points are clamped."""
     out = np.empty(n, dtype=np.int64)
     for i in prange(n):
@@ -48,7 +54,7 @@ def cell_index(x, n, lo, inv_h, dims):
     return out
 
 
-@njit(cache=True)
+@jit
 def bin_by_cell(cell, n_cells):
     """Stable counting sort: returns (start (n_cells + 1), order) with order grouped by cell."""
     start = np.zeros(n_cells + 1, dtype=np.int64)
@@ -65,7 +71,7 @@ def bin_by_cell(cell, n_cells):
     return start, order
 
 
-@njit(cache=True)
+@jit
 def _visit_count(i, x, radius, skin, cell, start, order, dims):
     c = cell[i]
     cx = c % dims[0]
@@ -98,7 +104,7 @@ def _visit_count(i, x, radius, skin, cell, start, order, dims):
     return count
 
 
-@njit(parallel=True, cache=True)
+@parallel_kernel
 def count_neighbours(n_rows, x, radius, skin, cell, start, order, dims):
     counts = np.empty(n_rows, dtype=np.int64)
     for i in prange(n_rows):
@@ -106,7 +112,7 @@ def count_neighbours(n_rows, x, radius, skin, cell, start, order, dims):
     return counts
 
 
-@njit(parallel=True, cache=True)
+@parallel_kernel
 def fill_neighbours(n_rows, x, radius, skin, cell, start, order, dims, gid, offsets, nbr, nbr_gid):
     """Fill each row, then insertion-sort it by partner global id (rows are short)."""
     for i in prange(n_rows):
@@ -153,7 +159,7 @@ def fill_neighbours(n_rows, x, radius, skin, cell, start, order, dims, gid, offs
             nbr[b + 1] = jj
 
 
-@njit(parallel=True, cache=True)
+@parallel_kernel
 def find_mirrors(n_rows, gid, offsets, nbr, nbr_gid, mirror):
     """mirror[k]: the entry of row j = nbr[k] that points back at i, or -1 for a ghost j."""
     for i in prange(n_rows):
@@ -174,7 +180,7 @@ def find_mirrors(n_rows, gid, offsets, nbr, nbr_gid, mirror):
             mirror[k] = lo
 
 
-@njit(parallel=True, cache=True)
+@parallel_kernel
 def remap_history(n_rows, perm, old_offsets, old_nbr_gid, old_spring, offsets, nbr_gid, spring):
     """Carry each contact's tangential spring to the new list by partner global id.
 
@@ -199,7 +205,7 @@ def remap_history(n_rows, perm, old_offsets, old_nbr_gid, old_spring, offsets, n
                 spring[k, 2] = 0.0
 
 
-@njit(parallel=True, cache=True)
+@parallel_kernel
 def max_displacement_sq(n, x, x_ref):
     """Largest squared displacement (m^2) since the list was built (max is exact in any order)."""
     best = 0.0

@@ -20,22 +20,24 @@ below), so that a kernel's signature does not change when a law gains a paramete
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
-from . import jit as _jit  # noqa: F401  (registers the law functions)
+from .dispatch import jit, parallel_kernel
+
+from . import jitable  # noqa: F401  (registers the law functions)
 from . import laws
 
 # prm: float parameters
 P_KN, P_KT, P_BETA, P_MU, P_MUR, P_DT = range(6)
 # opt: integer options
-O_LAW, O_CLIP, O_DAMP, O_HISTORY, O_UPDATE = range(5)
+O_LAW, O_CLIP, O_DAMP, O_HISTORY, O_UPDATE, O_CAP_TOTAL = range(6)
 
 # status codes written by kernels (status[0]); status[1] holds a particle global id
 STATUS_OK = 0
 STATUS_COINCIDENT = 1
 
 
-@njit(cache=True)
+@jit
 def _pair(a, b, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, sx, sy, sz):
     """Evaluate the pair (a, b), a having the lower global id.
 
@@ -66,7 +68,7 @@ def _pair(a, b, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, sx, sy, sz):
     res = laws.contact(
         opt[O_LAW], e_tab[ia, ib], g_tab[ia, ib], r_star, m_star, prm[P_KN], prm[P_KT],
         prm[P_BETA], prm[P_MU], prm[P_MUR], opt[O_CLIP] != 0, opt[O_DAMP] != 0,
-        opt[O_HISTORY] != 0, opt[O_UPDATE] != 0, prm[P_DT],
+        opt[O_HISTORY] != 0, opt[O_UPDATE] != 0, opt[O_CAP_TOTAL] != 0, prm[P_DT],
         nx, ny, nz, delta, ra - 0.5 * delta, rb - 0.5 * delta,
         v[a, 0] - v[b, 0], v[a, 1] - v[b, 1], v[a, 2] - v[b, 2],
         w[a, 0], w[a, 1], w[a, 2], w[b, 0], w[b, 1], w[b, 2], sx, sy, sz)
@@ -74,7 +76,7 @@ def _pair(a, b, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, sx, sy, sz):
             res[9], res[10], res[11], False)
 
 
-@njit(parallel=True, cache=True)
+@parallel_kernel
 def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, e_tab, g_tab,
               prm, opt, spring, pair_f, pair_ta, pair_tb, touching, status):
     """Pass 1 of ``two_pass``: every pair once, stored at its computing entry."""
@@ -127,7 +129,7 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, e_
                 spring[k, 2] = res[12]
 
 
-@njit(parallel=True, cache=True)
+@parallel_kernel
 def gather_pass(n_rows, gid, offsets, nbr, nbr_gid, mirror, touching, pair_f, pair_ta, pair_tb,
                 history, spring, force, torque):
     """Pass 2 of ``two_pass``: each particle sums its contacts in ascending partner id.
@@ -180,7 +182,7 @@ def gather_pass(n_rows, gid, offsets, nbr, nbr_gid, mirror, touching, pair_f, pa
         torque[i, 2] = tz
 
 
-@njit(parallel=True, cache=True)
+@parallel_kernel
 def gather_contacts(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, e_tab, g_tab,
                     prm, opt, spring, touching, force, torque, status):
     """The ``gather`` kernel: each particle evaluates all of its pairs itself.
@@ -252,7 +254,7 @@ def gather_contacts(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_g
         torque[i, 2] = tz
 
 
-@njit(parallel=True, cache=True)
+@parallel_kernel
 def wall_forces(n, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, g_wall, prm, opt,
                 wall_spring, force, torque, assign):
     """Planar walls: each wall is the partner b (infinite radius and mass, at rest).
@@ -294,7 +296,7 @@ def wall_forces(n, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, 
             res = laws.contact(
                 opt[O_LAW], e_wall[mi], g_wall[mi], ri, mass[i], prm[P_KN], prm[P_KT],
                 prm[P_BETA], prm[P_MU], prm[P_MUR], opt[O_CLIP] != 0, opt[O_DAMP] != 0,
-                history, opt[O_UPDATE] != 0, prm[P_DT],
+                history, opt[O_UPDATE] != 0, opt[O_CAP_TOTAL] != 0, prm[P_DT],
                 -px, -py, -pz, delta, ri - 0.5 * delta, 0.0,
                 v[i, 0], v[i, 1], v[i, 2], w[i, 0], w[i, 1], w[i, 2], 0.0, 0.0, 0.0, sx, sy, sz)
             fx += res[0]
@@ -323,7 +325,7 @@ def wall_forces(n, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, 
             torque[i, 2] += tz
 
 
-@njit(parallel=True, cache=True)
+@parallel_kernel
 def body_force(n, mass, g, force, assign):
     """Gravity: F += m g (N)."""
     for i in prange(n):
@@ -334,7 +336,7 @@ def body_force(n, mass, g, force, assign):
                 force[i, d] += mass[i] * g[d]
 
 
-@njit(parallel=True, cache=True)
+@parallel_kernel
 def verlet_first(n, x, v, w, force, torque, inv_mass, inv_inertia, dt, rotate):
     """First half of velocity Verlet: v += F/m dt/2, x += v dt, omega += T/I dt/2."""
     half = 0.5 * dt
@@ -349,7 +351,7 @@ def verlet_first(n, x, v, w, force, torque, inv_mass, inv_inertia, dt, rotate):
                 w[i, d] += b * torque[i, d]
 
 
-@njit(parallel=True, cache=True)
+@parallel_kernel
 def verlet_final(n, v, w, force, torque, inv_mass, inv_inertia, dt, rotate):
     """Second half of velocity Verlet: v += F/m dt/2, omega += T/I dt/2."""
     half = 0.5 * dt
@@ -363,7 +365,7 @@ def verlet_final(n, v, w, force, torque, inv_mass, inv_inertia, dt, rotate):
                 w[i, d] += b * torque[i, d]
 
 
-@njit(cache=True)
+@jit
 def count_touching(n_rows, gid, offsets, nbr, nbr_gid, touching):
     """Number of touching pairs among the computing entries."""
     c = 0
@@ -375,7 +377,7 @@ def count_touching(n_rows, gid, offsets, nbr, nbr_gid, touching):
     return c
 
 
-@njit(cache=True)
+@jit
 def hertz_pair_energy(n_rows, gid, x, radius, mat, offsets, nbr, nbr_gid, e_tab):
     """Elastic energy of all Hertz particle-particle contacts, 8/15 E* sqrt(R*) delta^2.5 (J)."""
     total = 0.0

@@ -1,6 +1,6 @@
 """Contact laws as plain scalar functions, written once for every backend.
 
-Nothing here imports numba: :mod:`demflow.kernels.jit` registers these functions so that the
+Nothing here imports numba: :mod:`demflow.kernels.jitable` registers these functions so that the
 CPU kernels (``numba.njit``) and the GPU kernels (``numba.cuda.jit``) call the same source.
 Every function takes and returns scalars (tuples for vectors); units are SI.
 
@@ -94,13 +94,20 @@ def normal_force(kn, gamma_n, delta, approach_speed, clip):
 
 
 def tangential_history(sx, sy, sz, ux, uy, uz, nx, ny, nz, dt, kt, gamma_t, friction, fn,
-                       damping, update):
+                       damping, update, cap_total):
     """Tangential force on ``a`` (N) and the updated spring xi (m), with a Coulomb cap.
 
-    xi += u dt, projected onto the tangent plane; Ft = -kt xi;
-    if |Ft| > mu |Fn|: Ft = mu |Fn| Ft/|Ft| and xi = -Ft/kt (sliding);
-    else Ft -= gamma_t u when ``damping``. ``update`` is False when forces are re-evaluated
-    without advancing time (the set-up force evaluation).
+    xi += u dt, projected onto the tangent plane. Two forms of the cap:
+
+    * ``cap_total`` (default; LAMMPS ``pair granular``, Marshall, J. Comput. Phys. 228 (2009)
+      1541): Ft = -kt xi - gamma_t u; if |Ft| > mu |Fn|, Ft = mu |Fn| Ft/|Ft| and the spring is
+      set so that -kt xi - gamma_t u = Ft. Coulomb's law bounds the whole friction force.
+    * elastic cap (LIGGGHTS ``tangential history``): Ft = -kt xi; if |Ft| > mu |Fn|,
+      Ft = mu |Fn| Ft/|Ft| and xi = -Ft/kt (sliding); else Ft -= gamma_t u. The damping term
+      is not capped, so at the onset of a fast slide |Ft| can exceed mu |Fn| for a few steps.
+
+    ``damping`` False drops gamma_t. ``update`` is False when forces are re-evaluated without
+    advancing time (the set-up force evaluation).
     """
     if update:
         sx += ux * dt
@@ -110,11 +117,32 @@ def tangential_history(sx, sy, sz, ux, uy, uz, nx, ny, nz, dt, kt, gamma_t, fric
         sx -= s_n * nx
         sy -= s_n * ny
         sz -= s_n * nz
+    if not damping:
+        gamma_t = 0.0
+    cap = friction * abs(fn)
+    if cap_total:
+        fx = -kt * sx - gamma_t * ux
+        fy = -kt * sy - gamma_t * uy
+        fz = -kt * sz - gamma_t * uz
+        f_mag = math.sqrt(fx * fx + fy * fy + fz * fz)
+        if f_mag > cap:
+            if f_mag > 0.0:
+                ratio = cap / f_mag
+                fx *= ratio
+                fy *= ratio
+                fz *= ratio
+                sx = -(fx + gamma_t * ux) / kt
+                sy = -(fy + gamma_t * uy) / kt
+                sz = -(fz + gamma_t * uz) / kt
+            else:
+                fx = 0.0
+                fy = 0.0
+                fz = 0.0
+        return fx, fy, fz, sx, sy, sz
     fx = -kt * sx
     fy = -kt * sy
     fz = -kt * sz
     f_mag = math.sqrt(fx * fx + fy * fy + fz * fz)
-    cap = friction * abs(fn)
     if f_mag > cap:
         if f_mag > 0.0:
             ratio = cap / f_mag
@@ -128,7 +156,7 @@ def tangential_history(sx, sy, sz, ux, uy, uz, nx, ny, nz, dt, kt, gamma_t, fric
             fx = 0.0
             fy = 0.0
             fz = 0.0
-    elif damping:
+    else:
         fx -= gamma_t * ux
         fy -= gamma_t * uy
         fz -= gamma_t * uz
@@ -160,7 +188,7 @@ def rolling_torque(wx, wy, wz, rolling_friction, r_star, fn):
 
 
 def contact(law, e_star, g_star, r_star, m_star, k_normal, k_tangential, beta, friction,
-            rolling_friction, clip, damping, history, update, dt,
+            rolling_friction, clip, damping, history, update, cap_total, dt,
             nx, ny, nz, delta, lever_a, lever_b,
             vx, vy, vz, wax, way, waz, wbx, wby, wbz, sx, sy, sz):
     """One contact in canonical orientation: force on ``a``, torques on ``a`` and ``b``, spring.
@@ -193,7 +221,8 @@ def contact(law, e_star, g_star, r_star, m_star, k_normal, k_tangential, beta, f
     if friction > 0.0:
         if history:
             ftx, fty, ftz, sx, sy, sz = tangential_history(
-                sx, sy, sz, ux, uy, uz, nx, ny, nz, dt, kt, gamma_t, friction, fn, damping, update)
+                sx, sy, sz, ux, uy, uz, nx, ny, nz, dt, kt, gamma_t, friction, fn, damping, update,
+                cap_total)
         else:
             ftx, fty, ftz = tangential_no_history(ux, uy, uz, gamma_t, friction, fn)
     fx = ftx - fn * nx

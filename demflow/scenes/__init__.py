@@ -135,7 +135,7 @@ def check(scene: Scene, init: InitialParticles, source_name: str) -> None:
             problems.append(f"... and {len(over) - MAX_LISTED} more against wall {q}")
     if problems:
         raise ConfigError(problems)
-    pairs = overlapping_pairs(init.x, init.radius, scene.domain.lo, scene.domain.hi, tol)
+    pairs = overlapping_pairs(init.x, init.radius, tol)
     for i, j, frac in pairs[:MAX_LISTED]:
         what = "coincides with" if frac >= 1.0 else f"overlaps"
         amount = "" if frac >= 1.0 else f" by {frac:.3g} of the smaller radius"
@@ -146,14 +146,13 @@ def check(scene: Scene, init: InitialParticles, source_name: str) -> None:
         _raise(problems, len(pairs) - MAX_LISTED)
 
 
-def overlapping_pairs(x, radius, lo, hi, tol):
+def overlapping_pairs(x, radius, tol):
     """Pairs (i, j, overlap / min radius) with i < j whose overlap exceeds tol min(r_i, r_j)."""
     from ..kernels import cells
 
     n = x.shape[0]
-    dims, inv_h = cells.grid_shape(lo, hi, 2.0 * float(radius.max()))
-    lo = np.asarray(lo, dtype=np.float64)
-    cell = cells.cell_index(x, n, lo, inv_h, dims)
+    lo, inv_h, dims = cells.grid_for(x, n, 2.0 * float(radius.max()))
+    cell = cells.cell_index(n, x, lo, inv_h, dims)
     start, order = cells.bin_by_cell(cell, int(np.prod(dims)))
     counts = cells.count_neighbours(n, x, radius, 0.0, cell, start, order, dims)
     if counts.sum() == 0:

@@ -32,17 +32,14 @@ class ContactSearch(Stage):
     reads = ("x", "radius", "gid")
     writes = ("neighbours", "x_ref", "order")
     trigger = OnRebuild()
-    doc = "uniform cell grid (edge >= 2 r_max + skin) -> CSR list sorted by partner id"
+    doc = "uniform cell grid (edge >= 2 r_max + skin) over the particles' bounding box -> CSR list sorted by partner id"
 
     def setup(self, state, ctx):
         scene = ctx.scene
         p = state.particles
         r_max = float(p.radius[:p.n_total].max())
         self.skin = float(scene.neighbour.skin if scene.neighbour.skin is not None else 0.2 * r_max)
-        self.lo = np.asarray(scene.domain.lo, dtype=np.float64)
-        self.hi = np.asarray(scene.domain.hi, dtype=np.float64)
-        self.dims, self.inv_h = cells.grid_shape(self.lo, self.hi, 2.0 * r_max + self.skin)
-        self.n_cells = int(np.prod(self.dims))
+        self.cell_size = 2.0 * r_max + self.skin
         state.neighbours = NeighbourList.empty(p.n_owned, p.real, ctx.history, self.skin)
         state.pairs = PairBuffer.sized(0, p.real)
 
@@ -50,22 +47,24 @@ class ContactSearch(Stage):
         p = state.particles
         n = p.n_owned
         old = state.neighbours
+        lo, inv_h, dims = cells.grid_for(p.x, p.n_total, self.cell_size)
+        n_cells = int(np.prod(dims))
         # spatial order of the owned rows, for locality
-        cell = cells.cell_index(p.x, n, self.lo, self.inv_h, self.dims)
-        _, perm = cells.bin_by_cell(cell, self.n_cells)
+        cell = cells.cell_index(n, p.x, lo, inv_h, dims)
+        _, perm = cells.bin_by_cell(cell, n_cells)
         p.permute(perm)
         cell = cell[perm]
         if p.n_ghost:
-            gcell = cells.cell_index(p.x[n:], p.n_ghost, self.lo, self.inv_h, self.dims)
+            gcell = cells.cell_index(p.n_ghost, p.x[n:], lo, inv_h, dims)
             cell = np.concatenate([cell, gcell])
-        start, order = cells.bin_by_cell(cell, self.n_cells)
-        counts = cells.count_neighbours(n, p.x, p.radius, self.skin, cell, start, order, self.dims)
+        start, order = cells.bin_by_cell(cell, n_cells)
+        counts = cells.count_neighbours(n, p.x, p.radius, self.skin, cell, start, order, dims)
         offsets = np.zeros(n + 1, dtype=np.int64)
         np.cumsum(counts, out=offsets[1:])
         m = int(offsets[-1])
         nbr = np.empty(m, dtype=np.int64)
         nbr_gid = np.empty(m, dtype=np.int64)
-        cells.fill_neighbours(n, p.x, p.radius, self.skin, cell, start, order, self.dims, p.gid,
+        cells.fill_neighbours(n, p.x, p.radius, self.skin, cell, start, order, dims, p.gid,
                               offsets, nbr, nbr_gid)
         mirror = np.empty(m, dtype=np.int64)
         cells.find_mirrors(n, p.gid, offsets, nbr, nbr_gid, mirror)

@@ -1,0 +1,84 @@
+"""Compilation of the CPU kernels: numba ``njit`` with an on-disk cache, and a serial twin.
+
+* The cache lives in a folder named after numba's version and a hash of the kernel sources
+  (``$DEMFLOW_CACHE_DIR``, default ``~/.cache/demflow/``): kernels call the law functions of
+  ``laws.py`` through ``register_jitable``, and numba's own cache would not notice a change
+  there. Processes started by tests and by ``mpiexec`` share it, so each kernel compiles once.
+* A ``prange`` kernel launches threads even for a handful of particles, which costs more than
+  the work below a few thousand particles; :class:`Kernel` then calls a serial compilation of
+  the same source. Results are identical either way (no sum depends on the thread count).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import types
+from pathlib import Path
+
+import numba
+from numba import njit
+
+PARALLEL_MIN = 2048   # below this many rows a kernel runs serially
+
+
+def _source_hash() -> str:
+    h = hashlib.sha1()
+    for f in sorted(Path(__file__).parent.glob("*.py")):
+        h.update(f.read_bytes())
+    return h.hexdigest()[:12]
+
+
+CACHE_DIR = os.environ.get("DEMFLOW_CACHE_DIR") or str(
+    Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "demflow"
+    / f"numba-{numba.__version__}-{_source_hash()}")
+
+
+@contextlib.contextmanager
+def _cache_dir():
+    old = numba.config.CACHE_DIR
+    numba.config.CACHE_DIR = CACHE_DIR
+    try:
+        yield
+    finally:
+        numba.config.CACHE_DIR = old
+
+
+def jit(fn):
+    """A serial, cached numba function (also callable from other kernels)."""
+    with _cache_dir():
+        return njit(cache=True)(fn)
+
+
+def _clone(fn, suffix):
+    g = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + suffix, fn.__defaults__,
+                           fn.__closure__)
+    g.__qualname__ = fn.__qualname__ + suffix
+    g.__doc__ = fn.__doc__
+    return g
+
+
+class Kernel:
+    """A ``prange`` kernel whose first argument is its row count.
+
+    Calls the parallel compilation for large counts and a serial one for small counts or when
+    numba runs one thread.
+    """
+
+    def __init__(self, fn):
+        with _cache_dir():
+            self.parallel = njit(parallel=True, cache=True)(fn)
+            self.serial = njit(cache=True)(_clone(fn, "_serial"))
+        self.__doc__ = fn.__doc__
+        self.__name__ = fn.__name__
+        self.__wrapped__ = fn
+
+    def __call__(self, n, *args):
+        if n < PARALLEL_MIN or numba.get_num_threads() == 1:
+            return self.serial(n, *args)
+        return self.parallel(n, *args)
+
+
+def parallel_kernel(fn) -> Kernel:
+    return Kernel(fn)
