@@ -1,0 +1,37 @@
+"""Every shipped config validates, describes itself and runs a few steps."""
+
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from demflow.cli import cli
+
+CONFIGS = sorted((Path(__file__).parent.parent / "configs").glob("*.yaml"))
+
+
+def test_configs_exist():
+    names = {p.name for p in CONFIGS}
+    assert {"demo.yaml", "packing1m.yaml", "packing4m.yaml"} <= names
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
+def test_config_runs_a_few_steps(path, tmp_path):
+    steps = "1" if "4m" in path.stem else "3"
+    res = CliRunner().invoke(cli, ["run", str(path), "--steps", steps, "--out", str(tmp_path),
+                                   "--quiet"])
+    assert res.exit_code == 0, res.output
+    assert f"done: {steps} steps" in res.output
+
+
+def test_reference_packings_have_the_published_sizes():
+    from demflow.config import load_scene
+
+    for name, cells in (("packing1m.yaml", (126, 126, 63)), ("packing4m.yaml", (200, 200, 100))):
+        scene, _ = load_scene(Path(__file__).parent.parent / "configs" / name)
+        lattice = scene.particles[0].lattice
+        assert lattice.cells == cells
+        assert lattice.region.lo == (0.0, 0.0, 0.0) and lattice.region.hi == (1.0, 1.0, 0.5)
+        assert scene.domain.hi == (1.0, 1.0, 1.0) and scene.walls.box
+        assert lattice.speed == (0.0, 0.1)
+        assert scene.time.dt == 1e-8 and scene.time.steps == 10000

@@ -1,0 +1,87 @@
+"""The stage pipeline: only what the scene requires is built, data flow is checked, and any
+stage can be replaced by key."""
+
+import numpy as np
+import pytest
+
+from demflow.pipeline import DataFlowError, Pipeline, Stage
+from demflow.stages.walls import Gravity
+from helpers import make_sim, particle, scene_dict, steps
+
+TWO = [{"list": [particle((0, 0, 0), 0.01), particle((0.05, 0, 0), 0.01)]}]
+
+
+def keys(**over):
+    return make_sim(scene_dict(particles=TWO, **over)).pipeline.keys
+
+
+def test_frictionless_builds_no_history_and_no_rotation():
+    sim = make_sim(scene_dict(particles=TWO))
+    assert "history_remap" not in sim.pipeline.keys
+    assert not sim.ctx.history and not sim.ctx.rotate
+    assert sim.state.particles.wall_spring.shape[1] == 0
+
+
+def test_friction_builds_history_and_rotation():
+    sim = make_sim(scene_dict(particles=TWO, contact={"friction": 0.4}))
+    assert "history_remap" in sim.pipeline.keys and sim.ctx.history and sim.ctx.rotate
+
+
+def test_no_history_option_and_rolling_only():
+    sim = make_sim(scene_dict(particles=TWO, contact={"friction": 0.4, "tangential": "no_history"}))
+    assert "history_remap" not in sim.pipeline.keys and sim.ctx.rotate
+    sim = make_sim(scene_dict(particles=TWO, contact={"rolling_friction": 0.1}))
+    assert sim.ctx.rotate and not sim.ctx.history
+
+
+def test_walls_and_gravity_only_when_present():
+    assert "walls" not in keys() and "gravity" not in keys()
+    assert "walls" in keys(walls={"box": True}, domain={"lo": [-1] * 3, "hi": [1] * 3})
+    assert "gravity" in keys(gravity=[0, 0, -9.81])
+
+
+def test_single_particle_has_no_contact_stage_and_walls_assign_force():
+    sim = make_sim(scene_dict(particles=[{"list": [particle((0, 0, 0.5), 0.01)]}],
+                              walls={"box": True}, gravity=[0, 0, -9.81]))
+    assert "contact_forces" not in sim.pipeline.keys
+    assert sim.ctx.assigning_force_stage == "walls"
+    steps(sim, 3)
+    assert sim.state.particles.force[0, 2] == pytest.approx(-9.81 * sim.state.particles.mass[0])
+
+
+def test_data_flow_check_names_the_stage_and_field():
+    class Reader(Stage):
+        key = "reader"
+        reads = ("temperature",)
+
+    with pytest.raises(DataFlowError, match="stage 'reader' reads temperature"):
+        Pipeline([Reader()], initial_fields=("x",))
+
+
+def test_replace_a_stage_by_key():
+    class DoubleGravity(Gravity):
+        def run(self, state, ctx):
+            super().run(state, ctx)
+            p = state.particles
+            p.force[:p.n_owned] += p.mass[:p.n_owned, None] * self.g
+
+    d = scene_dict(particles=[{"list": [particle((0, 0, 0.5), 0.01)]}], gravity=[0, 0, -9.81],
+                   time={"dt": 1e-3, "steps": 1})
+    plain = make_sim(d)
+    double = make_sim(d, replace={"gravity": DoubleGravity()})
+    assert isinstance(double.pipeline["gravity"], DoubleGravity)
+    steps(plain, 10)
+    steps(double, 10)
+    assert double.state.particles.v[0, 2] == pytest.approx(2 * plain.state.particles.v[0, 2])
+    with pytest.raises(KeyError):
+        plain.pipeline.replace(type("X", (Stage,), {"key": "nonexistent"})())
+
+
+def test_skeleton_order_and_timers():
+    sim = make_sim(scene_dict(particles=TWO, contact={"friction": 0.3}))
+    assert sim.pipeline.keys == ["integrate_first", "rebuild_check", "contact_search",
+                                 "history_remap", "contact_forces", "integrate_final"]
+    steps(sim, 5)
+    t = sim.ctx.timers
+    assert t.calls["integrate_first"] == 5 and t.calls["contact_forces"] == 5
+    assert t.calls["contact_search"] == 0   # no particle moved: no rebuild after set-up
