@@ -163,7 +163,7 @@ def describe(sim: Simulation) -> str:
     g = float(np.linalg.norm(scene.gravity))
     height = float(np.asarray(scene.domain.hi)[2] - np.asarray(scene.domain.lo)[2])
     impact, impact_note = 2.0 * v_max, "twice the fastest initial speed (head-on)"
-    if impact == 0.0 and g > 0.0:
+    if g > 0.0 and math.sqrt(2.0 * g * height) > impact:
         impact, impact_note = math.sqrt(2.0 * g * height), "free fall over the domain height"
     lines += ["", "derived numbers:",
               f"  particles            {init.n:,}",

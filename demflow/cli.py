@@ -54,12 +54,17 @@ class Progress:
         if not self.enabled:
             return
         now = time.perf_counter()
+        if step == self.first + 1:
+            # the first step may load or compile kernels: measure the rate from here on
+            self.t0, self.first_timed = now, step
+            self.next = now + 0.5
+            return
         if now < self.next and step != self.last:
             return
         self.next = now + (0.5 if self.tty else 10.0)
         done = step - self.first
         total = max(self.last - self.first, 1)
-        rate = done / max(now - self.t0, 1e-9)
+        rate = (step - getattr(self, "first_timed", self.first)) / max(now - self.t0, 1e-9)
         eta = (self.last - step) / rate if rate > 0 else float("inf")
         width = 30
         fill = int(width * done / total)

@@ -108,3 +108,20 @@ def test_incline_slides(theta, report):
     ref = G * (math.sin(th) - mu * math.cos(th))
     report(f"incline sliding acceleration, {theta:g} deg (m/s^2)", a, ref, 0.01)
     assert a == pytest.approx(ref, rel=0.01)
+
+
+def test_rolling_resistance_deceleration(report):
+    """A sphere rolling without slip under a constant directional rolling torque
+    mu_r R |Fn| decelerates at a = 5/7 mu_r g (I = 2/5 m R^2, no-slip constraint)."""
+    mu_r, v0 = 0.05, 0.2
+    sim = floor_scene(friction=0.5, velocity=(v0, 0, 0), rolling=mu_r)
+    sim.state.particles.omega[0] = (0.0, v0 / R, 0.0)
+    duration = 0.1                      # stops after v0 / a = 0.58 s
+    out = np.array(steps(sim, int(duration / DT),
+                         lambda s: (s.state.time, s.state.particles.v[0, 0])))
+    t, v = out.T
+    q = len(t) // 4
+    a = -np.polyfit(t[q:], v[q:], 1)[0]
+    ref = 5.0 / 7.0 * mu_r * G
+    report("rolling-resistance deceleration (m/s^2)", a, ref, 0.01)
+    assert a == pytest.approx(ref, rel=0.01)

@@ -129,3 +129,45 @@ def test_restitution_against_wall(report):
     value = sim.state.particles.v[0, 2] / V
     report("restitution against a wall, e = 0.5", value, e, 0.005)
     assert value == pytest.approx(e, rel=0.005)
+
+
+def test_linear_law_contact_time_and_restitution(report):
+    """Linear spring-dashpot: a damped oscillator of m* = m/2; with attraction allowed
+    e_out = e and t_c = pi / sqrt(kn/m* - (gamma_n / 2 m*)^2) exactly (to O(dt))."""
+    kn, e = 2.0e3, 0.6
+    m_star = MASS / 2
+    beta = laws.damping_beta(e)
+    gamma = -2 * beta * math.sqrt(kn * m_star)
+    t_c = math.pi / math.sqrt(kn / m_star - (gamma / (2 * m_star)) ** 2)
+    dt = t_c / 2000
+    d = scene_dict(
+        contact={"law": "linear", "restitution": e, "clip_attraction": False,
+                 "stiffness": {"normal": kn}},
+        time={"dt": dt, "steps": 1},
+        particles=[{"list": [particle((-R - 1e-6, 0, 0), R, (V, 0, 0)),
+                             particle((R + 1e-6, 0, 0), R, (-V, 0, 0))]}])
+    sim = make_sim(d)
+    rec = run_pair(sim, dt, 2 * t_c)
+    t_contact = (rec[:, 0] > 0).sum() * dt
+    report("linear law contact time (s)", t_contact, t_c, 0.01)
+    report("linear law restitution, e = 0.6", rec[-1, 2] / (2 * V), e, 0.005)
+    assert t_contact == pytest.approx(t_c, rel=0.01)
+    assert rec[-1, 2] / (2 * V) == pytest.approx(e, rel=0.005)
+
+
+def test_float32_impact_within_float32_tolerance(report):
+    """float32 state: the same impact within 1 % (float32 keeps ~7 digits; overlaps are
+    1e-2 of R, so positions near 1e-2 m resolve delta to ~1e-4 of itself)."""
+    e_star = laws.effective_modulus(E, NU, E, NU)
+    t_c = physics.hertz_contact_time(e_star, R / 2, MASS / 2, 2 * V)
+    dt = t_c / 1000
+    d = scene_dict(precision="float32", time={"dt": dt, "steps": 1},
+                   particles=[{"list": [particle((-R - 1e-6, 0, 0), R, (V, 0, 0)),
+                                        particle((R + 1e-6, 0, 0), R, (-V, 0, 0))]}])
+    sim = make_sim(d)
+    assert sim.state.particles.x.dtype == np.float32
+    rec = run_pair(sim, dt, 1.5 * t_c)
+    d_max = physics.hertz_max_overlap(e_star, R / 2, MASS / 2, 2 * V)
+    report("float32 sphere-sphere max overlap (m)", rec[:, 0].max(), d_max, 0.01)
+    assert rec[:, 0].max() == pytest.approx(d_max, rel=0.01)
+    assert (rec[:, 0] > 0).sum() * dt == pytest.approx(t_c, rel=0.01)
