@@ -110,9 +110,14 @@ def run(scene_path, steps, out_dir, threads, quiet):
             sim.close()
         loop = sim.ctx.timers.seconds["loop"]
         rate = n * p.n_owned / loop if loop > 0 else float("nan")
+        from .diagnostics import totals
+
+        final = totals(sim.state, sim.ctx)
+        per = 2.0 * final["contacts"] / max(p.n_owned, 1)
         click.echo(f"done: {n:,} steps in {loop:.3f} s ({rate:.4g} particle-steps/s; set-up and "
-                   f"compilation {t_setup:.2f} s; {sim.state.n_builds} neighbour-list builds)",
-                   err=True)
+                   f"compilation {t_setup:.2f} s; {sim.state.n_builds} neighbour-list builds; "
+                   f"{per:.2f} contacts per particle, {final['wall_contacts']} wall contacts "
+                   f"at the end)", err=True)
         click.echo(_timing_table(sim.ctx.timers), err=True)
     except DemflowError as exc:
         _fail(exc)

@@ -120,28 +120,11 @@ def tangential_history(sx, sy, sz, ux, uy, uz, nx, ny, nz, dt, kt, gamma_t, fric
     if not damping:
         gamma_t = 0.0
     cap = friction * abs(fn)
-    if cap_total:
-        fx = -kt * sx - gamma_t * ux
-        fy = -kt * sy - gamma_t * uy
-        fz = -kt * sz - gamma_t * uz
-        f_mag = math.sqrt(fx * fx + fy * fy + fz * fz)
-        if f_mag > cap:
-            if f_mag > 0.0:
-                ratio = cap / f_mag
-                fx *= ratio
-                fy *= ratio
-                fz *= ratio
-                sx = -(fx + gamma_t * ux) / kt
-                sy = -(fy + gamma_t * uy) / kt
-                sz = -(fz + gamma_t * uz) / kt
-            else:
-                fx = 0.0
-                fy = 0.0
-                fz = 0.0
-        return fx, fy, fz, sx, sy, sz
-    fx = -kt * sx
-    fy = -kt * sy
-    fz = -kt * sz
+    # the trial force: spring and damping (total cap) or the spring alone (elastic cap)
+    g_in_cap = gamma_t if cap_total else 0.0
+    fx = -kt * sx - g_in_cap * ux
+    fy = -kt * sy - g_in_cap * uy
+    fz = -kt * sz - g_in_cap * uz
     f_mag = math.sqrt(fx * fx + fy * fy + fz * fz)
     if f_mag > cap:
         if f_mag > 0.0:
@@ -149,14 +132,15 @@ def tangential_history(sx, sy, sz, ux, uy, uz, nx, ny, nz, dt, kt, gamma_t, fric
             fx *= ratio
             fy *= ratio
             fz *= ratio
-            sx = -fx / kt
-            sy = -fy / kt
-            sz = -fz / kt
+            # sliding: the spring that gives the capped force
+            sx = -(fx + g_in_cap * ux) / kt
+            sy = -(fy + g_in_cap * uy) / kt
+            sz = -(fz + g_in_cap * uz) / kt
         else:
             fx = 0.0
             fy = 0.0
             fz = 0.0
-    else:
+    elif not cap_total:
         fx -= gamma_t * ux
         fy -= gamma_t * uy
         fz -= gamma_t * uz
