@@ -19,19 +19,22 @@ from .scenes import InitialParticles, generate, wall_planes
 from .stages.forces import ContactForces
 from .stages.integrate import IntegrateFinal, IntegrateFirst
 from .stages.neighbours import ContactSearch, HistoryRemap, RebuildCheck
+from .stages.parallel import DecideRepartition, GhostExchange, MeasureLoad, RcbMigrate
 from .stages.snapshots import Snapshots
 from .stages.walls import Gravity, Walls
-from .state import Particles, RunContext, SimState
+from .state import NeighbourList, Particles, RunContext, SimState
 
 # registered stage classes; their order in the step is STEP_ORDER
-REGISTRY = {cls.key: cls for cls in (IntegrateFirst, RebuildCheck, ContactSearch, HistoryRemap,
+REGISTRY = {cls.key: cls for cls in (IntegrateFirst, RebuildCheck, MeasureLoad, DecideRepartition,
+                                     RcbMigrate, GhostExchange, ContactSearch, HistoryRemap,
                                      ContactForces, Walls, Gravity, IntegrateFinal, Snapshots)}
 
 FORCE_WRITERS = ("contact_forces", "walls", "gravity")
 
 # fields present before any stage runs
 INITIAL_FIELDS = ("gid", "x", "v", "omega", "radius", "mass", "inv_mass", "inv_inertia",
-                  "material", "x_ref", "force", "torque", "spring", "wall_spring", "order")
+                  "material", "x_ref", "force", "torque", "spring", "wall_spring", "order",
+                  "neighbours", "weights")
 
 
 def _make_stage(cls, scene: Scene):
@@ -101,11 +104,28 @@ class Simulation:
         return {k: getattr(p, k)[:n][order] for k in ("gid", "x", "v", "omega", "force", "torque")}
 
 
+def initial_partition(scene: Scene, init: InitialParticles, size: int, weights) -> np.ndarray:
+    """The rank of every particle: the weighted RCB of all particles, computed identically by
+    every rank (each holds the whole initial state)."""
+    if size == 1:
+        return np.zeros(init.n, dtype=np.int64)
+    from mpi4py import MPI
+
+    from .parallel.rcb import weighted_rcb
+
+    part = weighted_rcb(MPI.COMM_SELF, init.x, np.ones(init.n), np.arange(init.n), weights,
+                        scene.domain.lo, scene.domain.hi, parts=size)
+    return part.dest, part.boxes
+
+
 def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
           out_dir: str | Path | None = None, init: InitialParticles | None = None,
-          replace: dict | None = None) -> Simulation:
-    """Build the simulation of a validated scene. ``replace`` maps stage keys to objects."""
+          replace: dict | None = None, comm=None) -> Simulation:
+    """Build the simulation of a validated scene on this rank of ``comm`` (None: one rank).
+    ``replace`` maps stage keys to stage objects."""
     base = Path(scene_path).parent if scene_path and not scene_path.startswith("<") else Path(".")
+    size = comm.size if comm is not None else 1
+    rank = comm.rank if comm is not None else 0
     if init is None:
         init = generate(scene, base, scene_path)
     dt = time_step(scene, init)
@@ -113,13 +133,20 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
     points, normals = wall_planes(scene)
     history = physics.needs_history(scene)
     rotate = physics.needs_rotation(scene)
-    p = Particles(init.n, real=real, n_walls=points.shape[0], wall_history=history)
-    p.gid[:] = np.arange(init.n)
-    p.x[:] = init.x
-    p.v[:] = init.v
-    p.omega[:] = init.omega
-    p.radius[:] = init.radius
-    p.material[:] = init.material
+    weights = np.full(size, 1.0 / size)
+    boxes = None
+    if size > 1:
+        dest, boxes = initial_partition(scene, init, size, weights)
+        mine = np.nonzero(dest == rank)[0]
+    else:
+        mine = np.arange(init.n)
+    p = Particles(len(mine), real=real, n_walls=points.shape[0], wall_history=history)
+    p.gid[:] = mine
+    p.x[:] = init.x[mine]
+    p.v[:] = init.v[mine]
+    p.omega[:] = init.omega[mine]
+    p.radius[:] = init.radius[mine]
+    p.material[:] = init.material[mine]
     tables = physics.contact_tables(scene, dt)
     p.set_mass_properties(tables.density)
     p.x_ref[:] = p.x
@@ -128,8 +155,12 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
     ctx = RunContext(scene=scene, scene_text=scene_text, scene_path=scene_path, tables=tables,
                      wall_points=points, wall_normals=normals,
                      gravity=np.asarray(scene.gravity, dtype=np.float64), out_dir=out,
-                     history=history, rotate=rotate)
-    facts = {"n_particles": init.n, "n_walls": points.shape[0]}
+                     history=history, rotate=rotate, rank=rank, size=size, comm=comm,
+                     weights=weights, boxes=boxes)
+    ctx.r_max = float(init.radius.max())
+    ctx.skin = float(scene.neighbour.skin if scene.neighbour.skin is not None else 0.2 * ctx.r_max)
+    state.neighbours = NeighbourList.empty(p.n_owned, p.real, history, ctx.skin)
+    facts = {"n_particles": init.n, "n_walls": points.shape[0], "size": size}
     stages, reasons = [], {}
     for key in STEP_ORDER:
         cls = REGISTRY.get(key)

@@ -32,6 +32,13 @@ def totals(state, ctx) -> dict:
                                                nl.touching))
     out["contacts"] = pair_contacts
     out["wall_contacts"] = int(np.sum(_wall_overlaps(state, ctx) > 0.0))
+    if ctx.comm is not None and ctx.size > 1:
+        from mpi4py import MPI
+
+        keys = sorted(out)
+        sums = ctx.comm.allreduce(np.array([float(out[k]) for k in keys]), op=MPI.SUM)
+        out = {k: (int(v) if k in ("contacts", "wall_contacts") else float(v))
+               for k, v in zip(keys, sums)}
     return out
 
 
@@ -72,7 +79,7 @@ def elastic_energy(state, ctx) -> float:
 def _linear_pair_energy(p, nl, kn):
     row = np.repeat(np.arange(nl.n_rows), np.diff(nl.offsets))
     j = nl.nbr
-    keep = (p.gid[row] < nl.nbr_gid) | (j >= nl.n_rows)
+    keep = p.gid[row] < nl.nbr_gid
     row, j = row[keep], j[keep]
     dist = np.linalg.norm(p.x[row].astype(np.float64) - p.x[j], axis=1)
     delta = np.maximum(p.radius[row] + p.radius[j] - dist, 0.0)

@@ -38,7 +38,8 @@ STEP_ORDER = (
 )
 
 # the stages that make up the force evaluation, re-run by prime()
-FORCE_KEYS = ("contact_search", "history_remap", "contact_forces", "walls", "gravity")
+FORCE_KEYS = ("ghost_exchange", "contact_search", "history_remap", "contact_forces", "walls",
+              "gravity")
 
 
 class Trigger:

@@ -56,6 +56,43 @@ class Particles:
         for name, arr in self.per_particle_arrays().items():
             arr[:n] = arr[perm]
 
+    # the fields a migrating particle carries (x_ref is reset by the rebuild that follows)
+    MIGRATING = ("gid", "x", "v", "omega", "force", "torque", "radius", "mass", "inv_mass",
+                 "inv_inertia", "material", "wall_spring")
+    # the fields a ghost carries at a rebuild, and on every other step
+    GHOST_FULL = ("gid", "x", "v", "omega", "radius", "mass", "material")
+    GHOST_STEP = ("x", "v", "omega")
+
+    def row_width(self, names) -> int:
+        return sum(int(np.prod(getattr(self, k).shape[1:], dtype=np.int64)) for k in names)
+
+    def pack(self, rows: np.ndarray, names) -> np.ndarray:
+        """Rows of the named fields as one float64 matrix (ids and indices are exact below
+        2^53)."""
+        cols = [getattr(self, k)[rows].reshape(len(rows), self.row_width((k,))).astype(np.float64)
+                for k in names]
+        return np.concatenate(cols, axis=1) if cols else np.zeros((len(rows), 0))
+
+    def unpack_into(self, buf: np.ndarray, start: int, names) -> None:
+        """Write packed rows into rows [start, start + len(buf))."""
+        col = 0
+        for k in names:
+            arr = getattr(self, k)
+            w = int(np.prod(arr.shape[1:], dtype=np.int64))
+            arr[start:start + buf.shape[0]] = buf[:, col:col + w].reshape(
+                (buf.shape[0],) + arr.shape[1:]).astype(arr.dtype)
+            col += w
+
+    def resize(self, n_owned: int, n_ghost: int, keep_owned: int | None = None) -> None:
+        """Reallocate every array for n_owned + n_ghost rows, keeping the first
+        ``keep_owned`` owned rows (default: as many as fit)."""
+        keep = min(self.n_owned, n_owned) if keep_owned is None else keep_owned
+        for name, arr in self.per_particle_arrays().items():
+            new = np.zeros((n_owned + n_ghost,) + arr.shape[1:], dtype=arr.dtype)
+            new[:keep] = arr[:keep]
+            setattr(self, name, new)
+        self.n_owned, self.n_ghost = n_owned, n_ghost
+
     def set_mass_properties(self, density_of_material: np.ndarray) -> None:
         """m = rho 4/3 pi R^3, I = 2/5 m R^2 (solid sphere)."""
         r = self.radius.astype(np.float64)
@@ -148,8 +185,11 @@ class SimState:
     neighbours: NeighbourList | None = None
     pairs: PairBuffer | None = None
     rebuild: bool = True
+    repartition: bool = False
     n_builds: int = 0
     status: np.ndarray = field(default_factory=lambda: np.zeros(2, dtype=np.int64))
+    # called with the permutation whenever the owned rows are re-ordered
+    permute_hooks: list = field(default_factory=list)
 
 
 @dataclass
@@ -173,3 +213,13 @@ class RunContext:
     history: bool = False
     rotate: bool = False
     assigning_force_stage: str = ""
+    r_max: float = 0.0          # largest radius of the whole scene (m)
+    skin: float = 0.0           # neighbour-list skin (m)
+    # MPI: rank weights, this rank's load since the last repartition, the last imbalance
+    weights: np.ndarray = None
+    load: float = 0.0
+    load_base: float = 0.0
+    lam: float = 0.0
+    loads: np.ndarray = None
+    boxes: np.ndarray = None
+    history_log: list = field(default_factory=list)

@@ -204,6 +204,35 @@ class Output(Strict):
     snapshots: Optional[Snapshots] = None
 
 
+class Repartition(Strict):
+    """When and how MPI ranks repartition (DESIGN section 6)."""
+
+    weighted: bool = Field(default=True, description="weights follow measured rank loads")
+    period: Annotated[int, Field(ge=0)] = Field(
+        default=1000, description="steps between repartitions; 0: never by period")
+    imbalance_threshold: Annotated[float, Field(gt=0.0, lt=1.0)] = Field(
+        default=0.1, description="repartition when lambda = (L_max - L_avg)/L_max exceeds this")
+    hysteresis: Annotated[float, Field(ge=0.0, lt=1.0)] = Field(
+        default=0.05, description="after an imbalance repartition, lambda must fall below "
+                                  "threshold - hysteresis before it can trigger again")
+    check_every: Annotated[int, Field(ge=1)] = Field(default=100, description="steps between "
+                                                     "imbalance checks")
+    on_rebuild: bool = Field(default=False, description="repartition whenever the skin is "
+                                                        "used up")
+    alpha: Annotated[float, Field(gt=0.0, le=1.0)] = Field(default=1.0,
+                                                           description="damping exponent")
+
+
+class Parallel(Strict):
+    """MPI settings; ignored on one rank."""
+
+    repartition: Repartition = Field(default_factory=Repartition)
+    threads: Optional[List[Annotated[int, Field(ge=1)]]] = Field(
+        default=None, description="numba threads of each rank (rank order)")
+    slow: dict[int, Annotated[float, Field(ge=1.0)]] = Field(
+        default_factory=dict, description="test aid: rank -> factor by which it is slowed")
+
+
 class Checks(Strict):
     """Tolerances of the load-time checks, as fractions of the smaller radius."""
 
@@ -225,6 +254,7 @@ class Scene(Strict):
     particles: list[ParticleSource]
     output: Output = Field(default_factory=Output)
     checks: Checks = Field(default_factory=Checks)
+    parallel: Parallel = Field(default_factory=Parallel)
 
     @model_validator(mode="after")
     def _references(self):

@@ -37,7 +37,17 @@ STATUS_OK = 0
 STATUS_COINCIDENT = 1
 
 
-@jit
+@jit(inline=True)
+def _overlapping(a, b, x, radius):
+    """|x_b - x_a| < R_a + R_b: the cheap test that most entries of a list with skin fail."""
+    dx = x[b, 0] - x[a, 0]
+    dy = x[b, 1] - x[a, 1]
+    dz = x[b, 2] - x[a, 2]
+    rsum = radius[a] + radius[b]
+    return dx * dx + dy * dy + dz * dz < rsum * rsum
+
+
+@jit(inline=True)
 def _pair(a, b, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, sx, sy, sz):
     """Evaluate the pair (a, b), a having the lower global id.
 
@@ -95,6 +105,13 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, e_
             else:
                 a = np.int64(j)
                 b = np.int64(i)
+            if not _overlapping(a, b, x, radius):
+                touching[k] = 0
+                if history:
+                    spring[k, 0] = 0.0
+                    spring[k, 1] = 0.0
+                    spring[k, 2] = 0.0
+                continue
             sx = 0.0
             sy = 0.0
             sz = 0.0
@@ -108,10 +125,6 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, e_
                 status[1] = min(gi, gj)
             if not res[0]:
                 touching[k] = 0
-                if history:
-                    spring[k, 0] = 0.0
-                    spring[k, 1] = 0.0
-                    spring[k, 2] = 0.0
                 continue
             touching[k] = 1
             pair_f[k, 0] = res[1]
@@ -367,12 +380,12 @@ def verlet_final(n, v, w, force, torque, inv_mass, inv_inertia, dt, rotate):
 
 @jit
 def count_touching(n_rows, gid, offsets, nbr, nbr_gid, touching):
-    """Number of touching pairs among the computing entries."""
+    """Number of touching pairs, each counted on the rank that owns its lower id."""
     c = 0
     for i in range(n_rows):
         gi = gid[i]
         for k in range(offsets[i], offsets[i + 1]):
-            if gi < nbr_gid[k] or nbr[k] >= n_rows:
+            if gi < nbr_gid[k]:     # each pair once over all ranks: by its lower id
                 c += touching[k]
     return c
 
@@ -385,7 +398,7 @@ def hertz_pair_energy(n_rows, gid, x, radius, mat, offsets, nbr, nbr_gid, e_tab)
         gi = gid[i]
         for k in range(offsets[i], offsets[i + 1]):
             j = nbr[k]
-            if gi > nbr_gid[k] and j < n_rows:
+            if gi > nbr_gid[k]:     # each pair once over all ranks: by its lower id
                 continue
             r = np.sqrt((x[j, 0] - x[i, 0]) ** 2 + (x[j, 1] - x[i, 1]) ** 2
                         + (x[j, 2] - x[i, 2]) ** 2)

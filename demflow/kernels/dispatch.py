@@ -45,10 +45,16 @@ def _cache_dir():
         numba.config.CACHE_DIR = old
 
 
-def jit(fn):
-    """A serial, cached numba function (also callable from other kernels)."""
-    with _cache_dir():
-        return njit(cache=True)(fn)
+def jit(fn=None, *, inline=False):
+    """A serial, cached numba function (also callable from other kernels).
+
+    ``inline=True`` inlines it into its callers at numba IR level: a helper that takes many
+    arrays would otherwise pay for passing every array structure on each call.
+    """
+    def wrap(f):
+        with _cache_dir():
+            return njit(cache=True, inline="always" if inline else "never")(f)
+    return wrap if fn is None else wrap(fn)
 
 
 def _clone(fn, suffix):

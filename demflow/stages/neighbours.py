@@ -24,7 +24,12 @@ class RebuildCheck(Stage):
     def run(self, state, ctx):
         p = state.particles
         half = 0.5 * state.neighbours.skin
-        state.rebuild = bool(cells.max_displacement_sq(p.n_owned, p.x, p.x_ref) > half * half)
+        moved = float(cells.max_displacement_sq(p.n_owned, p.x, p.x_ref))
+        if ctx.size > 1:      # a collective decision: every rank rebuilds together
+            from mpi4py import MPI
+
+            moved = ctx.comm.allreduce(moved, op=MPI.MAX)
+        state.rebuild = moved > half * half
 
 
 class ContactSearch(Stage):
@@ -35,12 +40,9 @@ class ContactSearch(Stage):
     doc = "uniform cell grid (edge >= 2 r_max + skin) over the particles' bounding box -> CSR list sorted by partner id"
 
     def setup(self, state, ctx):
-        scene = ctx.scene
         p = state.particles
-        r_max = float(p.radius[:p.n_total].max())
-        self.skin = float(scene.neighbour.skin if scene.neighbour.skin is not None else 0.2 * r_max)
-        self.cell_size = 2.0 * r_max + self.skin
-        state.neighbours = NeighbourList.empty(p.n_owned, p.real, ctx.history, self.skin)
+        self.skin = ctx.skin
+        self.cell_size = 2.0 * ctx.r_max + self.skin
         state.pairs = PairBuffer.sized(0, p.real)
 
     def run(self, state, ctx):
@@ -53,6 +55,8 @@ class ContactSearch(Stage):
         cell = cells.cell_index(n, p.x, lo, inv_h, dims)
         _, perm = cells.bin_by_cell(cell, n_cells)
         p.permute(perm)
+        for hook in state.permute_hooks:
+            hook(perm)
         cell = cell[perm]
         if p.n_ghost:
             gcell = cells.cell_index(p.n_ghost, p.x[n:], lo, inv_h, dims)

@@ -24,14 +24,23 @@ class Snapshots(Stage):
     def setup(self, state, ctx):
         from ..io.snapshots import SnapshotWriter
 
-        ctx.out_dir.mkdir(parents=True, exist_ok=True)
-        self.writer = SnapshotWriter(ctx.out_dir / "snapshots.h5", ctx.scene_text)
+        if ctx.rank == 0:
+            ctx.out_dir.mkdir(parents=True, exist_ok=True)
+            self.writer = SnapshotWriter(ctx.out_dir / "snapshots.h5", ctx.scene_text)
 
     def run(self, state, ctx):
+        import numpy as np
+
         p = state.particles
         n = p.n_owned
-        self.writer.write(state.step, state.time, p.gid[:n], p.x[:n], p.v[:n], p.omega[:n],
-                          p.radius[:n], totals(state, ctx))
+        sums = totals(state, ctx)
+        fields = [p.gid[:n], p.x[:n], p.v[:n], p.omega[:n], p.radius[:n]]
+        if ctx.size > 1:      # gathered to rank 0 (the parallel writer comes with checkpoints)
+            gathered = ctx.comm.gather(fields, root=0)
+            if ctx.rank != 0:
+                return
+            fields = [np.concatenate([g[k] for g in gathered]) for k in range(5)]
+        self.writer.write(state.step, state.time, *fields, sums)
 
     def teardown(self, state, ctx):
         if self.writer is not None:

@@ -1,0 +1,37 @@
+"""Load, imbalance and rank weights (resource-aware partitioning).
+
+L_i is the compute time of rank i's kernels since the last repartition (MPI waits excluded);
+the imbalance is lambda = (L_max - L_avg) / L_max; new weights follow
+
+    W_i(new) = W_i(old) (L_avg / L_i)^alpha,  normalised to sum 1,
+
+with alpha in (0, 1] a damping exponent (alpha = 1 moves straight to the weights under which
+the measured speeds would balance). A rank's factor is limited to [1/4, 4] per update so that
+a rank with almost no load (an empty rank) cannot take the whole domain at once.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+FACTOR_LIMIT = 4.0
+
+
+def imbalance(loads: np.ndarray) -> float:
+    """lambda = (L_max - L_avg) / L_max; 0 for equal loads (and for no load at all)."""
+    loads = np.asarray(loads, dtype=np.float64)
+    top = loads.max()
+    return float((top - loads.mean()) / top) if top > 0 else 0.0
+
+
+def new_weights(weights: np.ndarray, loads: np.ndarray, alpha: float) -> np.ndarray:
+    """W_new = W_old (L_avg / L_i)^alpha, each factor within [1/4, 4], normalised."""
+    weights = np.asarray(weights, dtype=np.float64)
+    loads = np.asarray(loads, dtype=np.float64)
+    if loads.max() <= 0.0:
+        return weights / weights.sum()
+    avg = loads.mean()
+    factor = np.where(loads > 0, avg / np.maximum(loads, 1e-300), FACTOR_LIMIT) ** alpha
+    factor = np.clip(factor, 1.0 / FACTOR_LIMIT, FACTOR_LIMIT)
+    w = weights * factor
+    return w / w.sum()

@@ -1,0 +1,81 @@
+"""Ghost particles: exact copies of other ranks' particles near this rank's own.
+
+At a rebuild every rank publishes the bounding box of its owned particles; each rank sends to
+every other rank the owned particles within 2 r_max + skin of that box (a pair closer than
+r_i + r_j + skin has both partners within that distance of each other's box). The send
+lists are kept until the next rebuild; on every other step only x, v and omega travel, with
+one ``Alltoallv`` of fixed counts. The boxes are those of the particles themselves, not the
+RCB boxes: between repartitions particles may drift out of their RCB box.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from mpi4py import MPI
+
+from ..state import Particles
+from .migrate import _displ
+
+
+def owned_bounds(p: Particles) -> np.ndarray:
+    n = p.n_owned
+    if n == 0:
+        return np.array([[np.inf] * 3, [-np.inf] * 3])
+    x = p.x[:n].astype(np.float64)
+    return np.stack([x.min(axis=0), x.max(axis=0)])
+
+
+def select_ghosts(x: np.ndarray, bounds: np.ndarray, rank: int, halo: float):
+    """For every rank q != rank, the indices of points within ``halo`` of q's box."""
+    lists = []
+    for q in range(bounds.shape[0]):
+        if q == rank or not np.all(np.isfinite(bounds[q])):
+            lists.append(np.zeros(0, dtype=np.int64))
+            continue
+        lo, hi = bounds[q]
+        d = np.maximum(np.maximum(lo - x, x - hi), 0.0)
+        lists.append(np.nonzero(np.einsum("ij,ij->i", d, d) <= halo * halo)[0])
+    return lists
+
+
+class GhostExchanger:
+    """Chooses ghosts at rebuilds and refreshes them every step."""
+
+    def __init__(self, comm, halo: float):
+        self.comm = comm
+        self.halo = halo
+        self.send = [np.zeros(0, dtype=np.int64)] * comm.size
+        self.recv_counts = np.zeros(comm.size, dtype=np.int64)
+
+    def rebuild(self, p: Particles) -> None:
+        comm = self.comm
+        bounds = np.array(comm.allgather(owned_bounds(p)))
+        n = p.n_owned
+        self.send = select_ghosts(p.x[:n].astype(np.float64), bounds, comm.rank, self.halo)
+        send_counts = np.array([len(s) for s in self.send], dtype=np.int64)
+        self.recv_counts = np.empty_like(send_counts)
+        comm.Alltoall(send_counts, self.recv_counts)
+        n_ghost = int(self.recv_counts.sum())
+        p.resize(n, n_ghost)
+        self._exchange(p, Particles.GHOST_FULL, send_counts)
+
+    def refresh(self, p: Particles) -> None:
+        send_counts = np.array([len(s) for s in self.send], dtype=np.int64)
+        self._exchange(p, Particles.GHOST_STEP, send_counts)
+
+    def _exchange(self, p: Particles, names, send_counts) -> None:
+        width = p.row_width(names)
+        rows = np.concatenate(self.send) if self.send else np.zeros(0, dtype=np.int64)
+        sendbuf = p.pack(rows, names).ravel()
+        recvbuf = np.empty(int(self.recv_counts.sum()) * width)
+        s_sizes = send_counts * width
+        r_sizes = self.recv_counts * width
+        self.comm.Alltoallv([sendbuf, (s_sizes, _displ(s_sizes)), MPI.DOUBLE],
+                            [recvbuf, (r_sizes, _displ(r_sizes)), MPI.DOUBLE])
+        p.unpack_into(recvbuf.reshape(-1, width), p.n_owned, names)
+
+    def permuted(self, perm: np.ndarray) -> None:
+        """The owned rows were re-ordered (new row i = old row perm[i])."""
+        inverse = np.empty_like(perm)
+        inverse[perm] = np.arange(len(perm))
+        self.send = [inverse[s] for s in self.send]

@@ -1,0 +1,106 @@
+"""Migration of particles and their contact history at repartitioning.
+
+One ``Alltoallv`` carries, for each destination, the packed rows of the leaving particles
+followed by their history entries (owner id, partner id, tangential spring). Afterwards the
+received history is laid out as the "previous" neighbour list of the new owned set, so that
+the rebuild that follows remaps it by partner id exactly as on a single rank. The global
+count and the id checksum are verified; a mismatch stops the run.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from mpi4py import MPI
+
+from ..state import NeighbourList, Particles
+from .comm import id_checksum, verify_checksum
+
+HISTORY_WIDTH = 5   # owner gid, partner gid, spring (3)
+
+
+def _history_rows(p: Particles, nl: NeighbourList | None):
+    """(owner row, entry) of every stored spring that is not zero."""
+    if nl is None or nl.spring.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    entries = np.nonzero(np.any(nl.spring != 0.0, axis=1))[0]
+    owner = np.searchsorted(nl.offsets, entries, side="right") - 1
+    return owner, entries
+
+
+def migrate(comm, p: Particles, nl: NeighbourList | None, dest: np.ndarray, history: bool,
+            step: int) -> NeighbourList:
+    """Send every owned particle to ``dest[i]``; return the history of the new owned rows as a
+    NeighbourList whose rows follow the new order (its nbr and mirror are not used)."""
+    size, rank = comm.size, comm.rank
+    n = p.n_owned
+    before = id_checksum(comm, p.gid[:n])
+    names = Particles.MIGRATING
+    width = p.row_width(names)
+    owner, entries = _history_rows(p, nl) if history else (np.zeros(0, np.int64),) * 2
+    order = np.argsort(dest, kind="stable")
+    counts = np.bincount(dest, minlength=size)
+    h_dest = dest[owner]
+    h_order = np.argsort(h_dest, kind="stable")
+    h_counts = np.bincount(h_dest, minlength=size)
+    rows = p.pack(order, names)
+    hist = np.zeros((len(entries), HISTORY_WIDTH))
+    if len(entries):
+        hist[:, 0] = p.gid[owner]
+        hist[:, 1] = nl.nbr_gid[entries]
+        hist[:, 2:] = nl.spring[entries]
+    hist = hist[h_order]
+    # one buffer: per destination its rows, then its history entries
+    send_sizes = counts * width + h_counts * HISTORY_WIDTH
+    chunks = []
+    r0 = h0 = 0
+    for q in range(size):
+        chunks.append(rows[r0:r0 + counts[q]].ravel())
+        chunks.append(hist[h0:h0 + h_counts[q]].ravel())
+        r0 += counts[q]
+        h0 += h_counts[q]
+    sendbuf = np.concatenate(chunks) if chunks else np.zeros(0)
+    meta = np.stack([counts, h_counts], axis=1).astype(np.int64)
+    recv_meta = np.empty_like(meta)
+    comm.Alltoall(meta, recv_meta)
+    recv_sizes = recv_meta[:, 0] * width + recv_meta[:, 1] * HISTORY_WIDTH
+    recvbuf = np.empty(int(recv_sizes.sum()))
+    comm.Alltoallv([sendbuf, (send_sizes, _displ(send_sizes)), MPI.DOUBLE],
+                   [recvbuf, (recv_sizes, _displ(recv_sizes)), MPI.DOUBLE])
+    new_rows, new_hist = [], []
+    pos = 0
+    for q in range(size):
+        k, h = recv_meta[q]
+        new_rows.append(recvbuf[pos:pos + k * width].reshape(k, width))
+        pos += k * width
+        new_hist.append(recvbuf[pos:pos + h * HISTORY_WIDTH].reshape(h, HISTORY_WIDTH))
+        pos += h * HISTORY_WIDTH
+    rows_in = np.concatenate(new_rows) if new_rows else np.zeros((0, width))
+    hist_in = np.concatenate(new_hist) if new_hist else np.zeros((0, HISTORY_WIDTH))
+    n_new = rows_in.shape[0]
+    p.resize(n_new, 0, keep_owned=0)
+    p.unpack_into(rows_in, 0, names)
+    verify_checksum(comm, p.gid[:n_new], before, "migration", step)
+    return _history_as_list(p, hist_in, history, nl.skin if nl is not None else 0.0)
+
+
+def _displ(sizes):
+    d = np.zeros(len(sizes), dtype=np.int64)
+    np.cumsum(sizes[:-1], out=d[1:])
+    return d
+
+
+def _history_as_list(p: Particles, hist: np.ndarray, history: bool, skin: float) -> NeighbourList:
+    n = p.n_owned
+    if not history or hist.shape[0] == 0:
+        return NeighbourList.empty(n, p.real, history, skin)
+    owner_gid = hist[:, 0].astype(np.int64)
+    partner = hist[:, 1].astype(np.int64)
+    by_gid = np.argsort(p.gid[:n])
+    row = by_gid[np.searchsorted(p.gid[:n], owner_gid, sorter=by_gid)]
+    order = np.lexsort((partner, row))
+    row, partner, spring = row[order], partner[order], hist[order, 2:]
+    offsets = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(row, minlength=n), out=offsets[1:])
+    m = len(row)
+    return NeighbourList(offsets, np.zeros(m, np.int64), partner, np.zeros(m, np.int64),
+                         np.zeros(m, np.int8), spring.astype(p.real), n, skin)

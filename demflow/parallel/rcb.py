@@ -1,0 +1,131 @@
+"""Parallel weighted recursive coordinate bisection (RCB) over any mpi4py communicator.
+
+Ranks carry capacities c_r (summing to 1); particles carry costs (1 by default). A group of
+ranks [a, b) is split at m = (a + b) // 2; the cut is placed across the longest extent of the
+group's particles so that the cost below the cut is (c_a + ... + c_{m-1}) / (c_a + ... + c_{b-1})
+of the group's cost, found by bisection of the cut coordinate with one ``Allreduce`` per
+iteration until the cost below is within ``tol`` (1e-3) of that target (Berger and Bokhari,
+IEEE Trans. Comput. 36 (1987) 570). Where many particles share the cut coordinate (a lattice
+plane), the plane is split by global id with a second bisection, so the target is met on
+lattices too; the box cut lies on that plane. Every rank takes part in every cut, so the sequence of
+collectives is the same everywhere; the particles stay where they are while the cuts are
+found. The same input gives the same cuts; a small change of capacities moves each cut a
+little, so repartitioning moves few particles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from mpi4py import MPI
+
+MAX_ITERATIONS = 200
+
+
+@dataclass
+class Partition:
+    dest: np.ndarray        # destination rank of each local particle
+    boxes: np.ndarray       # (P, 2, 3): lo, hi of each rank's RCB box (they tile the domain)
+    cuts: list              # (rank range a, b, axis, coordinate) in the order they were made
+
+
+def _bisect(lo, hi, below_of, target, tol_cost, integer=False):
+    """Find a threshold in [lo, hi] whose ``below_of`` (a collective sum) is near target."""
+    left, right = lo, hi
+    cut = right
+    best = (abs(below_of(right) - target), right)
+    for _ in range(MAX_ITERATIONS):
+        cut = (left + right) // 2 if integer else 0.5 * (left + right)
+        if not (left < cut < right):
+            break
+        below = below_of(cut)
+        best = min(best, (abs(below - target), cut))
+        if abs(below - target) <= tol_cost:
+            break
+        if below < target:
+            left = cut
+        else:
+            right = cut
+    return best[1]
+
+
+def weighted_rcb(comm, x, cost, gid, capacities, domain_lo, domain_hi, tol=1e-3,
+                 parts=None) -> Partition:
+    """Partition the particles ``x`` (n, 3) of every rank of ``comm`` into ``parts`` parts
+    (default: one per rank). With ``MPI.COMM_SELF`` one process partitions all particles."""
+    size = comm.size if parts is None else parts
+    capacities = np.asarray(capacities, dtype=np.float64)
+    if capacities.shape != (size,) or np.any(capacities <= 0):
+        raise ValueError(f"need {size} positive capacities, got {capacities}")
+    x = np.asarray(x, dtype=np.float64).reshape(-1, 3)
+    cost = np.asarray(cost, dtype=np.float64)
+    gid = np.asarray(gid, dtype=np.int64)
+    dest = np.zeros(x.shape[0], dtype=np.int64)
+    boxes = np.zeros((size, 2, 3))
+    cuts = []
+    lo0 = np.asarray(domain_lo, dtype=np.float64)
+    hi0 = np.asarray(domain_hi, dtype=np.float64)
+    stack = [(0, size, np.arange(x.shape[0]), lo0, hi0)]
+    while stack:
+        a, b, idx, lo, hi = stack.pop()
+        if b - a == 1:
+            dest[idx] = a
+            boxes[a, 0], boxes[a, 1] = lo, hi
+            continue
+        m = (a + b) // 2
+        pts = x[idx]
+        c = cost[idx]
+        ext = np.empty(6)
+        ext[:3] = pts.min(axis=0) if pts.size else np.inf
+        ext[3:] = -pts.max(axis=0) if pts.size else np.inf
+        ext = comm.allreduce(ext, op=MPI.MIN)
+        p_lo, p_hi = ext[:3], -ext[3:]
+        if not np.all(np.isfinite(p_lo)):        # the group holds no particle: split the box
+            p_lo, p_hi = lo, hi
+        axis = int(np.argmax(p_hi - p_lo))
+        total = comm.allreduce(float(c.sum()), op=MPI.SUM)
+        target = total * capacities[a:m].sum() / capacities[a:b].sum()
+        coord = pts[:, axis]
+        g = gid[idx]
+        tol_cost = tol * total
+
+        def below_coord(t):
+            return comm.allreduce(float(c[coord < t].sum()), op=MPI.SUM)
+
+        cut = _bisect(float(p_lo[axis]), float(np.nextafter(p_hi[axis], np.inf)),
+                      below_coord, target, tol_cost)
+        lower = coord < cut
+        base = below_coord(cut)
+        if total > 0.0 and abs(base - target) > tol_cost:
+            # a plane of particles next to the cut holds the target: split it by global id
+            if base < target:
+                above = coord >= cut
+                plane = comm.allreduce(float(coord[above].min()) if above.any() else np.inf,
+                                       op=MPI.MIN)
+            else:
+                under = coord < cut
+                plane = comm.allreduce(float(coord[under].max()) if under.any() else -np.inf,
+                                       op=MPI.MAX)
+            base = below_coord(plane)
+            tie = coord == plane
+            g_lo = comm.allreduce(int(g[tie].min()) if tie.any() else np.iinfo(np.int64).max,
+                                  op=MPI.MIN)
+            g_hi = comm.allreduce(int(g[tie].max()) if tie.any() else np.iinfo(np.int64).min,
+                                  op=MPI.MAX)
+            if g_lo <= g_hi:
+                def below_gid(t):
+                    return base + comm.allreduce(float(c[tie & (g < t)].sum()), op=MPI.SUM)
+
+                g_cut = _bisect(g_lo, g_hi + 1, below_gid, target, tol_cost, integer=True)
+                lower = (coord < plane) | (tie & (g < g_cut))
+                cut = plane
+        cut = min(max(cut, float(lo[axis])), float(hi[axis]))
+        cuts.append((a, b, axis, cut))
+        hi_l = hi.copy()
+        hi_l[axis] = cut
+        lo_r = lo.copy()
+        lo_r[axis] = cut
+        stack.append((m, b, idx[~lower], lo_r, hi))
+        stack.append((a, m, idx[lower], lo, hi_l))
+    return Partition(dest, boxes, cuts)

@@ -1,0 +1,161 @@
+"""The MPI stages of the step: load measurement, the repartition decision, weighted RCB with
+migration, and the ghost exchange. Built only when the run has more than one rank.
+
+Every decision is taken from values that all ranks hold after one ``allgather``, so every rank
+takes the same branch and no collective can deadlock (DESIGN 2.4).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..parallel.balance import imbalance, new_weights
+from ..pipeline import Stage, Trigger
+
+# the timer buckets of the compute kernels: the load that the balancer equalises
+KERNEL_KEYS = ("integrate_first", "contact_search", "history_remap", "contact_forces", "walls",
+               "gravity", "integrate_final", "emulated_slowdown")
+
+
+def kernel_seconds(timers) -> float:
+    return sum(timers.seconds.get(k, 0.0) for k in KERNEL_KEYS)
+
+
+def _parallel_only(ctx):
+    if ctx["size"] < 2:
+        return False, "one rank"
+    return True, f"{ctx['size']} ranks"
+
+
+class MeasureLoad(Stage):
+    """Per-rank kernel time since the last repartition (MPI waits excluded).
+
+    With ``parallel.slow`` (a test aid, printed at start) a rank sleeps (factor - 1) times its
+    kernel time of the previous step, as a rank that much slower would; that time is load.
+    """
+
+    key = "measure_load"
+    reads = ()
+    writes = ("load",)
+
+    @classmethod
+    def needed(cls, scene, ctx):
+        return _parallel_only(ctx)
+
+    def setup(self, state, ctx):
+        self.factor = float(ctx.scene.parallel.slow.get(ctx.rank, 1.0))
+        self.last = kernel_seconds(ctx.timers)
+        ctx.load_base = self.last
+
+    def run(self, state, ctx):
+        now = kernel_seconds(ctx.timers)
+        if self.factor > 1.0:
+            wait = (self.factor - 1.0) * (now - self.last)
+            t0 = time.perf_counter()
+            time.sleep(wait)
+            ctx.timers.add("emulated_slowdown", time.perf_counter() - t0)
+            now = kernel_seconds(ctx.timers)
+        self.last = now
+        ctx.load = now - ctx.load_base
+
+
+class DecideRepartition(Stage):
+    """Repartition when lambda exceeds the threshold (with hysteresis), at a fixed period, or
+    (option) whenever the skin is used up; update the weights from the measured loads."""
+
+    key = "decide_repartition"
+    reads = ("load", "rebuild")
+    writes = ("repartition", "rebuild", "weights")
+
+    @classmethod
+    def needed(cls, scene, ctx):
+        return _parallel_only(ctx)
+
+    def setup(self, state, ctx):
+        self.cfg = ctx.scene.parallel.repartition
+        self.armed = True
+        state.repartition = False
+
+    def run(self, state, ctx):
+        cfg, step = self.cfg, state.step
+        due_period = cfg.period > 0 and step % cfg.period == 0
+        due_rebuild = cfg.on_rebuild and state.rebuild
+        state.repartition = False
+        if not (due_period or due_rebuild or step % cfg.check_every == 0):
+            return
+        loads = np.array(ctx.comm.allgather(ctx.load))
+        lam = imbalance(loads)
+        ctx.lam, ctx.loads = lam, loads
+        due_lambda = self.armed and lam > cfg.imbalance_threshold
+        if lam < cfg.imbalance_threshold - cfg.hysteresis:
+            self.armed = True
+        if not (due_period or due_rebuild or due_lambda):
+            return
+        if due_lambda:
+            self.armed = False
+        if cfg.weighted:
+            ctx.weights = new_weights(ctx.weights, loads, cfg.alpha)
+        ctx.history_log.append((step, lam, loads.tolist(), ctx.weights.tolist()))
+        ctx.load_base = kernel_seconds(ctx.timers)
+        ctx.load = 0.0
+        state.repartition = True
+        state.rebuild = True
+
+
+class OnRepartition(Trigger):
+    def __call__(self, state, ctx):
+        return getattr(state, "repartition", False)
+
+    def __repr__(self):
+        return "on repartition"
+
+
+class RcbMigrate(Stage):
+    """Weighted RCB cuts from the rank weights; particles and their history migrate."""
+
+    key = "rcb_migrate"
+    reads = ("x", "gid", "weights", "neighbours")
+    writes = ("particles", "neighbours", "boxes")
+    trigger = OnRepartition()
+
+    @classmethod
+    def needed(cls, scene, ctx):
+        return _parallel_only(ctx)
+
+    def run(self, state, ctx):
+        from ..parallel.migrate import migrate
+        from ..parallel.rcb import weighted_rcb
+
+        p = state.particles
+        n = p.n_owned
+        part = weighted_rcb(ctx.comm, p.x[:n], np.ones(n), p.gid[:n], ctx.weights,
+                            ctx.scene.domain.lo, ctx.scene.domain.hi)
+        ctx.boxes = part.boxes
+        state.neighbours = migrate(ctx.comm, p, state.neighbours, part.dest, ctx.history,
+                                   state.step)
+
+
+class GhostExchange(Stage):
+    """Ghosts chosen at rebuilds (full rows); x, v, omega refreshed on every other step."""
+
+    key = "ghost_exchange"
+    reads = ("x", "v", "omega")
+    writes = ("ghosts",)
+
+    @classmethod
+    def needed(cls, scene, ctx):
+        return _parallel_only(ctx)
+
+    def setup(self, state, ctx):
+        from ..parallel.ghosts import GhostExchanger
+
+        self.exchanger = GhostExchanger(ctx.comm, 2.0 * ctx.r_max + ctx.skin)
+        state.permute_hooks.append(self.exchanger.permuted)
+
+    def run(self, state, ctx):
+        if state.rebuild:
+            self.exchanger.rebuild(state.particles)
+        else:
+            self.exchanger.refresh(state.particles)
