@@ -27,6 +27,30 @@ def _load(path):
     return scene, text
 
 
+def _world():
+    """COMM_WORLD when started under mpiexec with more than one rank, else None."""
+    from mpi4py import MPI
+
+    from .parallel.comm import install_abort_hook
+
+    comm = MPI.COMM_WORLD
+    if comm.size == 1:
+        return None
+    install_abort_hook(comm)
+    return comm
+
+
+def _rank_threads(scene, threads, comm):
+    if threads is None and scene.parallel.threads is not None and comm is not None:
+        if len(scene.parallel.threads) != comm.size:
+            from .errors import ConfigError
+
+            raise ConfigError(f"in key 'parallel.threads': expected {comm.size} entries (one "
+                              f"per rank), got {len(scene.parallel.threads)}")
+        threads = scene.parallel.threads[comm.rank]
+    return threads
+
+
 def _set_threads(threads):
     if threads is None:
         return
@@ -42,8 +66,10 @@ def _set_threads(threads):
 class Progress:
     """A one-line progress bar on stderr: steps/s, particle-steps/s, ETA."""
 
-    def __init__(self, first: int, last: int, n_particles: int, enabled: bool = True):
+    def __init__(self, first: int, last: int, n_particles: int, enabled: bool = True,
+                 extra=None):
         self.first, self.last, self.n = first, last, n_particles
+        self.extra = extra
         self.t0 = time.perf_counter()
         self.next = self.t0 + 0.5
         self.tty = sys.stderr.isatty()
@@ -69,7 +95,8 @@ class Progress:
         width = 30
         fill = int(width * done / total)
         line = (f"[{'#' * fill}{'.' * (width - fill)}] step {step:,}/{self.last:,}  "
-                f"{rate:,.0f} steps/s  {rate * self.n:.3g} particle-steps/s  ETA {eta:,.0f} s")
+                f"{rate:,.0f} steps/s  {rate * self.n:.3g} particle-steps/s  ETA {eta:,.0f} s"
+                + (self.extra() if self.extra else ""))
         if self.tty:
             click.echo("\r" + line, err=True, nl=(step == self.last))
         else:
@@ -90,37 +117,83 @@ def cli():
 @click.option("--quiet", is_flag=True, help="no progress bar")
 def run(scene_path, steps, out_dir, threads, quiet):
     """Run a scene."""
+    comm = _world()
+    rank = comm.rank if comm is not None else 0
+
+    def say(text):
+        if rank == 0:
+            click.echo(text, err=True)
+
     try:
         scene, text = _load(scene_path)
-        _set_threads(threads)
+        _set_threads(_rank_threads(scene, threads, comm))
+    except DemflowError as exc:      # the same on every rank: rank 0 reports, all exit
+        if rank == 0:
+            _fail(exc)
+        sys.exit(exc.exit_status)
+    # from here on an error may be local to one rank: under MPI the abort hook ends all ranks
+    try:
         from .build import build
 
-        sim = build(scene, text, scene_path, out_dir=out_dir)
+        sim = build(scene, text, scene_path, out_dir=out_dir, comm=comm)
         n = sim.steps if steps is None else steps
         p = sim.state.particles
-        click.echo(f"demflow {__version__}: {p.n_owned:,} particles, {n:,} steps of "
-                   f"dt = {sim.state.dt:.4g} s; stages: {', '.join(sim.pipeline.keys)}", err=True)
+        n_all = sim.init.n
+        say(f"demflow {__version__}: {n_all:,} particles, {n:,} steps of dt = "
+            f"{sim.state.dt:.4g} s; stages: {', '.join(sim.pipeline.keys)}")
+        if comm is not None:
+            _announce_ranks(scene, comm, say)
         t0 = time.perf_counter()
         sim.start(n)
         t_setup = time.perf_counter() - t0
-        progress = Progress(sim.state.step, sim.state.step + n, p.n_owned, enabled=not quiet)
+        extra = (lambda: f"  lambda {sim.ctx.lam:.3f}") if comm is not None else None
+        progress = Progress(sim.state.step, sim.state.step + n, n_all,
+                            enabled=not quiet and rank == 0, extra=extra)
         try:
             sim.run(n, progress)
         finally:
             sim.close()
         loop = sim.ctx.timers.seconds["loop"]
-        rate = n * p.n_owned / loop if loop > 0 else float("nan")
+        if comm is not None:
+            from mpi4py import MPI
+
+            loop = comm.allreduce(loop, op=MPI.MAX)
+        rate = n * n_all / loop if loop > 0 else float("nan")
         from .diagnostics import totals
 
         final = totals(sim.state, sim.ctx)
-        per = 2.0 * final["contacts"] / max(p.n_owned, 1)
-        click.echo(f"done: {n:,} steps in {loop:.3f} s ({rate:.4g} particle-steps/s; set-up and "
-                   f"compilation {t_setup:.2f} s; {sim.state.n_builds} neighbour-list builds; "
-                   f"{per:.2f} contacts per particle, {final['wall_contacts']} wall contacts "
-                   f"at the end)", err=True)
-        click.echo(_timing_table(sim.ctx.timers), err=True)
+        per = 2.0 * final["contacts"] / max(n_all, 1)
+        say(f"done: {n:,} steps in {loop:.3f} s ({rate:.4g} particle-steps/s; set-up and "
+            f"compilation {t_setup:.2f} s; {sim.state.n_builds} neighbour-list builds; "
+            f"{per:.2f} contacts per particle, {final['wall_contacts']} wall contacts "
+            f"at the end)")
+        say(_timing_table(sim.ctx.timers))
+        if comm is not None:
+            _report_balance(sim, comm, say)
     except DemflowError as exc:
+        if comm is not None:
+            raise
         _fail(exc)
+
+
+def _announce_ranks(scene, comm, say):
+    say(f"MPI: {comm.size} ranks; repartition "
+        f"{'weighted' if scene.parallel.repartition.weighted else 'unweighted'}, every "
+        f"{scene.parallel.repartition.period} steps or when lambda > "
+        f"{scene.parallel.repartition.imbalance_threshold}")
+    if scene.parallel.slow:
+        say("TEST AID ACTIVE: slowed ranks " + ", ".join(
+            f"{r} x{f:g}" for r, f in sorted(scene.parallel.slow.items())))
+
+
+def _report_balance(sim, comm, say):
+    counts = comm.gather(sim.state.particles.n_owned, root=0)
+    loads = comm.gather(sim.ctx.load, root=0)
+    say(f"ranks: owned particles {counts}; weights "
+        f"{[round(float(w), 4) for w in sim.ctx.weights]}; last lambda {sim.ctx.lam:.4f}; "
+        f"{len(sim.ctx.history_log)} repartitions")
+    if loads is not None and max(loads) > 0:
+        say(f"load since the last repartition (s): {[round(float(x), 4) for x in loads]}")
 
 
 def _timing_table(timers) -> str:

@@ -79,7 +79,7 @@ def weighted_rcb(comm, x, cost, gid, capacities, domain_lo, domain_hi, tol=1e-3,
         ext = np.empty(6)
         ext[:3] = pts.min(axis=0) if pts.size else np.inf
         ext[3:] = -pts.max(axis=0) if pts.size else np.inf
-        ext = comm.allreduce(ext, op=MPI.MIN)
+        comm.Allreduce(MPI.IN_PLACE, ext, op=MPI.MIN)
         p_lo, p_hi = ext[:3], -ext[3:]
         if not np.all(np.isfinite(p_lo)):        # the group holds no particle: split the box
             p_lo, p_hi = lo, hi
