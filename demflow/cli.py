@@ -194,6 +194,16 @@ def _report_balance(sim, comm, say):
         f"{len(sim.ctx.history_log)} repartitions")
     if loads is not None and max(loads) > 0:
         say(f"load since the last repartition (s): {[round(float(x), 4) for x in loads]}")
+    if comm.rank == 0:
+        import json
+
+        sim.ctx.out_dir.mkdir(parents=True, exist_ok=True)
+        (sim.ctx.out_dir / "balance.json").write_text(json.dumps({
+            "ranks": comm.size, "owned": counts,
+            "weights": [float(w) for w in sim.ctx.weights],
+            "checks": [{"step": s, "lambda": lam} for s, lam in sim.ctx.lambda_log],
+            "repartitions": [{"step": s, "lambda": lam, "loads": ld, "weights": w}
+                             for s, lam, ld, w in sim.ctx.history_log]}, indent=1))
 
 
 def _timing_table(timers) -> str:

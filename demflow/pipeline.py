@@ -177,11 +177,12 @@ class Pipeline:
         state.step += 1
         state.time = state.step * state.dt
         timers = ctx.timers
+        wall, cpu = time.perf_counter, time.process_time
         for s in self.stages:
             if s.trigger(state, ctx):
-                t0 = time.perf_counter()
+                t0, c0 = wall(), cpu()
                 s.run(state, ctx)
-                timers.add(s.key, time.perf_counter() - t0)
+                timers.add(s.key, wall() - t0, cpu() - c0)
 
     def run(self, state, ctx, n_steps: int, progress: Callable[[int], None] | None = None) -> None:
         ctx.last_step = state.step + n_steps

@@ -151,10 +151,12 @@ class Timers:
 
     def __init__(self):
         self.seconds: dict[str, float] = defaultdict(float)
+        self.cpu_seconds: dict[str, float] = defaultdict(float)   # process CPU time
         self.calls: dict[str, int] = defaultdict(int)
 
-    def add(self, key: str, seconds: float) -> None:
+    def add(self, key: str, seconds: float, cpu_seconds: float = 0.0) -> None:
         self.seconds[key] += seconds
+        self.cpu_seconds[key] += cpu_seconds
         self.calls[key] += 1
 
     def time(self, key: str):
@@ -222,4 +224,5 @@ class RunContext:
     lam: float = 0.0
     loads: np.ndarray = None
     boxes: np.ndarray = None
-    history_log: list = field(default_factory=list)
+    history_log: list = field(default_factory=list)   # (step, lambda, loads, new weights)
+    lambda_log: list = field(default_factory=list)    # (step, lambda) at every check

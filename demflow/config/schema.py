@@ -231,6 +231,10 @@ class Parallel(Strict):
         default=None, description="numba threads of each rank (rank order)")
     slow: dict[int, Annotated[float, Field(ge=1.0)]] = Field(
         default_factory=dict, description="test aid: rank -> factor by which it is slowed")
+    load_clock: Literal["wall", "cpu"] = Field(
+        default="wall", description="wall: kernel wall time; cpu: kernel process CPU time "
+                                    "(for more ranks than cores, where wall time includes "
+                                    "waiting for a core)")
 
 
 class Checks(Strict):

@@ -19,7 +19,13 @@ KERNEL_KEYS = ("integrate_first", "contact_search", "history_remap", "contact_fo
                "gravity", "integrate_final", "emulated_slowdown")
 
 
-def kernel_seconds(timers) -> float:
+def kernel_seconds(timers, clock: str = "wall") -> float:
+    """Seconds spent in the kernels: wall time, or process CPU time (``clock: cpu``, for
+    oversubscribed machines where wall time also measures the contention for cores). The
+    emulated slowdown is a sleep and counts with its wall time on either clock."""
+    if clock == "cpu":
+        return (sum(timers.cpu_seconds.get(k, 0.0) for k in KERNEL_KEYS)
+                + timers.seconds.get("emulated_slowdown", 0.0))
     return sum(timers.seconds.get(k, 0.0) for k in KERNEL_KEYS)
 
 
@@ -46,17 +52,18 @@ class MeasureLoad(Stage):
 
     def setup(self, state, ctx):
         self.factor = float(ctx.scene.parallel.slow.get(ctx.rank, 1.0))
-        self.last = kernel_seconds(ctx.timers)
+        self.clock = ctx.scene.parallel.load_clock
+        self.last = kernel_seconds(ctx.timers, self.clock)
         ctx.load_base = self.last
 
     def run(self, state, ctx):
-        now = kernel_seconds(ctx.timers)
+        now = kernel_seconds(ctx.timers, self.clock)
         if self.factor > 1.0:
             wait = (self.factor - 1.0) * (now - self.last)
             t0 = time.perf_counter()
             time.sleep(wait)
             ctx.timers.add("emulated_slowdown", time.perf_counter() - t0)
-            now = kernel_seconds(ctx.timers)
+            now = kernel_seconds(ctx.timers, self.clock)
         self.last = now
         ctx.load = now - ctx.load_base
 
@@ -75,7 +82,11 @@ class DecideRepartition(Stage):
 
     def setup(self, state, ctx):
         self.cfg = ctx.scene.parallel.repartition
-        self.armed = True
+        self.clock = ctx.scene.parallel.load_clock
+        # hysteresis: while converging (lambda has not yet fallen below threshold -
+        # hysteresis since the last repartition) the lower level triggers; once balanced,
+        # only lambda > threshold does, so noise near one level cannot make it oscillate
+        self.balanced = False
         state.repartition = False
 
     def run(self, state, ctx):
@@ -88,17 +99,19 @@ class DecideRepartition(Stage):
         loads = np.array(ctx.comm.allgather(ctx.load))
         lam = imbalance(loads)
         ctx.lam, ctx.loads = lam, loads
-        due_lambda = self.armed and lam > cfg.imbalance_threshold
-        if lam < cfg.imbalance_threshold - cfg.hysteresis:
-            self.armed = True
+        ctx.lambda_log.append((step, lam))
+        low = cfg.imbalance_threshold - cfg.hysteresis
+        due_lambda = lam > (cfg.imbalance_threshold if self.balanced else low)
+        if lam < low:
+            self.balanced = True
         if not (due_period or due_rebuild or due_lambda):
             return
         if due_lambda:
-            self.armed = False
+            self.balanced = False
         if cfg.weighted:
             ctx.weights = new_weights(ctx.weights, loads, cfg.alpha)
         ctx.history_log.append((step, lam, loads.tolist(), ctx.weights.tolist()))
-        ctx.load_base = kernel_seconds(ctx.timers)
+        ctx.load_base = kernel_seconds(ctx.timers, self.clock)
         ctx.load = 0.0
         state.repartition = True
         state.rebuild = True

@@ -1,0 +1,109 @@
+"""The balancer under real mpiexec with emulated unequal ranks, and failure handling."""
+
+import json
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mpirun import mpi_python, mpiexec, write_scene
+
+SCRIPTS = Path(__file__).parent / "scripts"
+
+
+def steady(weighted, slow=None, steps=480):
+    """Touching spheres at rest without gravity: the work per particle stays the same."""
+    return {
+        "name": "steady",
+        "domain": {"lo": [0, 0, 0], "hi": [0.2, 0.2, 0.1]},
+        "materials": {"m": {"density": 2500.0, "youngs_modulus": 5e6, "poisson_ratio": 0.25}},
+        "contact": {"restitution": 0.5, "friction": 0.5},
+        "gravity": [0.0, 0.0, 0.0],
+        "time": {"dt": 1e-5, "steps": steps},
+        "neighbour": {"skin": 0.0002},
+        "particles": [{"lattice": {"region": {"lo": [0, 0, 0], "hi": [0.2, 0.2, 0.1]},
+                                   "cells": [40, 40, 20], "diameter_fraction": 1.0,
+                                   "material": "m"}}],
+        "parallel": {"repartition": {"weighted": weighted, "period": 0, "check_every": 40,
+                                     "imbalance_threshold": 0.1, "hysteresis": 0.07},
+                     # 4 ranks share 2 cores here: wall time would measure the contention
+                     "slow": slow or {}, "load_clock": "cpu"},
+    }
+
+
+@pytest.fixture(scope="module")
+def slowed(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("bal")
+    scene = write_scene(tmp / "s.yaml", steady(True, {2: 2.0, 3: 4.0}))
+    res = mpiexec(4, "run", scene, "--out", tmp / "o", "--quiet", timeout=400)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return json.loads((tmp / "o" / "balance.json").read_text()), res.stderr
+
+
+def test_slowed_ranks_are_announced(slowed):
+    assert "TEST AID ACTIVE: slowed ranks 2 x2, 3 x4" in slowed[1]
+
+
+def test_lambda_falls_below_five_percent_within_three_repartitions(slowed):
+    data, _ = slowed
+    reps = data["repartitions"]
+    assert reps and reps[0]["lambda"] > 0.3, "slowed ranks must first show a large imbalance"
+    third = reps[min(2, len(reps) - 1)]["step"]
+    after = [c["lambda"] for c in data["checks"] if c["step"] > third]
+    assert after, "checks must follow the repartitions"
+    assert min(after[:2]) < 0.05
+    # steady scene: no check after that climbs back above the threshold
+    assert max(after) < 0.1
+    # the weights follow the speeds (1, 1, 1/2, 1/4)
+    w = np.array(data["weights"])
+    assert w[0] > 1.5 * w[2] > 1.5 * 1.5 * w[3]
+
+
+def test_unweighted_mode_keeps_equal_counts(tmp_path):
+    scene = write_scene(tmp_path / "s.yaml", steady(False, {3: 3.0}, steps=120))
+    res = mpiexec(4, "run", scene, "--out", tmp_path / "o", "--quiet", timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    data = json.loads((tmp_path / "o" / "balance.json").read_text())
+    assert data["repartitions"], "lambda exceeds the threshold, so it repartitions"
+    counts = np.array(data["owned"])
+    assert np.all(np.abs(counts - counts.mean()) <= 1e-3 * counts.sum())
+    assert data["weights"] == [0.25] * 4
+
+
+def test_exception_on_one_rank_ends_the_job(tmp_path):
+    t0 = time.perf_counter()
+    res = mpi_python(4, SCRIPTS / "fail_on_rank.py", 2, timeout=60)
+    elapsed = time.perf_counter() - t0
+    assert res.returncode != 0
+    assert elapsed < 10.0
+    assert "rank 2" in res.stderr and "deliberate failure" in res.stderr
+
+
+def test_more_ranks_than_occupied_regions(tmp_path):
+    """Three particles on four ranks: at least one rank owns nothing; same bits as 1 rank."""
+    from mpirun import last_snapshot
+
+    d = {"name": "few", "domain": {"lo": [0, 0, 0], "hi": [0.1, 0.1, 0.1]},
+         "materials": {"m": {"density": 2500.0, "youngs_modulus": 5e6, "poisson_ratio": 0.25}},
+         "contact": {"friction": 0.5}, "walls": {"box": True},
+         "time": {"dt": 2e-5, "steps": 300},
+         "particles": [{"list": [
+             {"position": [0.02, 0.05, 0.01], "radius": 0.008, "material": "m",
+              "velocity": [0.5, 0, 0]},
+             {"position": [0.05, 0.05, 0.01], "radius": 0.008, "material": "m"},
+             {"position": [0.08, 0.05, 0.02], "radius": 0.008, "material": "m",
+              "velocity": [-0.3, 0, -0.2]}]}],
+         "output": {"snapshots": {"every": 300}},
+         "parallel": {"repartition": {"period": 50}}}
+    scene = write_scene(tmp_path / "few.yaml", d)
+    snaps = {}
+    for n in (1, 4):
+        res = mpiexec(n, "run", scene, "--out", tmp_path / f"o{n}", "--quiet")
+        assert res.returncode == 0, res.stderr[-3000:]
+        snaps[n] = last_snapshot(tmp_path / f"o{n}")
+    data = json.loads((tmp_path / "o4" / "balance.json").read_text())
+    assert 0 in data["owned"]
+    for k in ("x", "v", "omega"):
+        assert snaps[1][0][k].tobytes() == snaps[4][0][k].tobytes()

@@ -1,0 +1,59 @@
+"""Weighted RCB, migration and ghosts under real mpiexec at 1-4 ranks, and RCB on COMM_SELF."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from demflow.parallel.rcb import weighted_rcb
+from mpirun import mpi_python
+
+SCRIPTS = Path(__file__).parent / "scripts"
+
+
+@pytest.fixture(scope="module", params=[1, 2, 3, 4])
+def result(request):
+    res = mpi_python(request.param, SCRIPTS / "rcb_ghosts.py")
+    assert res.returncode == 0, res.stderr[-3000:]
+    return request.param, json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def test_rcb_shares_within_one_percent(result):
+    """Each rank's cost is within 1 % of its share (6,000 particles: the cut tolerance is
+    1e-3 of the group cost, well inside the 1 % the issue asks)."""
+    _, out = result
+    for name in ("equal", "given", "random"):
+        share, caps = np.array(out[name]["share"]), np.array(out[name]["caps"])
+        assert np.all(np.abs(share - caps) <= 0.01 * caps), name
+
+
+def test_rcb_boxes_tile_the_domain_and_repeat(result):
+    _, out = result
+    for name in ("equal", "given", "random"):
+        assert out[name]["volume"] == pytest.approx(1.0, rel=1e-12)
+        assert out[name]["same"] and out[name]["inside"]
+
+
+def test_migration_preserves_particles_and_history(result):
+    _, out = result
+    assert all(out["migration"].values()), out["migration"]
+
+
+def test_ghosts_equal_brute_force(result):
+    n, out = result
+    assert out["ghosts"]["same_set"] and out["ghosts"]["exact_copies"]
+    assert (out["ghosts"]["count"] > 0) == (n > 1)
+
+
+def test_rcb_on_comm_self_with_lattice_planes():
+    """A lattice puts many particles on one plane; the plane is split by id to meet the share."""
+    from demflow.scenes.lattice import lattice_packing
+
+    x, _, _ = lattice_packing((0, 0, 0), (1, 1, 0.5), (10, 10, 5), 0.9, (0, 0), 0)
+    caps = np.array([0.5, 0.25, 0.25])
+    part = weighted_rcb(MPI.COMM_SELF, x, np.ones(len(x)), np.arange(len(x)), caps,
+                        (0, 0, 0), (1, 1, 1), parts=3)
+    share = np.bincount(part.dest, minlength=3) / len(x)
+    assert np.all(np.abs(share - caps) <= 0.01 * caps)
