@@ -224,12 +224,27 @@ def _timing_table(timers) -> str:
 @click.argument("scene_path", metavar="SCENE.yaml", type=click.Path(dir_okay=False))
 def describe(scene_path):
     """Print the assembled pipeline and the derived numbers of a scene."""
+    comm = _world()
     try:
         scene, text = _load(scene_path)
         from .build import build, describe as describe_sim
 
-        click.echo(describe_sim(build(scene, text, scene_path)))
+        sim = build(scene, text, scene_path, comm=comm)
+        report = describe_sim(sim)
+        if comm is not None:
+            counts = comm.gather(sim.state.particles.n_owned, root=0)
+            r = scene.parallel.repartition
+            report += (f"\n\nMPI: {comm.size} ranks; initial weights "
+                       f"{[round(float(w), 4) for w in sim.ctx.weights]}; owned particles "
+                       f"{counts}; imbalance lambda = (L_max - L_avg)/L_max is measured while "
+                       f"running; repartition {'weighted' if r.weighted else 'unweighted'} "
+                       f"every {r.period} steps or when lambda > {r.imbalance_threshold} "
+                       f"(checked every {r.check_every} steps, hysteresis {r.hysteresis})")
+        if comm is None or comm.rank == 0:
+            click.echo(report)
     except DemflowError as exc:
+        if comm is not None and comm.rank != 0:
+            sys.exit(exc.exit_status)
         _fail(exc)
 
 

@@ -57,3 +57,12 @@ def test_bit_identical_to_one_rank(runs, n):
     assert np.array_equal(ref["id"], got["id"])
     for k in ("x", "v", "omega"):
         assert ref[k].tobytes() == got[k].tobytes(), f"{k} differs at {n} ranks"
+
+
+def test_describe_under_mpi_shows_weights(tmp_path):
+    scene = write_scene(tmp_path / "scene.yaml", SCENE)
+    res = mpiexec(3, "describe", scene)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "MPI: 3 ranks; initial weights [0.3333, 0.3333, 0.3333]" in res.stdout
+    assert "+ rcb_migrate" in res.stdout and "+ ghost_exchange" in res.stdout
+    assert res.stdout.count("pipeline (in step order)") == 1      # rank 0 only

@@ -1,0 +1,151 @@
+"""Parallel speed on this machine: 2 ranks against 1, and weighted against unweighted
+repartitioning with emulated unequal ranks. Writes benchmarks/balance.md and PNG plots.
+
+* speedup: the dense 256k bed (tools/prepare_dense.py), 1 rank x 1 thread against 2 ranks x
+  1 thread, alternating, particle-steps/s of the time loop.
+* unequal ranks: 4 ranks slowed by (1, 1, 2, 4) (speeds 1, 1, 0.5, 0.25) with the
+  ``parallel.slow`` test aid; wall time weighted against unweighted, alternating, beside the
+  ideal gain from the speeds: unweighted, equal shares make the step last as long as the
+  slowest rank's share, N/P / s_min; weighted, N / sum(s). Ranks outnumber cores here, so the
+  load clock is the kernels' CPU time.
+
+    python tools/bench_balance.py [--pairs 2] [--steps 100]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from benchinfo import ROOT, command_line, header  # noqa: E402
+
+BIN = Path(sys.executable).parent
+WORK = ROOT / "out" / "balance"
+SPEEDS = (1.0, 1.0, 0.5, 0.25)
+
+
+def scene(steps, weighted=True, slow=None, period=0):
+    bed = ROOT / "out" / "beds" / "dense256k.h5"
+    if not bed.exists():
+        sys.exit(f"{bed} is missing: run python tools/prepare_dense.py dense256k first")
+    return {
+        "name": "balance",
+        "domain": {"lo": [0, 0, 0], "hi": [1, 1, 1]},
+        "materials": {"p": {"density": 2500.0, "youngs_modulus": 5.0e6, "poisson_ratio": 0.25}},
+        "contact": {"restitution": 0.3, "friction": 0.3},
+        "walls": {"box": True, "material": "p"},
+        "time": {"dt": 1.0e-5, "steps": steps},
+        "checks": {"max_initial_overlap": 0.2},
+        "particles": [{"file": {"path": str(bed), "material": "p"}}],
+        "parallel": {"repartition": {"weighted": weighted, "period": period, "check_every": 20,
+                                     "imbalance_threshold": 0.1, "hysteresis": 0.07},
+                     "slow": slow or {}, "load_clock": "cpu"},
+    }
+
+
+def run(ranks, d, tag):
+    WORK.mkdir(parents=True, exist_ok=True)
+    path = WORK / f"{tag}.yaml"
+    path.write_text(yaml.safe_dump(d, sort_keys=False))
+    env = dict(os.environ, NUMBA_NUM_THREADS="1")
+    cmd = [str(BIN / "mpiexec"), "-n", str(ranks), str(BIN / "demflow"), "run", str(path),
+           "--quiet", "--out", str(WORK / tag), "--threads", "1"]
+    out = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    if out.returncode != 0:
+        raise RuntimeError(out.stderr[-3000:])
+    m = re.search(r"done: [\d,]+ steps in ([\d.]+) s \(([\d.e+]+) particle-steps/s", out.stderr)
+    balance = WORK / tag / "balance.json"
+    return float(m.group(1)), float(m.group(2)), (json.loads(balance.read_text())
+                                                  if balance.exists() else None)
+
+
+def plot(data, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
+    for label, d in data.items():
+        ax[0].plot([c["step"] for c in d["checks"]], [c["lambda"] for c in d["checks"]],
+                   marker="o", label=label)
+    ax[0].set(xlabel="step", ylabel="imbalance lambda", title="lambda = (Lmax - Lavg)/Lmax")
+    ax[0].legend()
+    w = data["weighted"]
+    steps = [0] + [r["step"] for r in w["repartitions"]]
+    weights = [[0.25] * 4] + [r["weights"] for r in w["repartitions"]]
+    for r in range(4):
+        ax[1].step(steps, [x[r] for x in weights], where="post", label=f"rank {r} "
+                   f"(speed {SPEEDS[r]:g})")
+        ax[2].plot([x["step"] for x in w["repartitions"]],
+                   [x["loads"][r] for x in w["repartitions"]], marker="o", label=f"rank {r}")
+    ax[1].set(xlabel="step", ylabel="weight", title="weights (weighted run)")
+    ax[1].legend(fontsize=7)
+    ax[2].set(xlabel="step", ylabel="kernel time since last repartition (s)",
+              title="per-rank load at each repartition")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--pairs", type=int, default=2)
+    ap.add_argument("--steps", type=int, default=100)
+    args = ap.parse_args()
+    one, two = [], []
+    for _ in range(args.pairs):
+        one.append(run(1, scene(args.steps), "one")[1])
+        two.append(run(2, scene(args.steps), "two")[1])
+        print(f"1 rank {one[-1]:.4g}, 2 ranks {two[-1]:.4g} particle-steps/s", flush=True)
+    slow = {i: 1.0 / s for i, s in enumerate(SPEEDS) if s < 1.0}
+    tw, tu, logs = [], [], {}
+    steps = 3 * args.steps
+    for _ in range(args.pairs):
+        t, _, logs["weighted"] = run(4, scene(steps, True, slow), "weighted")
+        tw.append(t)
+        t, _, logs["unweighted"] = run(4, scene(steps, False, slow), "unweighted")
+        tu.append(t)
+        print(f"weighted {tw[-1]:.2f} s, unweighted {tu[-1]:.2f} s", flush=True)
+    n, p = 1.0, len(SPEEDS)
+    ideal = 1.0 - (n / sum(SPEEDS)) / (n / p / min(SPEEDS))
+    gain = 1.0 - statistics.median(tw) / statistics.median(tu)
+    png = ROOT / "benchmarks" / "balance.png"
+    plot(logs, png)
+    speedups = [b / a for a, b in zip(one, two)]
+    lines = ["# Parallel speed and resource-aware balancing on this machine", "",
+             header(command_line()), "",
+             "## 2 ranks against 1 (dense 256k bed, 1 thread per rank)", "",
+             f"particle-steps/s: 1 rank median {statistics.median(one):.4g}, 2 ranks median "
+             f"{statistics.median(two):.4g}; speedup median {statistics.median(speedups):.2f} "
+             f"(min {min(speedups):.2f}, max {max(speedups):.2f}; target 1.8)", "",
+             "## Emulated unequal ranks: speeds (1, 1, 0.5, 0.25), 4 ranks on 2 cores", "",
+             f"{steps} steps of the dense 256k bed; imbalance checked every 20 steps.", "",
+             "| mode | wall time (median) | runs |", "|---|---|---|",
+             f"| unweighted | {statistics.median(tu):.2f} s | {', '.join(f'{t:.2f}' for t in tu)} |",
+             f"| weighted | {statistics.median(tw):.2f} s | {', '.join(f'{t:.2f}' for t in tw)} |",
+             "", f"time saved by weighting: {100 * gain:.1f} %; ideal from the speeds "
+             f"{100 * ideal:.1f} % (equal shares: N/P / s_min; weighted: N / sum s); achieved / "
+             f"ideal = {gain / ideal:.2f} (target 0.9)", "",
+             "Four single-threaded ranks share two cores, so the unslowed ranks also compete "
+             "for a core while the slowed ones sleep; the ideal assumes one core per rank.", "",
+             "![lambda, weights and loads](balance.png)", "",
+             "weighted run, repartitions (step, lambda, weights):", ""]
+    for r in logs["weighted"]["repartitions"]:
+        lines.append(f"- {r['step']}: lambda {r['lambda']:.3f}, weights "
+                     f"{[round(w, 3) for w in r['weights']]}")
+    text = "\n".join(lines) + "\n"
+    (ROOT / "benchmarks" / "balance.md").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
