@@ -18,6 +18,7 @@ import argparse
 import json
 import os
 import re
+import shutil
 import statistics
 import subprocess
 import sys
@@ -57,9 +58,10 @@ def run(ranks, d, tag):
     path = WORK / f"{tag}.yaml"
     path.write_text(yaml.safe_dump(d, sort_keys=False))
     env = dict(os.environ, NUMBA_NUM_THREADS="1")
-    cmd = [str(BIN / "mpiexec"), "-n", str(ranks), str(BIN / "demflow"), "run", str(path),
+    mpiexec = shutil.which("mpiexec", path=str(BIN)) or shutil.which("mpiexec")
+    cmd = [mpiexec, "-n", str(ranks), sys.executable, "-m", "demflow", "run", str(path),
            "--quiet", "--out", str(WORK / tag), "--threads", "1"]
-    out = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    out = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=ROOT)
     if out.returncode != 0:
         raise RuntimeError(out.stderr[-3000:])
     m = re.search(r"done: [\d,]+ steps in ([\d.]+) s \(([\d.e+]+) particle-steps/s", out.stderr)
@@ -100,7 +102,9 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pairs", type=int, default=2)
     ap.add_argument("--steps", type=int, default=100)
+    ap.add_argument("--out", default=str(ROOT / "benchmarks"))
     args = ap.parse_args()
+    dest = Path(args.out)
     one, two = [], []
     for _ in range(args.pairs):
         one.append(run(1, scene(args.steps), "one")[1])
@@ -118,7 +122,7 @@ def main():
     n, p = 1.0, len(SPEEDS)
     ideal = 1.0 - (n / sum(SPEEDS)) / (n / p / min(SPEEDS))
     gain = 1.0 - statistics.median(tw) / statistics.median(tu)
-    png = ROOT / "benchmarks" / "balance.png"
+    png = dest / "balance.png"
     plot(logs, png)
     speedups = [b / a for a, b in zip(one, two)]
     lines = ["# Parallel speed and resource-aware balancing on this machine", "",
@@ -127,7 +131,8 @@ def main():
              f"particle-steps/s: 1 rank median {statistics.median(one):.4g}, 2 ranks median "
              f"{statistics.median(two):.4g}; speedup median {statistics.median(speedups):.2f} "
              f"(min {min(speedups):.2f}, max {max(speedups):.2f}; target 1.8)", "",
-             "## Emulated unequal ranks: speeds (1, 1, 0.5, 0.25), 4 ranks on 2 cores", "",
+             f"## Emulated unequal ranks: speeds (1, 1, 0.5, 0.25), 4 ranks on {os.cpu_count()} "
+             "cores", "",
              f"{steps} steps of the dense 256k bed; imbalance checked every 20 steps.", "",
              "| mode | wall time (median) | runs |", "|---|---|---|",
              f"| unweighted | {statistics.median(tu):.2f} s | {', '.join(f'{t:.2f}' for t in tu)} |",
@@ -135,15 +140,16 @@ def main():
              "", f"time saved by weighting: {100 * gain:.1f} %; ideal from the speeds "
              f"{100 * ideal:.1f} % (equal shares: N/P / s_min; weighted: N / sum s); achieved / "
              f"ideal = {gain / ideal:.2f} (target 0.9)", "",
-             "Four single-threaded ranks share two cores, so the unslowed ranks also compete "
-             "for a core while the slowed ones sleep; the ideal assumes one core per rank.", "",
+             ("Four single-threaded ranks share fewer cores here, so a slowed rank's sleep "
+              "frees a core for the others, which a slow node does not: the ideal assumes one "
+              "core per rank." if os.cpu_count() < 4 else "One core per rank."), "",
              "![lambda, weights and loads](balance.png)", "",
              "weighted run, repartitions (step, lambda, weights):", ""]
     for r in logs["weighted"]["repartitions"]:
         lines.append(f"- {r['step']}: lambda {r['lambda']:.3f}, weights "
                      f"{[round(w, 3) for w in r['weights']]}")
     text = "\n".join(lines) + "\n"
-    (ROOT / "benchmarks" / "balance.md").write_text(text)
+    (dest / "balance.md").write_text(text)
     print(text)
 
 
