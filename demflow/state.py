@@ -27,6 +27,7 @@ PARTICLE_FIELDS = {
     "inv_inertia": ((), "real"),
     "material": ((), np.int64),
     "x_ref": ((3,), "real"),  # position at the last neighbour-list build
+    "wall_touch": ((), np.int64),  # bit q set while in contact with wall q
 }
 
 
@@ -58,7 +59,7 @@ class Particles:
 
     # the fields a migrating particle carries (x_ref is reset by the rebuild that follows)
     MIGRATING = ("gid", "x", "v", "omega", "force", "torque", "radius", "mass", "inv_mass",
-                 "inv_inertia", "material", "wall_spring")
+                 "inv_inertia", "material", "wall_spring", "wall_touch")
     # the fields a ghost carries at a rebuild, and on every other step
     GHOST_FULL = ("gid", "x", "v", "omega", "radius", "mass", "material")
     GHOST_STEP = ("x", "v", "omega")
@@ -188,6 +189,7 @@ class SimState:
     pairs: PairBuffer | None = None
     rebuild: bool = True
     repartition: bool = False
+    moved_sq: float = 0.0       # largest squared displacement since the last build (m^2)
     n_builds: int = 0
     status: np.ndarray = field(default_factory=lambda: np.zeros(2, dtype=np.int64))
     # called with the permutation whenever the owned rows are re-ordered

@@ -110,6 +110,13 @@ class Walls(Strict):
     planes: list[Plane] = Field(default_factory=list)
     material: Optional[str] = None
 
+    @model_validator(mode="after")
+    def _at_most_64(self):
+        n = 6 * self.box + len(self.planes)
+        if n > 64:
+            raise ValueError(f"at most 64 walls (the box counts 6); got {n}")
+        return self
+
 
 class Time(Strict):
     """The time step, in seconds or as a fraction of the Rayleigh time, and the run length."""

@@ -205,19 +205,6 @@ def remap_history(n_rows, perm, old_offsets, old_nbr_gid, old_spring, offsets, n
                 spring[k, 2] = 0.0
 
 
-@parallel_kernel
-def max_displacement_sq(n, x, x_ref):
-    """Largest squared displacement (m^2) since the list was built (max is exact in any order)."""
-    best = 0.0
-    for i in prange(n):
-        dx = x[i, 0] - x_ref[i, 0]
-        dy = x[i, 1] - x_ref[i, 1]
-        dz = x[i, 2] - x_ref[i, 2]
-        d = dx * dx + dy * dy + dz * dz
-        best = max(best, d)
-    return best
-
-
 def brute_force_neighbours(x, radius, skin, gid, n_rows=None):
     """Reference neighbour sets (numpy, O(N^2)): for tests only."""
     n_rows = x.shape[0] if n_rows is None else n_rows

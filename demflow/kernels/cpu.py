@@ -269,11 +269,14 @@ def gather_contacts(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_g
 
 @parallel_kernel
 def wall_forces(n, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, g_wall, prm, opt,
-                wall_spring, force, torque, assign):
+                wall_spring, wall_touch, g, gravity, force, torque, assign):
     """Planar walls: each wall is the partner b (infinite radius and mass, at rest).
 
     The normal from the particle to the wall is -wall_normal; overlap delta = R - d with d the
-    signed distance from the plane. Adds to force and torque unless ``assign``.
+    signed distance from the plane. Adds to force and torque unless ``assign``; then, with
+    ``gravity``, adds m g (kernel 4: walls and body forces in one pass over the forces).
+    ``wall_touch`` holds one bit per wall in contact, so that the springs of walls out of
+    contact are cleared once instead of being rewritten every step.
     """
     n_walls = wall_point.shape[0]
     history = opt[O_HISTORY] != 0
@@ -286,6 +289,7 @@ def wall_forces(n, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, 
         tz = 0.0
         ri = radius[i]
         mi = mat[i]
+        touched = wall_touch[i]
         for q in range(n_walls):
             px = wall_normal[q, 0]
             py = wall_normal[q, 1]
@@ -293,12 +297,16 @@ def wall_forces(n, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, 
             d = ((x[i, 0] - wall_point[q, 0]) * px + (x[i, 1] - wall_point[q, 1]) * py
                  + (x[i, 2] - wall_point[q, 2]) * pz)
             delta = ri - d
+            bit = np.int64(1) << q
             if delta <= 0.0:
-                if history:
-                    wall_spring[i, q, 0] = 0.0
-                    wall_spring[i, q, 1] = 0.0
-                    wall_spring[i, q, 2] = 0.0
+                if touched & bit:
+                    touched &= ~bit
+                    if history:
+                        wall_spring[i, q, 0] = 0.0
+                        wall_spring[i, q, 1] = 0.0
+                        wall_spring[i, q, 2] = 0.0
                 continue
+            touched |= bit
             sx = 0.0
             sy = 0.0
             sz = 0.0
@@ -322,6 +330,7 @@ def wall_forces(n, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, 
                 wall_spring[i, q, 0] = res[9]
                 wall_spring[i, q, 1] = res[10]
                 wall_spring[i, q, 2] = res[11]
+        wall_touch[i] = touched
         if assign:
             force[i, 0] = fx
             force[i, 1] = fy
@@ -336,6 +345,11 @@ def wall_forces(n, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, 
             torque[i, 0] += tx
             torque[i, 1] += ty
             torque[i, 2] += tz
+        if gravity:
+            m = mass[i]
+            force[i, 0] += m * g[0]
+            force[i, 1] += m * g[1]
+            force[i, 2] += m * g[2]
 
 
 @parallel_kernel
@@ -350,18 +364,28 @@ def body_force(n, mass, g, force, assign):
 
 
 @parallel_kernel
-def verlet_first(n, x, v, w, force, torque, inv_mass, inv_inertia, dt, rotate):
-    """First half of velocity Verlet: v += F/m dt/2, x += v dt, omega += T/I dt/2."""
+def verlet_first(n, x, v, w, force, torque, inv_mass, inv_inertia, dt, rotate, x_ref):
+    """First half of velocity Verlet: v += F/m dt/2, x += v dt, omega += T/I dt/2.
+
+    Returns the largest squared displacement since the last list build (m^2), for the
+    rebuild decision, in the same pass over x (max is exact in any order).
+    """
     half = 0.5 * dt
+    moved = 0.0
     for i in prange(n):
         a = half * inv_mass[i]
+        d2 = 0.0
         for d in range(3):
             v[i, d] += a * force[i, d]
             x[i, d] += dt * v[i, d]
+            e = x[i, d] - x_ref[i, d]
+            d2 += e * e
+        moved = max(moved, d2)
         if rotate:
             b = half * inv_inertia[i]
             for d in range(3):
                 w[i, d] += b * torque[i, d]
+    return moved
 
 
 @parallel_kernel

@@ -53,7 +53,8 @@ def jit(fn=None, *, inline=False):
     """
     def wrap(f):
         with _cache_dir():
-            return njit(cache=True, inline="always" if inline else "never")(f)
+            return njit(cache=True, error_model="numpy",
+                        inline="always" if inline else "never")(f)
     return wrap if fn is None else wrap(fn)
 
 
@@ -74,8 +75,8 @@ class Kernel:
 
     def __init__(self, fn):
         with _cache_dir():
-            self.parallel = njit(parallel=True, cache=True)(fn)
-            self.serial = njit(cache=True)(_clone(fn, "_serial"))
+            self.parallel = njit(parallel=True, cache=True, error_model="numpy")(fn)
+            self.serial = njit(cache=True, error_model="numpy")(_clone(fn, "_serial"))
         self.__doc__ = fn.__doc__
         self.__name__ = fn.__name__
         self.__wrapped__ = fn

@@ -24,4 +24,4 @@ LAW_FUNCTIONS = (
 )
 
 for _fn in LAW_FUNCTIONS:
-    register_jitable(_fn)
+    register_jitable(error_model="numpy")(_fn)

@@ -16,13 +16,14 @@ from ..pipeline import Stage
 class IntegrateFirst(Stage):
     key = "integrate_first"
     reads = ("x", "v", "omega", "force", "torque", "inv_mass", "inv_inertia")
-    writes = ("x", "v", "omega")
-    doc = "v += F/m dt/2; x += v dt; omega += T/I dt/2"
+    writes = ("x", "v", "omega", "moved")
+    doc = "v += F/m dt/2; x += v dt; omega += T/I dt/2; largest displacement since the build"
 
     def run(self, state, ctx):
         p = state.particles
-        cpu.verlet_first(p.n_owned, p.x, p.v, p.omega, p.force, p.torque, p.inv_mass,
-                         p.inv_inertia, state.dt, ctx.rotate)
+        state.moved_sq = cpu.verlet_first(p.n_owned, p.x, p.v, p.omega, p.force, p.torque,
+                                          p.inv_mass, p.inv_inertia, state.dt, ctx.rotate,
+                                          p.x_ref)
 
 
 class IntegrateFinal(Stage):

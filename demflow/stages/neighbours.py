@@ -17,14 +17,13 @@ from ..state import NeighbourList, PairBuffer
 
 class RebuildCheck(Stage):
     key = "rebuild_check"
-    reads = ("x", "x_ref")
+    reads = ("moved",)
     writes = ("rebuild",)
-    doc = "rebuild when max |x - x_ref| > skin/2"
+    doc = "rebuild when max |x - x_ref| > skin/2 (measured by integrate_first)"
 
     def run(self, state, ctx):
-        p = state.particles
         half = 0.5 * state.neighbours.skin
-        moved = float(cells.max_displacement_sq(p.n_owned, p.x, p.x_ref))
+        moved = float(state.moved_sq)
         if ctx.size > 1:      # a collective decision: every rank rebuilds together
             from mpi4py import MPI
 

@@ -18,8 +18,9 @@ class Walls(Stage):
         n = ctx["n_walls"]
         if n == 0:
             return False, "no walls in the scene"
-        return True, f"{n} planar wall(s)" + (", rigid" if scene.walls.material is None
+        return True, (f"{n} planar wall(s)" + (", rigid" if scene.walls.material is None
                                                 else f", material {scene.walls.material}")
+                      + (", and gravity" if any(scene.gravity) else ""))
 
     def setup(self, state, ctx):
         self.prm = ctx.tables.prm.copy()
@@ -27,14 +28,16 @@ class Walls(Stage):
         self.opt_setup = self.opt.copy()
         self.opt_setup[cpu.O_UPDATE] = 0
         self.assign = ctx.assigning_force_stage == self.key
+        self.g = np.asarray(ctx.gravity, dtype=np.float64)
+        self.gravity = bool(np.any(self.g != 0.0))
 
     def run(self, state, ctx):
         p = state.particles
         t = ctx.tables
         cpu.wall_forces(p.n_owned, p.x, p.v, p.omega, p.radius, p.mass, p.material,
                         ctx.wall_points, ctx.wall_normals, t.e_wall, t.g_wall, self.prm,
-                        self.opt_setup if ctx.priming else self.opt, p.wall_spring, p.force,
-                        p.torque, self.assign)
+                        self.opt_setup if ctx.priming else self.opt, p.wall_spring, p.wall_touch,
+                        self.g, self.gravity, p.force, p.torque, self.assign)
 
 
 class Gravity(Stage):
@@ -47,6 +50,9 @@ class Gravity(Stage):
     def needed(cls, scene, ctx):
         if not any(scene.gravity):
             return False, "gravity is zero"
+        if ctx["n_walls"] > 0:
+            return False, (f"g = {list(scene.gravity)} m/s^2, added by the walls kernel (one "
+                           "pass over the forces)")
         return True, f"g = {list(scene.gravity)} m/s^2"
 
     def setup(self, state, ctx):
