@@ -17,6 +17,7 @@ from .config.schema import Scene
 from .pipeline import STEP_ORDER, Pipeline
 from .scenes import InitialParticles, generate, wall_planes
 from .stages.forces import ContactForces
+from .stages.guards import Guards
 from .stages.integrate import IntegrateFinal, IntegrateFirst
 from .stages.neighbours import ContactSearch, HistoryRemap, RebuildCheck
 from .stages.parallel import DecideRepartition, GhostExchange, MeasureLoad, RcbMigrate
@@ -27,7 +28,8 @@ from .state import NeighbourList, Particles, RunContext, SimState
 # registered stage classes; their order in the step is STEP_ORDER
 REGISTRY = {cls.key: cls for cls in (IntegrateFirst, RebuildCheck, MeasureLoad, DecideRepartition,
                                      RcbMigrate, GhostExchange, ContactSearch, HistoryRemap,
-                                     ContactForces, Walls, Gravity, IntegrateFinal, Snapshots)}
+                                     ContactForces, Walls, Gravity, IntegrateFinal, Guards,
+                                     Snapshots)}
 
 FORCE_WRITERS = ("contact_forces", "walls", "gravity")
 
@@ -40,6 +42,8 @@ INITIAL_FIELDS = ("gid", "x", "v", "omega", "radius", "mass", "inv_mass", "inv_i
 def _make_stage(cls, scene: Scene):
     if cls is Snapshots:
         return Snapshots(scene.output.snapshots.every)
+    if cls is Guards:
+        return Guards(scene.guards.every)
     return cls()
 
 

@@ -14,6 +14,7 @@ One step, in the order of the published method (velocity Verlet split around the
     walls               kernel 4a planar walls
     gravity             kernel 4b body force
     integrate_final     kernel 5b v += F/m dt/2, omega += T/I dt/2
+    guards              every few steps: non-finite state, particles out, runaway overlaps
     snapshots           output (checkpoints and the rerun log have their own stages)
 
 Before the first step, :meth:`Pipeline.prime` builds the neighbour list and evaluates the
@@ -34,7 +35,7 @@ from typing import Callable
 STEP_ORDER = (
     "integrate_first", "rebuild_check", "measure_load", "decide_repartition", "rcb_migrate",
     "ghost_exchange", "contact_search", "history_remap", "contact_forces", "walls", "gravity",
-    "integrate_final", "snapshots", "checkpoint", "rerun_log",
+    "integrate_final", "guards", "snapshots", "checkpoint", "rerun_log",
 )
 
 # the stages that make up the force evaluation, re-run by prime()

@@ -211,6 +211,14 @@ class Output(Strict):
     snapshots: Optional[Snapshots] = None
 
 
+class Guards(Strict):
+    """Run guards (cheap checks that stop a run gone wrong with exit status 3)."""
+
+    every: Annotated[int, Field(ge=1)] = Field(default=10, description="steps between checks")
+    max_overlap: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
+        default=0.2, description="largest overlap allowed, as a fraction of the smaller radius")
+
+
 class Repartition(Strict):
     """When and how MPI ranks repartition (DESIGN section 6)."""
 
@@ -265,6 +273,7 @@ class Scene(Strict):
     particles: list[ParticleSource]
     output: Output = Field(default_factory=Output)
     checks: Checks = Field(default_factory=Checks)
+    guards: Guards = Field(default_factory=Guards)
     parallel: Parallel = Field(default_factory=Parallel)
 
     @model_validator(mode="after")

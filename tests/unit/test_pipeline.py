@@ -80,7 +80,7 @@ def test_replace_a_stage_by_key():
 def test_skeleton_order_and_timers():
     sim = make_sim(scene_dict(particles=TWO, contact={"friction": 0.3}))
     assert sim.pipeline.keys == ["integrate_first", "rebuild_check", "contact_search",
-                                 "history_remap", "contact_forces", "integrate_final"]
+                                 "history_remap", "contact_forces", "integrate_final", "guards"]
     steps(sim, 5)
     t = sim.ctx.timers
     assert t.calls["integrate_first"] == 5 and t.calls["contact_forces"] == 5
