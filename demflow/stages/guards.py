@@ -13,16 +13,31 @@ import numpy as np
 from numba import prange
 
 from ..errors import PhysicsError
-from ..kernels.dispatch import jit
+from ..kernels.dispatch import parallel_kernel
 from ..pipeline import Stage, Trigger
 
 
-@jit
-def _max_pair_overlap(n_rows, gid, x, radius, offsets, nbr, nbr_gid):
-    """Largest overlap / smaller radius over all listed pairs, and the pair's lower id."""
-    best = 0.0
-    who = -1
-    for i in prange(n_rows):
+@parallel_kernel
+def _scan(n, x, v, w, radius, gid, lo, hi, wall_point, wall_normal, offsets, nbr, nbr_gid,
+          code, ratio):
+    """Per particle: code 1 non-finite state, 2 outside the domain; ratio the largest overlap
+    (pairs counted at their lower id, and walls) over the smaller radius."""
+    for i in prange(n):
+        c = 0
+        for d in range(3):
+            s = x[i, d] + v[i, d] + w[i, d]
+            if not np.isfinite(s):
+                c = 1
+            elif c == 0 and (x[i, d] < lo[d] or x[i, d] > hi[d]):
+                c = 2
+        code[i] = c
+        best = 0.0
+        ri = radius[i]
+        for q in range(wall_point.shape[0]):
+            dd = ((x[i, 0] - wall_point[q, 0]) * wall_normal[q, 0]
+                  + (x[i, 1] - wall_point[q, 1]) * wall_normal[q, 1]
+                  + (x[i, 2] - wall_point[q, 2]) * wall_normal[q, 2])
+            best = max(best, (ri - dd) / ri)
         gi = gid[i]
         for k in range(offsets[i], offsets[i + 1]):
             if gi > nbr_gid[k]:
@@ -31,14 +46,11 @@ def _max_pair_overlap(n_rows, gid, x, radius, offsets, nbr, nbr_gid):
             dx = x[j, 0] - x[i, 0]
             dy = x[j, 1] - x[i, 1]
             dz = x[j, 2] - x[i, 2]
-            rs = radius[i] + radius[j]
+            rs = ri + radius[j]
             r2 = dx * dx + dy * dy + dz * dz
             if r2 < rs * rs:
-                ratio = (rs - np.sqrt(r2)) / min(radius[i], radius[j])
-                if ratio > best:
-                    best = ratio
-                    who = gi
-    return best, who
+                best = max(best, (rs - np.sqrt(r2)) / min(ri, radius[j]))
+        ratio[i] = best
 
 
 class EveryN(Trigger):
@@ -70,6 +82,8 @@ class Guards(Stage):
         self.lo = np.asarray(ctx.scene.domain.lo)
         self.hi = np.asarray(ctx.scene.domain.hi)
         self.limit = ctx.scene.guards.max_overlap
+        self.code = np.zeros(0, dtype=np.int8)
+        self.ratio = np.zeros(0)
 
     def _fail(self, state, ctx, what, gid, cause, fix):
         raise PhysicsError(what, step=state.step, particle=int(gid), rank=ctx.rank, cause=cause,
@@ -78,37 +92,28 @@ class Guards(Stage):
     def run(self, state, ctx):
         p = state.particles
         n = p.n_owned
+        if self.code.shape[0] != n:
+            self.code = np.zeros(n, dtype=np.int8)
+            self.ratio = np.zeros(n)
+        nl = state.neighbours
+        _scan(n, p.x, p.v, p.omega, p.radius, p.gid, self.lo, self.hi, ctx.wall_points,
+              ctx.wall_normals, nl.offsets, nl.nbr, nl.nbr_gid, self.code, self.ratio)
         dt_note = f"dt = {state.dt:.3g} s"
-        for name in ("x", "v", "omega"):
-            arr = getattr(p, name)[:n]
-            bad = ~np.isfinite(arr).all(axis=1)
-            if bad.any():
-                i = int(np.argmax(bad))
-                self._fail(state, ctx, f"{name} became non-finite ({arr[i].tolist()})", p.gid[i],
-                           f"the integration is unstable ({dt_note} too large for the contact "
-                           f"stiffness)", "lower time.dt or time.rayleigh_fraction")
-        out = ((p.x[:n] < self.lo) | (p.x[:n] > self.hi)).any(axis=1)
-        if out.any():
-            i = int(np.argmax(out))
+        if n and self.code.max() == 1:
+            i = int(np.argmax(self.code == 1))
+            self._fail(state, ctx, f"the state became non-finite (x {p.x[i].tolist()}, v "
+                       f"{p.v[i].tolist()})", p.gid[i], f"the integration is unstable "
+                       f"({dt_note} too large for the contact stiffness)",
+                       "lower time.dt or time.rayleigh_fraction")
+        if n and self.code.max() == 2:
+            i = int(np.argmax(self.code == 2))
             self._fail(state, ctx, f"a particle left the domain (position {p.x[i].tolist()} m)",
                        p.gid[i], "no wall holds it in, or it passed through a wall in one step "
                        f"({dt_note})", "add walls (walls.box: true), enlarge the domain, or "
                        "lower time.dt")
-        nl = state.neighbours
-        if nl is not None and nl.n_entries:
-            ratio, who = _max_pair_overlap(nl.n_rows, p.gid, p.x, p.radius, nl.offsets, nl.nbr,
-                                           nl.nbr_gid)
-            if ratio > self.limit:
-                self._fail(state, ctx, f"an overlap reached {ratio:.3g} of the smaller radius "
-                           f"(limit {self.limit:g}, guards.max_overlap)", who,
-                           f"contacts too stiff for {dt_note}, or impacts too fast for the "
-                           "material", "lower time.dt, or check the Young's modulus and speeds")
-        if ctx.wall_points.shape[0] and n:
-            d = np.einsum("iqk,qk->iq", p.x[:n, None, :] - ctx.wall_points[None], ctx.wall_normals)
-            ratio = (p.radius[:n, None] - d) / p.radius[:n, None]
-            i, q = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
-            if ratio[i, q] > self.limit:
-                self._fail(state, ctx, f"a particle overlaps wall {q} by {ratio[i, q]:.3g} of its "
-                           f"radius (limit {self.limit:g}, guards.max_overlap)", p.gid[i],
-                           f"the wall contact is too stiff for {dt_note}",
-                           "lower time.dt, or check the Young's modulus and speeds")
+        if n and self.ratio.max() > self.limit:
+            i = int(np.argmax(self.ratio))
+            self._fail(state, ctx, f"an overlap reached {self.ratio[i]:.3g} of the smaller "
+                       f"radius (limit {self.limit:g}, guards.max_overlap)", p.gid[i],
+                       f"contacts too stiff for {dt_note}, or impacts too fast for the "
+                       "material", "lower time.dt, or check the Young's modulus and speeds")

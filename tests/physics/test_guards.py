@@ -35,7 +35,7 @@ def test_resolved_impact_passes_the_guards():
 def test_time_step_of_a_contact_or_more_is_stopped(fraction):
     """With dt >= t_c the spheres jump deep into each other within one step."""
     sim = make_sim(impact(fraction))
-    with pytest.raises(PhysicsError, match="overlap reached .* of the smaller radius") as exc:
+    with pytest.raises(PhysicsError, match="overlap reached .* of the smaller") as exc:
         steps(sim, 10)
     assert "lower time.dt" in str(exc.value) and "rank 0" in str(exc.value)
 
