@@ -17,6 +17,7 @@ from .config.schema import Scene
 from .pipeline import STEP_ORDER, Pipeline
 from .scenes import InitialParticles, generate, wall_planes
 from .stages.forces import ContactForces
+from .stages.checkpoint import Checkpoint
 from .stages.guards import Guards
 from .stages.integrate import IntegrateFinal, IntegrateFirst
 from .stages.neighbours import ContactSearch, HistoryRemap, RebuildCheck
@@ -29,7 +30,7 @@ from .state import NeighbourList, Particles, RunContext, SimState
 REGISTRY = {cls.key: cls for cls in (IntegrateFirst, RebuildCheck, MeasureLoad, DecideRepartition,
                                      RcbMigrate, GhostExchange, ContactSearch, HistoryRemap,
                                      ContactForces, Walls, Gravity, IntegrateFinal, Guards,
-                                     Snapshots)}
+                                     Snapshots, Checkpoint)}
 
 FORCE_WRITERS = ("contact_forces", "walls", "gravity")
 
@@ -44,6 +45,9 @@ def _make_stage(cls, scene: Scene):
         return Snapshots(scene.output.snapshots.every)
     if cls is Guards:
         return Guards(scene.guards.every)
+    if cls is Checkpoint:
+        c = scene.output.checkpoints
+        return Checkpoint(c.every, c.keep)
     return cls()
 
 
@@ -81,11 +85,14 @@ class Simulation:
     steps: int
     init: InitialParticles
     started: bool = False
+    mine: np.ndarray = None       # the global ids this rank took from the initial state
+
+    resumed: bool = False
 
     def start(self, n_steps: int) -> None:
         self.ctx.last_step = self.state.step + n_steps
         self.pipeline.setup(self.state, self.ctx)
-        self.pipeline.prime(self.state, self.ctx)
+        self.pipeline.prime(self.state, self.ctx, forces=not self.resumed)
         for s in self.pipeline.stages:
             if s.key in ("snapshots",) and s.trigger(self.state, self.ctx):
                 s.run(self.state, self.ctx)
@@ -124,7 +131,7 @@ def initial_partition(scene: Scene, init: InitialParticles, size: int, weights) 
 
 def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
           out_dir: str | Path | None = None, init: InitialParticles | None = None,
-          replace: dict | None = None, comm=None) -> Simulation:
+          replace: dict | None = None, comm=None, weights=None) -> Simulation:
     """Build the simulation of a validated scene on this rank of ``comm`` (None: one rank).
     ``replace`` maps stage keys to stage objects."""
     base = Path(scene_path).parent if scene_path and not scene_path.startswith("<") else Path(".")
@@ -137,7 +144,8 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
     points, normals = wall_planes(scene)
     history = physics.needs_history(scene)
     rotate = physics.needs_rotation(scene)
-    weights = np.full(size, 1.0 / size)
+    weights = (np.full(size, 1.0 / size) if weights is None
+               else np.asarray(weights, dtype=np.float64) / np.sum(weights))
     boxes = None
     if size > 1:
         dest, boxes = initial_partition(scene, init, size, weights)
@@ -177,7 +185,9 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
             stages.append(stage)
     ctx.assigning_force_stage = next((s.key for s in stages if s.key in FORCE_WRITERS), "")
     pipeline = Pipeline(stages, INITIAL_FIELDS)
-    return Simulation(pipeline, state, ctx, reasons, n_steps(scene, dt), init)
+    sim = Simulation(pipeline, state, ctx, reasons, n_steps(scene, dt), init)
+    sim.mine = mine
+    return sim
 
 
 def describe(sim: Simulation) -> str:

@@ -11,7 +11,7 @@ import time
 import click
 
 from . import __version__
-from .errors import DemflowError
+from .errors import DemflowError, PhysicsError
 
 
 def _fail(exc: DemflowError):
@@ -132,17 +132,54 @@ def run(scene_path, steps, out_dir, threads, quiet):
             _fail(exc)
         sys.exit(exc.exit_status)
     # from here on an error may be local to one rank: under MPI the abort hook ends all ranks
-    try:
-        from .build import build
+    from .build import build
 
-        sim = build(scene, text, scene_path, out_dir=out_dir, comm=comm)
+    _execute(lambda: build(scene, text, scene_path, out_dir=out_dir, comm=comm), steps, quiet,
+             comm, say)
+
+
+@cli.command()
+@click.argument("checkpoint", metavar="CKPT.h5", type=click.Path(dir_okay=False))
+@click.option("--steps", type=click.IntRange(min=0),
+              help="steps to run (default: what remains of the scene's run)")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False),
+              help="output folder (default: the run folder of the checkpoint)")
+@click.option("--threads", type=int, help="numba threads of this process")
+@click.option("--quiet", is_flag=True, help="no progress bar")
+def resume(checkpoint, steps, out_dir, threads, quiet):
+    """Continue a run from a checkpoint, on any number of ranks."""
+    comm = _world()
+    rank = comm.rank if comm is not None else 0
+
+    def say(text):
+        if rank == 0:
+            click.echo(text, err=True)
+
+    from .resume import resume as resume_sim
+
+    try:
+        _set_threads(threads)
+        sim = resume_sim(checkpoint, comm=comm, out_dir=out_dir, steps=steps)
+    except DemflowError as exc:      # bad files are seen alike by every rank
+        if rank == 0:
+            _fail(exc)
+        sys.exit(exc.exit_status)
+    say(f"resuming {checkpoint} at step {sim.state.step:,} (t = {sim.state.time:.6g} s)")
+    _execute(lambda: sim, None, quiet, comm, say)
+
+
+def _execute(make_sim, steps, quiet, comm, say):
+    """Build (or take) the simulation, run it with a progress bar, report."""
+    rank = comm.rank if comm is not None else 0
+    sim = None
+    try:
+        sim = make_sim()
         n = sim.steps if steps is None else steps
-        p = sim.state.particles
         n_all = sim.init.n
         say(f"demflow {__version__}: {n_all:,} particles, {n:,} steps of dt = "
             f"{sim.state.dt:.4g} s; stages: {', '.join(sim.pipeline.keys)}")
         if comm is not None:
-            _announce_ranks(scene, comm, say)
+            _announce_ranks(sim.ctx.scene, comm, say)
         t0 = time.perf_counter()
         sim.start(n)
         t_setup = time.perf_counter() - t0
@@ -158,22 +195,45 @@ def run(scene_path, steps, out_dir, threads, quiet):
             from mpi4py import MPI
 
             loop = comm.allreduce(loop, op=MPI.MAX)
-        rate = n * n_all / loop if loop > 0 else float("nan")
+        done = sim.state.step - (sim.ctx.last_step - n)
+        rate = done * n_all / loop if loop > 0 else float("nan")
         from .diagnostics import totals
 
         final = totals(sim.state, sim.ctx)
         per = 2.0 * final["contacts"] / max(n_all, 1)
-        say(f"done: {n:,} steps in {loop:.3f} s ({rate:.4g} particle-steps/s; set-up and "
+        if sim.ctx.stop_now:
+            say(f"stopped by a signal at step {sim.state.step:,}; checkpoint written")
+        say(f"done: {done:,} steps in {loop:.3f} s ({rate:.4g} particle-steps/s; set-up and "
             f"compilation {t_setup:.2f} s; {sim.state.n_builds} neighbour-list builds; "
             f"{per:.2f} contacts per particle, {final['wall_contacts']} wall contacts "
             f"at the end)")
         say(_timing_table(sim.ctx.timers))
         if comm is not None:
             _report_balance(sim, comm, say)
+        if sim.ctx.stop_now:
+            sys.exit(130)
+    except PhysicsError as exc:
+        if comm is None and sim is not None:
+            _failure_checkpoint(sim, say)
+        if comm is not None:
+            raise
+        _fail(exc)
     except DemflowError as exc:
         if comm is not None:
             raise
         _fail(exc)
+
+
+def _failure_checkpoint(sim, say):
+    """One rank: keep the state that failed, for inspection (not for resuming blindly)."""
+    from .io.checkpoint import write_checkpoint
+
+    try:
+        path = write_checkpoint(sim.ctx.out_dir / "ckpt" / f"failure_step_{sim.state.step:010d}.h5",
+                                sim.state, sim.ctx)
+        say(f"failure checkpoint: {path}")
+    except Exception as exc:   # the run failed already; report, do not mask it
+        say(f"could not write the failure checkpoint: {exc}")
 
 
 def _announce_ranks(scene, comm, say):

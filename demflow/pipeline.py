@@ -159,14 +159,16 @@ class Pipeline:
         for s in self.stages:
             s.setup(state, ctx)
 
-    def prime(self, state, ctx) -> None:
-        """Build the neighbour list and evaluate the forces at the initial state."""
+    def prime(self, state, ctx, forces: bool = True) -> None:
+        """Build the neighbour list and evaluate the forces at the initial state. A resumed
+        run keeps the forces of its checkpoint (``forces=False``)."""
         ctx.priming = True
+        keys = FORCE_KEYS if forces else ("ghost_exchange", "contact_search", "history_remap")
         try:
             state.rebuild = True
             with ctx.timers.time("setup"):
                 for s in self.stages:
-                    if s.key in FORCE_KEYS:
+                    if s.key in keys:
                         s.run(state, ctx)
         finally:
             ctx.priming = False
@@ -192,6 +194,8 @@ class Pipeline:
             self.step(state, ctx)
             if progress is not None:
                 progress(state.step)
+            if ctx.stop_now:         # a signal: the checkpoint stage has written and says stop
+                break
         ctx.timers.add("loop", time.perf_counter() - t0)
 
     def teardown(self, state, ctx) -> None:

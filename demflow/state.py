@@ -228,3 +228,6 @@ class RunContext:
     boxes: np.ndarray = None
     history_log: list = field(default_factory=list)   # (step, lambda, loads, new weights)
     lambda_log: list = field(default_factory=list)    # (step, lambda) at every check
+    resumed: bool = False          # continuing from a checkpoint
+    stop_requested: bool = False   # a signal arrived: checkpoint and stop
+    stop_now: bool = False

@@ -206,9 +206,18 @@ class Snapshots(Strict):
     every: Annotated[int, Field(ge=1)]
 
 
+class Checkpoints(Strict):
+    """Checkpoints every ``every`` steps (0: only at the end and on SIGINT/SIGTERM); the last
+    ``keep`` are kept."""
+
+    every: Annotated[int, Field(ge=0)] = 0
+    keep: Annotated[int, Field(ge=1)] = 2
+
+
 class Output(Strict):
     dir: Optional[str] = Field(default=None, description="default: out/<scene name>")
     snapshots: Optional[Snapshots] = None
+    checkpoints: Optional[Checkpoints] = None
 
 
 class Guards(Strict):

@@ -24,9 +24,16 @@ TOTAL_KEYS = ("step", "time", "ke_trans", "ke_rot", "pe_grav", "pe_elastic", "co
 
 
 class SnapshotWriter:
-    def __init__(self, path: Path, scene_text: str):
+    """Writes snapshots; with ``from_step`` (a resumed run) an existing file is continued:
+    snapshots from that step on, left by the run that stopped, are replaced."""
+
+    def __init__(self, path: Path, scene_text: str, from_step: int | None = None):
         self.path = Path(path)
         self.xdmf = self.path.with_suffix(".xdmf")
+        self.entries: list[tuple[str, float, int]] = []
+        if from_step is not None and self.path.exists():
+            self._continue(from_step)
+            return
         self.file = h5py.File(self.path, "w")
         self.file.attrs["demflow_version"] = __version__
         self.file.attrs["units"] = "SI: m, kg, s, N, J"
@@ -37,7 +44,19 @@ class SnapshotWriter:
             g.create_dataset(k, shape=(0,), maxshape=(None,),
                              dtype=np.int64 if k in ("step", "contacts", "wall_contacts")
                              else np.float64)
-        self.entries: list[tuple[str, float, int]] = []
+
+    def _continue(self, from_step: int) -> None:
+        self.file = h5py.File(self.path, "a")
+        snaps = self.file["snapshots"]
+        for name in sorted(snaps):
+            if int(name) >= from_step:
+                del snaps[name]
+            else:
+                self.entries.append((name, float(snaps[name].attrs["time"]),
+                                     int(snaps[name]["id"].shape[0])))
+        keep = int(np.sum(self.file["totals/step"][:] < from_step))
+        for k in TOTAL_KEYS:
+            self.file["totals"][k].resize((keep,))
 
     def write(self, step: int, time: float, gid, x, v, omega, radius, totals: dict) -> None:
         order = np.argsort(gid, kind="stable")

@@ -26,7 +26,8 @@ class Snapshots(Stage):
 
         if ctx.rank == 0:
             ctx.out_dir.mkdir(parents=True, exist_ok=True)
-            self.writer = SnapshotWriter(ctx.out_dir / "snapshots.h5", ctx.scene_text)
+            self.writer = SnapshotWriter(ctx.out_dir / "snapshots.h5", ctx.scene_text,
+                                         from_step=state.step if ctx.resumed else None)
 
     def run(self, state, ctx):
         import numpy as np

@@ -60,4 +60,7 @@ def test_particle_leaving_the_domain_exits_with_status_3(tmp_path):
     assert "left the domain" in res.output and "particle id 0" in res.output
     # it reaches the domain edge after 0.05 m at 1 m/s (step 50); checks run every 10 steps
     import re
-    assert int(re.search(r"at step (\d+)", res.output).group(1)) in (50, 60)
+    step = int(re.search(r"at step (\d+)", res.output).group(1))
+    assert step in (50, 60)
+    # the failed state is kept for inspection
+    assert (tmp_path / "o" / "ckpt" / f"failure_step_{step:010d}.h5").exists()

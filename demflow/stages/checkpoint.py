@@ -1,0 +1,71 @@
+"""Output: checkpoints every N steps, at the end of the run, and when SIGINT or SIGTERM
+arrives (the signal is noted, every rank agrees at the next step boundary, the checkpoint is
+written and the run stops). See :mod:`demflow.io.checkpoint` for the file."""
+
+from __future__ import annotations
+
+import signal
+
+from ..pipeline import Stage, Trigger
+
+
+class CheckpointDue(Trigger):
+    def __init__(self, every: int):
+        self.every = every
+
+    def __call__(self, state, ctx):
+        if ctx.size > 1:       # a collective decision: any rank's signal stops every rank
+            from mpi4py import MPI
+
+            ctx.stop_requested = ctx.comm.allreduce(ctx.stop_requested, op=MPI.LOR)
+        return (ctx.stop_requested or state.step == ctx.last_step
+                or (self.every > 0 and state.step % self.every == 0))
+
+    def __repr__(self):
+        return (f"every {self.every} steps, " if self.every else "") + "at the end, on SIGINT/SIGTERM"
+
+
+class Checkpoint(Stage):
+    key = "checkpoint"
+    reads = ("gid", "x", "v", "omega", "force", "torque", "neighbours")
+    writes = ()
+
+    @classmethod
+    def needed(cls, scene, ctx):
+        c = scene.output.checkpoints
+        if c is None:
+            return False, "no output.checkpoints in the scene"
+        return True, (f"every {c.every} steps, at the end and on SIGINT/SIGTERM -> ckpt/, keep "
+                      f"the last {c.keep}")
+
+    def __init__(self, every: int, keep: int):
+        self.trigger = CheckpointDue(every)
+        self.keep = keep
+        self.written = []
+
+    def setup(self, state, ctx):
+        self.folder = ctx.out_dir / "ckpt"
+        self._old = {}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[sig] = signal.signal(sig, self._note)
+            except ValueError:       # not the main thread: no handler
+                pass
+        self.ctx = ctx
+
+    def _note(self, signum, frame):
+        self.ctx.stop_requested = True
+
+    def run(self, state, ctx):
+        from ..io.checkpoint import prune, write_checkpoint
+
+        path = write_checkpoint(self.folder / f"step_{state.step:010d}.h5", state, ctx)
+        if path is not None:
+            self.written.append(path)
+            prune(self.folder, self.keep)
+        if ctx.stop_requested:
+            ctx.stop_now = True
+
+    def teardown(self, state, ctx):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)

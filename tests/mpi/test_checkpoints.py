@@ -1,0 +1,104 @@
+"""Checkpoints and resume under real mpiexec: N steps in one go against N/2, checkpoint,
+resume for N/2 -- bit-identical final states for 1->1, 2->2, 2->3 and 4->1 ranks; a job
+killed in the middle of a checkpoint write leaves the previous checkpoint intact."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from demflow.io.checkpoint import read_checkpoint
+from mpirun import MPIEXEC, env, last_snapshot, mpiexec, write_scene
+
+SCENE = {
+    "name": "ck",
+    "domain": {"lo": [0, 0, 0], "hi": [0.08, 0.08, 0.08]},
+    "materials": {"m": {"density": 2500.0, "youngs_modulus": 5e6, "poisson_ratio": 0.25}},
+    "contact": {"restitution": 0.4, "friction": 0.5, "rolling_friction": 0.05},
+    "walls": {"box": True},
+    "time": {"dt": 2e-5, "steps": 400},
+    "neighbour": {"skin": 0.0004},
+    "particles": [{"lattice": {"region": {"lo": [0, 0, 0], "hi": [0.08, 0.08, 0.05]},
+                               "cells": [16, 16, 10], "diameter_fraction": 0.95,
+                               "speed": [0.3, 0.8], "seed": 4, "material": "m"}}],
+    "output": {"snapshots": {"every": 400}, "checkpoints": {"every": 100, "keep": 4}},
+    "parallel": {"repartition": {"period": 60}},
+}
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ck")
+    scene = write_scene(tmp / "s.yaml", SCENE)
+    res = mpiexec(1, "run", scene, "--out", tmp / "full", "--quiet")
+    assert res.returncode == 0, res.stderr[-2000:]
+    return tmp, scene, last_snapshot(tmp / "full")[0]
+
+
+@pytest.mark.parametrize("before,after", [(1, 1), (2, 2), (2, 3), (4, 1)])
+def test_resume_is_bit_identical(reference, before, after):
+    tmp, scene, ref = reference
+    half = tmp / f"half{before}{after}"
+    res = mpiexec(before, "run", scene, "--out", half, "--steps", 200, "--quiet")
+    assert res.returncode == 0, res.stderr[-2000:]
+    ckpt = half / "ckpt" / "step_0000000200.h5"
+    assert read_checkpoint(ckpt).n_ranks == before
+    res = mpiexec(after, "resume", ckpt, "--quiet")
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "resuming" in res.stderr and "done: 200 steps" in res.stderr
+    got = last_snapshot(half)[0]
+    for k in ("id", "x", "v", "omega"):
+        assert ref[k].tobytes() == got[k].tobytes(), f"{k} differs after {before}->{after}"
+
+
+def test_kill_during_a_checkpoint_write_keeps_the_previous_one(reference):
+    tmp, scene, ref = reference
+    out = tmp / "killed"
+    e = env(DEMFLOW_TEST_CHECKPOINT_PAUSE="200:60")
+    cmd = [str(MPIEXEC), "-n", "2", sys.executable, "-m", "demflow", "run", str(scene),
+           "--out", str(out), "--quiet"]
+    proc = subprocess.Popen(cmd, env=e, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline:
+            if list((out / "ckpt").glob(".step_0000000200.h5.tmp-*")):
+                break
+            time.sleep(0.1)
+        else:
+            pytest.fail("the checkpoint of step 200 never started")
+        time.sleep(0.5)
+        os.killpg(proc.pid, signal.SIGKILL)       # every process of the job, mid-write
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert not (out / "ckpt" / "step_0000000200.h5").exists()
+    previous = out / "ckpt" / "step_0000000100.h5"
+    assert read_checkpoint(previous).step == 100            # intact
+    res = mpiexec(1, "resume", previous, "--quiet")
+    assert res.returncode == 0, res.stderr[-2000:]
+    got = last_snapshot(out)[0]
+    for k in ("id", "x", "v", "omega"):
+        assert ref[k].tobytes() == got[k].tobytes()
+
+
+def test_sigterm_writes_a_checkpoint_and_stops(reference, tmp_path):
+    _, scene, _ = reference
+    d = dict(SCENE, time={"dt": 2e-5, "steps": 10_000_000})
+    d["output"] = {"checkpoints": {"every": 0, "keep": 2}}
+    path = write_scene(tmp_path / "long.yaml", d)
+    cmd = [str(MPIEXEC), "-n", "2", sys.executable, "-m", "demflow", "run", str(path),
+           "--out", str(tmp_path / "o"), "--quiet"]
+    proc = subprocess.Popen(cmd, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    time.sleep(8)
+    proc.send_signal(signal.SIGTERM)       # mpiexec forwards it to the ranks
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode != 0 and "stopped by a signal" in err
+    files = list((tmp_path / "o" / "ckpt").glob("step_*.h5"))
+    assert len(files) == 1 and read_checkpoint(files[0]).step > 0
