@@ -170,8 +170,11 @@ def resume(checkpoint, steps, out_dir, threads, quiet):
 
 def _execute(make_sim, steps, quiet, comm, say):
     """Build (or take) the simulation, run it with a progress bar, report."""
+    from . import signals
+
     rank = comm.rank if comm is not None else 0
     sim = None
+    signals.install()
     try:
         sim = make_sim()
         n = sim.steps if steps is None else steps
@@ -201,8 +204,10 @@ def _execute(make_sim, steps, quiet, comm, say):
 
         final = totals(sim.state, sim.ctx)
         per = 2.0 * final["contacts"] / max(n_all, 1)
-        if sim.ctx.stop_now:
-            say(f"stopped by a signal at step {sim.state.step:,}; checkpoint written")
+        if sim.ctx.stop_requested:
+            written = "checkpoint written" if "checkpoint" in sim.pipeline else \
+                "no checkpoint (the scene has no output.checkpoints)"
+            say(f"stopped by a signal at step {sim.state.step:,}; {written}")
         say(f"done: {done:,} steps in {loop:.3f} s ({rate:.4g} particle-steps/s; set-up and "
             f"compilation {t_setup:.2f} s; {sim.state.n_builds} neighbour-list builds; "
             f"{per:.2f} contacts per particle, {final['wall_contacts']} wall contacts "
@@ -210,7 +215,7 @@ def _execute(make_sim, steps, quiet, comm, say):
         say(_timing_table(sim.ctx.timers))
         if comm is not None:
             _report_balance(sim, comm, say)
-        if sim.ctx.stop_now:
+        if sim.ctx.stop_requested:
             sys.exit(130)
     except PhysicsError as exc:
         if comm is None and sim is not None:
@@ -222,6 +227,8 @@ def _execute(make_sim, steps, quiet, comm, say):
         if comm is not None:
             raise
         _fail(exc)
+    finally:
+        signals.restore()
 
 
 def _failure_checkpoint(sim, say):

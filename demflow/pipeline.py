@@ -31,6 +31,8 @@ from __future__ import annotations
 import time
 from typing import Callable
 
+from . import signals
+
 # every key of the step skeleton, in order; MPI, checkpoint and rerun stages take their place here
 STEP_ORDER = (
     "integrate_first", "rebuild_check", "measure_load", "decide_repartition", "rcb_migrate",
@@ -179,6 +181,11 @@ class Pipeline:
         stages see the state at the end of the step they belong to."""
         state.step += 1
         state.time = state.step * state.dt
+        ctx.stop_requested = signals.requested()
+        if ctx.size > 1:     # a collective decision: a signal to any rank stops every rank
+            from mpi4py import MPI
+
+            ctx.stop_requested = ctx.comm.allreduce(ctx.stop_requested, op=MPI.LOR)
         timers = ctx.timers
         wall, cpu = time.perf_counter, time.process_time
         for s in self.stages:
@@ -194,7 +201,7 @@ class Pipeline:
             self.step(state, ctx)
             if progress is not None:
                 progress(state.step)
-            if ctx.stop_now:         # a signal: the checkpoint stage has written and says stop
+            if ctx.stop_requested:   # a signal: the checkpoint stage (if any) has written
                 break
         ctx.timers.add("loop", time.perf_counter() - t0)
 

@@ -31,6 +31,34 @@ PARTICLE_FIELDS = {
 }
 
 
+def pack_columns(columns, n: int) -> np.ndarray:
+    """Columns (each (n, ...)) as one (n, width) float64 matrix, bit-exact."""
+    out = []
+    for c in columns:
+        c = np.ascontiguousarray(c)
+        c = c.reshape(n, int(np.prod(c.shape[1:], dtype=np.int64)))
+        if c.dtype.kind in "iu":
+            out.append(c.astype(np.int64).view(np.float64))
+        else:
+            out.append(c.astype(np.float64))
+    return np.concatenate(out, axis=1) if out else np.zeros((n, 0))
+
+
+def unpack_columns(buf: np.ndarray, like):
+    """Split a packed matrix back into arrays shaped and typed like ``like`` (per row)."""
+    parts, col = [], 0
+    for arr in like:
+        w = int(np.prod(arr.shape[1:], dtype=np.int64))
+        block = np.ascontiguousarray(buf[:, col:col + w])
+        if arr.dtype.kind in "iu":
+            block = block.view(np.int64).astype(arr.dtype)
+        else:
+            block = block.astype(arr.dtype)
+        parts.append(block.reshape((buf.shape[0],) + arr.shape[1:]))
+        col += w
+    return parts
+
+
 class Particles:
     """Per-rank particle arrays (structure of arrays)."""
 
@@ -68,21 +96,15 @@ class Particles:
         return sum(int(np.prod(getattr(self, k).shape[1:], dtype=np.int64)) for k in names)
 
     def pack(self, rows: np.ndarray, names) -> np.ndarray:
-        """Rows of the named fields as one float64 matrix (ids and indices are exact below
-        2^53)."""
-        cols = [getattr(self, k)[rows].reshape(len(rows), self.row_width((k,))).astype(np.float64)
-                for k in names]
-        return np.concatenate(cols, axis=1) if cols else np.zeros((len(rows), 0))
+        """Rows of the named fields as one float64 matrix, bit-exact: floats are widened,
+        integers travel as their 64 bits (a view, not a conversion)."""
+        return pack_columns([getattr(self, k)[rows] for k in names], len(rows))
 
     def unpack_into(self, buf: np.ndarray, start: int, names) -> None:
         """Write packed rows into rows [start, start + len(buf))."""
-        col = 0
-        for k in names:
-            arr = getattr(self, k)
-            w = int(np.prod(arr.shape[1:], dtype=np.int64))
-            arr[start:start + buf.shape[0]] = buf[:, col:col + w].reshape(
-                (buf.shape[0],) + arr.shape[1:]).astype(arr.dtype)
-            col += w
+        arrays = [getattr(self, k) for k in names]
+        for arr, part in zip(arrays, unpack_columns(buf, arrays)):
+            arr[start:start + buf.shape[0]] = part
 
     def resize(self, n_owned: int, n_ghost: int, keep_owned: int | None = None) -> None:
         """Reallocate every array for n_owned + n_ghost rows, keeping the first
@@ -229,5 +251,4 @@ class RunContext:
     history_log: list = field(default_factory=list)   # (step, lambda, loads, new weights)
     lambda_log: list = field(default_factory=list)    # (step, lambda) at every check
     resumed: bool = False          # continuing from a checkpoint
-    stop_requested: bool = False   # a signal arrived: checkpoint and stop
-    stop_now: bool = False
+    stop_requested: bool = False   # a signal arrived: checkpoint (if configured) and stop

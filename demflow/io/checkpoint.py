@@ -12,9 +12,10 @@ Layout (schema 1, SI units; particle rows ordered by global id)::
 
 Forces and torques are part of the state: velocity Verlet's first half-step uses the forces
 of the previous step, and recomputing them from the saved velocities would not reproduce them.
-Writing: gathered to rank 0, written to a temporary name in the same folder, flushed, fsynced
-and renamed; the last ``keep`` checkpoints are kept. (The collective ``mpio`` back end comes
-with a parallel h5py.)
+Two back ends, one layout: with several ranks and an h5py built with MPI, every rank writes
+its slab collectively (``mpio``); otherwise the rows are gathered to rank 0. Either way the
+file is written under a temporary name in the same folder, flushed, fsynced and renamed, and
+the last ``keep`` checkpoints are kept.
 """
 
 from __future__ import annotations
@@ -59,9 +60,21 @@ def local_rows(state, ctx):
     return cols, hist
 
 
+BACKEND_ENV = "DEMFLOW_CHECKPOINT_BACKEND"   # "gather" forces the gathered writer
+
+
+def backend(ctx) -> str:
+    """``mpio`` when h5py is built with MPI and there are several ranks, else ``gather``."""
+    if ctx.size > 1 and h5py.get_config().mpi and os.environ.get(BACKEND_ENV) != "gather":
+        return "mpio"
+    return "gather"
+
+
 def write_checkpoint(path: Path, state, ctx) -> Path | None:
-    """Collective over ranks: gather to rank 0 and write ``path`` atomically there."""
+    """Collective over ranks: write ``path`` atomically, with the mpio or the gather back end."""
     cols, hist = local_rows(state, ctx)
+    if backend(ctx) == "mpio":
+        return _write_mpio(Path(path), state, ctx, cols, hist)
     if ctx.size > 1:
         parts = ctx.comm.gather((cols, hist), root=0)
         if ctx.rank != 0:
@@ -75,47 +88,136 @@ def write_checkpoint(path: Path, state, ctx) -> Path | None:
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
         with h5py.File(tmp, "w") as f:
-            a = f.attrs
-            a["schema_version"] = SCHEMA_VERSION
-            a["demflow_version"] = __version__
-            a["step"] = state.step
-            a["time"] = state.time
-            a["dt"] = state.dt
-            a["scene"] = ctx.scene_text
-            a["scene_path"] = str(ctx.scene_path)
-            a["weights"] = np.asarray(ctx.weights, dtype=np.float64)
-            a["n_ranks"] = ctx.size
-            a["random_state"] = "none: random numbers are drawn only by the initial lattice"
             ids = cols["id"].astype(np.int64)
-            a["particle_count"] = ids.shape[0]
-            a["id_sum"] = int(ids.sum())
-            a["id_xor"] = int(np.bitwise_xor.reduce(ids)) if ids.size else 0
+            _attributes(f, state, ctx, (ids.shape[0], int(ids.sum()),
+                                        int(np.bitwise_xor.reduce(ids)) if ids.size else 0))
             g = f.create_group("particles")
             for k in PARTICLE_KEYS:
                 g.create_dataset(k, data=cols[k][order])
-                if k == "x" and os.environ.get(PAUSE_ENV):
-                    at, seconds = os.environ[PAUSE_ENV].split(":")
-                    if int(at) == state.step:
-                        f.flush()
-                        time.sleep(float(seconds))
+                if k == "x":
+                    _test_pause(f, state)
             c = f.create_group("contacts")
             c.create_dataset("owner", data=hist[0][hist_order])
             c.create_dataset("partner", data=hist[1][hist_order])
             c.create_dataset("spring", data=hist[2][hist_order])
             f.attrs["complete"] = True
             f.flush()
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-        dir_fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
+        _commit(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()
     return path
+
+
+def _test_pause(f, state) -> None:
+    """The test hook: stop for a while with this file half written."""
+    if os.environ.get(PAUSE_ENV):
+        at, seconds = os.environ[PAUSE_ENV].split(":")
+        if int(at) == state.step:
+            f.flush()
+            time.sleep(float(seconds))
+
+
+def _attributes(f, state, ctx, checksum) -> None:
+    a = f.attrs
+    a["schema_version"] = SCHEMA_VERSION
+    a["demflow_version"] = __version__
+    a["step"] = state.step
+    a["time"] = state.time
+    a["dt"] = state.dt
+    a["scene"] = ctx.scene_text
+    a["scene_path"] = str(ctx.scene_path)
+    a["weights"] = np.asarray(ctx.weights, dtype=np.float64)
+    a["n_ranks"] = ctx.size
+    a["random_state"] = "none: random numbers are drawn only by the initial lattice"
+    a["particle_count"], a["id_sum"], a["id_xor"] = checksum
+
+
+def _commit(tmp: Path, path: Path) -> None:
+    """fsync the file, rename it over the final name, fsync the folder."""
+    with open(tmp, "rb+") as fh:
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+
+
+def _write_mpio(path: Path, state, ctx, cols, hist) -> Path:
+    """Collective parallel write: rows are first sent to the rank that owns their id range
+    (rank r holds ids [r N/P, (r+1) N/P)), so that each rank writes one contiguous slab, at
+    the exclusive scan of the counts, in the same layout as the gathered writer."""
+    from mpi4py import MPI
+
+    from ..parallel.comm import id_checksum
+    from ..parallel.migrate import _displ
+    from ..state import pack_columns, unpack_columns
+
+    comm = ctx.comm
+    size, rank = comm.size, comm.rank
+    ids = cols["id"].astype(np.int64)
+    checksum = id_checksum(comm, ids)
+    n_total = checksum[0]
+    bounds = np.array([r * n_total // size for r in range(size + 1)])
+
+    def redistribute(columns, key):
+        dest = np.searchsorted(bounds, key, side="right") - 1
+        order = np.argsort(dest, kind="stable")
+        counts = np.bincount(dest, minlength=size).astype(np.int64)
+        packed = pack_columns([c[order] for c in columns], len(order))
+        width = packed.shape[1]
+        recv_counts = np.empty_like(counts)
+        comm.Alltoall(counts, recv_counts)
+        out = np.empty((int(recv_counts.sum()), width))
+        s_sizes, r_sizes = counts * width, recv_counts * width
+        comm.Alltoallv([packed.ravel(), (s_sizes, _displ(s_sizes)), MPI.DOUBLE],
+                       [out.ravel() if out.size else out.reshape(-1),
+                        (r_sizes, _displ(r_sizes)), MPI.DOUBLE])
+        return unpack_columns(out, columns)
+
+    mine = dict(zip(PARTICLE_KEYS, redistribute([cols[k] for k in PARTICLE_KEYS], ids)))
+    order = np.argsort(mine["id"], kind="stable")
+    mine = {k: v[order] for k, v in mine.items()}
+    start = int(bounds[rank])
+    if not np.array_equal(mine["id"], np.arange(start, start + mine["id"].shape[0])):
+        raise RuntimeError("checkpoint rows are not the contiguous id range of this rank")
+    h_owner, h_partner, h_spring = redistribute(list(hist), hist[0].astype(np.int64))
+    h_order = np.lexsort((h_partner, h_owner))
+    h_owner, h_partner, h_spring = h_owner[h_order], h_partner[h_order], h_spring[h_order]
+    m_local = h_owner.shape[0]
+    m_start = comm.exscan(m_local)      # collective on every rank; None on rank 0
+    m_start = 0 if rank == 0 else int(m_start)
+    m_total = comm.allreduce(m_local)
+    n_local = mine["id"].shape[0]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{comm.bcast(os.getpid(), root=0)}")
+    try:
+        with h5py.File(tmp, "w", driver="mpio", comm=comm) as f:
+            _attributes(f, state, ctx, checksum)
+            g = f.create_group("particles")
+            for k in PARTICLE_KEYS:
+                arr = mine[k]
+                ds = g.create_dataset(k, shape=(n_total,) + arr.shape[1:], dtype=arr.dtype)
+                with ds.collective:
+                    ds[start:start + n_local] = arr
+                if k == "x":
+                    _test_pause(f, state)
+            c = f.create_group("contacts")
+            for name, arr in (("owner", h_owner), ("partner", h_partner), ("spring", h_spring)):
+                ds = c.create_dataset(name, shape=(m_total,) + arr.shape[1:], dtype=arr.dtype)
+                with ds.collective:
+                    ds[m_start:m_start + m_local] = arr
+            f.attrs["complete"] = True
+        comm.Barrier()
+        if rank == 0:
+            _commit(tmp, path)
+        comm.Barrier()
+    finally:
+        if rank == 0 and tmp.exists():
+            tmp.unlink()
+    return path if rank == 0 else None
 
 
 def prune(folder: Path, keep: int) -> None:

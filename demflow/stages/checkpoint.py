@@ -4,8 +4,6 @@ written and the run stops). See :mod:`demflow.io.checkpoint` for the file."""
 
 from __future__ import annotations
 
-import signal
-
 from ..pipeline import Stage, Trigger
 
 
@@ -14,10 +12,6 @@ class CheckpointDue(Trigger):
         self.every = every
 
     def __call__(self, state, ctx):
-        if ctx.size > 1:       # a collective decision: any rank's signal stops every rank
-            from mpi4py import MPI
-
-            ctx.stop_requested = ctx.comm.allreduce(ctx.stop_requested, op=MPI.LOR)
         return (ctx.stop_requested or state.step == ctx.last_step
                 or (self.every > 0 and state.step % self.every == 0))
 
@@ -45,16 +39,6 @@ class Checkpoint(Stage):
 
     def setup(self, state, ctx):
         self.folder = ctx.out_dir / "ckpt"
-        self._old = {}
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                self._old[sig] = signal.signal(sig, self._note)
-            except ValueError:       # not the main thread: no handler
-                pass
-        self.ctx = ctx
-
-    def _note(self, signum, frame):
-        self.ctx.stop_requested = True
 
     def run(self, state, ctx):
         from ..io.checkpoint import prune, write_checkpoint
@@ -63,9 +47,3 @@ class Checkpoint(Stage):
         if path is not None:
             self.written.append(path)
             prune(self.folder, self.keep)
-        if ctx.stop_requested:
-            ctx.stop_now = True
-
-    def teardown(self, state, ctx):
-        for sig, old in self._old.items():
-            signal.signal(sig, old)

@@ -12,26 +12,34 @@ import numpy as np
 import yaml
 
 BIN = Path(sys.executable).parent
-MPIEXEC = BIN / "mpiexec"
+# the environment's own mpiexec (the MPICH wheel); DEMFLOW_MPIEXEC names another, with
+# DEMFLOW_MPIEXEC_ARGS (e.g. Debian's Open MPI for the parallel-HDF5 environment)
+MPIEXEC = Path(os.environ.get("DEMFLOW_MPIEXEC") or BIN / "mpiexec")
+MPIEXEC_ARGS = os.environ.get("DEMFLOW_MPIEXEC_ARGS", "").split()
 # variables of an MPI singleton in this process would confuse the child's mpiexec
 _LEAKY = ("OMPI_", "PMIX_", "PMI_", "PRTE_", "ORTE_", "HYDRA_", "MPIR_", "MPICH_")
+_KEEP = ("OMPI_ALLOW_RUN_AS_ROOT", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM")
 
 
 def env(**extra):
-    e = {k: v for k, v in os.environ.items() if not k.startswith(_LEAKY)}
+    e = {k: v for k, v in os.environ.items() if not k.startswith(_LEAKY) or k in _KEEP}
     e.update(NUMBA_NUM_THREADS="1", PYTHONUNBUFFERED="1")
     e.update(extra)
     return e
 
 
+def launcher(n):
+    return [str(MPIEXEC), *MPIEXEC_ARGS, "-n", str(n)]
+
+
 def mpiexec(n, *args, timeout=240, **extra):
-    cmd = [str(MPIEXEC), "-n", str(n), sys.executable, "-m", "demflow", *map(str, args)]
+    cmd = launcher(n) + [sys.executable, "-m", "demflow", *map(str, args)]
     return subprocess.run(cmd, env=env(**extra), capture_output=True, text=True,
                           timeout=timeout)
 
 
 def mpi_python(n, script: Path, *args, timeout=240):
-    cmd = [str(MPIEXEC), "-n", str(n), sys.executable, str(script), *map(str, args)]
+    cmd = launcher(n) + [sys.executable, str(script), *map(str, args)]
     return subprocess.run(cmd, env=env(), capture_output=True, text=True, timeout=timeout)
 
 

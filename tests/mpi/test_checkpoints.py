@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from demflow.io.checkpoint import read_checkpoint
-from mpirun import MPIEXEC, env, last_snapshot, mpiexec, write_scene
+from mpirun import env, last_snapshot, launcher, mpiexec, write_scene
 
 SCENE = {
     "name": "ck",
@@ -59,8 +59,8 @@ def test_kill_during_a_checkpoint_write_keeps_the_previous_one(reference):
     tmp, scene, ref = reference
     out = tmp / "killed"
     e = env(DEMFLOW_TEST_CHECKPOINT_PAUSE="200:60")
-    cmd = [str(MPIEXEC), "-n", "2", sys.executable, "-m", "demflow", "run", str(scene),
-           "--out", str(out), "--quiet"]
+    cmd = launcher(2) + [sys.executable, "-m", "demflow", "run", str(scene), "--out", str(out),
+                         "--quiet"]
     proc = subprocess.Popen(cmd, env=e, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             start_new_session=True)
     try:
@@ -92,8 +92,8 @@ def test_sigterm_writes_a_checkpoint_and_stops(reference, tmp_path):
     d = dict(SCENE, time={"dt": 2e-5, "steps": 10_000_000})
     d["output"] = {"checkpoints": {"every": 0, "keep": 2}}
     path = write_scene(tmp_path / "long.yaml", d)
-    cmd = [str(MPIEXEC), "-n", "2", sys.executable, "-m", "demflow", "run", str(path),
-           "--out", str(tmp_path / "o"), "--quiet"]
+    cmd = launcher(2) + [sys.executable, "-m", "demflow", "run", str(path), "--out",
+                         str(tmp_path / "o"), "--quiet"]
     proc = subprocess.Popen(cmd, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     time.sleep(8)
@@ -102,3 +102,35 @@ def test_sigterm_writes_a_checkpoint_and_stops(reference, tmp_path):
     assert proc.returncode != 0 and "stopped by a signal" in err
     files = list((tmp_path / "o" / "ckpt").glob("step_*.h5"))
     assert len(files) == 1 and read_checkpoint(files[0]).step > 0
+
+
+def test_back_ends_write_the_same_file(reference, tmp_path):
+    """The gathered and (with a parallel h5py) the collective mpio writer give one layout:
+    every dataset and attribute reads back identically through either."""
+    import h5py
+
+    _, scene, _ = reference
+    files = {}
+    for backend in ("gather", "auto"):
+        out = tmp_path / backend
+        extra = {"DEMFLOW_CHECKPOINT_BACKEND": backend}
+        res = mpiexec(3, "run", scene, "--out", out, "--steps", 100, "--quiet", **extra)
+        assert res.returncode == 0, res.stderr[-2000:]
+        files[backend] = out / "ckpt" / "step_0000000100.h5"
+    with h5py.File(files["gather"]) as a, h5py.File(files["auto"]) as b:
+        names = []
+        a.visit(names.append)
+        other = []
+        b.visit(other.append)
+        assert sorted(names) == sorted(other)
+        for name in names:
+            if isinstance(a[name], h5py.Dataset):
+                assert a[name].dtype == b[name].dtype and a[name].shape == b[name].shape
+                assert a[name][()].tobytes() == b[name][()].tobytes(), name
+        # the rank weights follow measured times, which differ between two runs
+        attrs = [{k: str(v) for k, v in f.attrs.items() if k != "weights"} for f in (a, b)]
+        assert attrs[0] == attrs[1]
+        assert a.attrs["weights"].shape == b.attrs["weights"].shape == (3,)
+    assert read_checkpoint(files["auto"]).step == 100
+    # say which back end "auto" was, so the log shows that both were exercised
+    print("parallel h5py:", h5py.get_config().mpi)
