@@ -30,6 +30,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import ConfigError
+from .slabs import backend, by_id_range, id_slab
 
 SCHEMA_VERSION = 1
 PARTICLE_KEYS = ("id", "x", "v", "omega", "force", "torque", "radius", "material",
@@ -58,16 +59,6 @@ def local_rows(state, ctx):
     else:
         hist = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3), p.real))
     return cols, hist
-
-
-BACKEND_ENV = "DEMFLOW_CHECKPOINT_BACKEND"   # "gather" forces the gathered writer
-
-
-def backend(ctx) -> str:
-    """``mpio`` when h5py is built with MPI and there are several ranks, else ``gather``."""
-    if ctx.size > 1 and h5py.get_config().mpi and os.environ.get(BACKEND_ENV) != "gather":
-        return "mpio"
-    return "gather"
 
 
 def write_checkpoint(path: Path, state, ctx) -> Path | None:
@@ -146,44 +137,17 @@ def _commit(tmp: Path, path: Path) -> None:
 
 
 def _write_mpio(path: Path, state, ctx, cols, hist) -> Path:
-    """Collective parallel write: rows are first sent to the rank that owns their id range
-    (rank r holds ids [r N/P, (r+1) N/P)), so that each rank writes one contiguous slab, at
-    the exclusive scan of the counts, in the same layout as the gathered writer."""
-    from mpi4py import MPI
-
+    """Collective parallel write: rows are first sent to the rank that owns their id range,
+    so that each rank writes one contiguous slab, at the exclusive scan of the counts, in the
+    same layout as the gathered writer."""
     from ..parallel.comm import id_checksum
-    from ..parallel.migrate import _displ
-    from ..state import pack_columns, unpack_columns
 
     comm = ctx.comm
-    size, rank = comm.size, comm.rank
-    ids = cols["id"].astype(np.int64)
-    checksum = id_checksum(comm, ids)
-    n_total = checksum[0]
-    bounds = np.array([r * n_total // size for r in range(size + 1)])
-
-    def redistribute(columns, key):
-        dest = np.searchsorted(bounds, key, side="right") - 1
-        order = np.argsort(dest, kind="stable")
-        counts = np.bincount(dest, minlength=size).astype(np.int64)
-        packed = pack_columns([c[order] for c in columns], len(order))
-        width = packed.shape[1]
-        recv_counts = np.empty_like(counts)
-        comm.Alltoall(counts, recv_counts)
-        out = np.empty((int(recv_counts.sum()), width))
-        s_sizes, r_sizes = counts * width, recv_counts * width
-        comm.Alltoallv([packed.ravel(), (s_sizes, _displ(s_sizes)), MPI.DOUBLE],
-                       [out.ravel() if out.size else out.reshape(-1),
-                        (r_sizes, _displ(r_sizes)), MPI.DOUBLE])
-        return unpack_columns(out, columns)
-
-    mine = dict(zip(PARTICLE_KEYS, redistribute([cols[k] for k in PARTICLE_KEYS], ids)))
-    order = np.argsort(mine["id"], kind="stable")
-    mine = {k: v[order] for k, v in mine.items()}
-    start = int(bounds[rank])
-    if not np.array_equal(mine["id"], np.arange(start, start + mine["id"].shape[0])):
-        raise RuntimeError("checkpoint rows are not the contiguous id range of this rank")
-    h_owner, h_partner, h_spring = redistribute(list(hist), hist[0].astype(np.int64))
+    rank = comm.rank
+    checksum = id_checksum(comm, cols["id"].astype(np.int64))
+    mine, start, n_total = id_slab(comm, {k: cols[k] for k in PARTICLE_KEYS})
+    h_owner, h_partner, h_spring = by_id_range(comm, list(hist), hist[0].astype(np.int64),
+                                               n_total)
     h_order = np.lexsort((h_partner, h_owner))
     h_owner, h_partner, h_spring = h_owner[h_order], h_partner[h_order], h_spring[h_order]
     m_local = h_owner.shape[0]
