@@ -72,7 +72,9 @@ def main():
     out = Path(args.out)
     work = Path(os.environ.get("TMPDIR", "/tmp")) / "demflow-scaling"
     work.mkdir(parents=True, exist_ok=True)
-    run(1, 5, work, "warm")                      # compile once into the shared cache
+    # compile once into the shared cache, serial and parallel kernels both, before timing
+    run(1, 5, work, "warm")
+    run(1, 5, work, "warm4", threads=[4])
     probe = run(2, 2, work, "probe")
     if probe["owned"] is None or len(probe["owned"]) != 2:
         sys.exit("mpiexec did not start one MPI job of 2 ranks (mismatched MPI libraries?):\n"
