@@ -40,6 +40,14 @@ def _world():
     return comm
 
 
+def _say(rank):
+    """Echo to stderr on rank 0 only."""
+    def say(text):
+        if rank == 0:
+            click.echo(text, err=True)
+    return say
+
+
 def _rank_threads(scene, threads, comm):
     if threads is None and scene.parallel.threads is not None and comm is not None:
         if len(scene.parallel.threads) != comm.size:
@@ -119,10 +127,7 @@ def run(scene_path, steps, out_dir, threads, quiet):
     """Run a scene."""
     comm = _world()
     rank = comm.rank if comm is not None else 0
-
-    def say(text):
-        if rank == 0:
-            click.echo(text, err=True)
+    say = _say(rank)
 
     try:
         scene, text = _load(scene_path)
@@ -150,10 +155,7 @@ def resume(checkpoint, steps, out_dir, threads, quiet):
     """Continue a run from a checkpoint, on any number of ranks."""
     comm = _world()
     rank = comm.rank if comm is not None else 0
-
-    def say(text):
-        if rank == 0:
-            click.echo(text, err=True)
+    say = _say(rank)
 
     from .resume import resume as resume_sim
 
