@@ -89,16 +89,21 @@ def test_kill_during_a_checkpoint_write_keeps_the_previous_one(reference):
 
 def test_sigterm_writes_a_checkpoint_and_stops(reference, tmp_path):
     _, scene, _ = reference
-    d = dict(SCENE, time={"dt": 2e-5, "steps": 10_000_000})
+    d = dict(SCENE, time={"dt": 2e-5, "steps": 200_000})   # minutes: stopped long before
     d["output"] = {"checkpoints": {"every": 0, "keep": 2}}
     path = write_scene(tmp_path / "long.yaml", d)
     cmd = launcher(2) + [sys.executable, "-m", "demflow", "run", str(path), "--out",
                          str(tmp_path / "o"), "--quiet"]
     proc = subprocess.Popen(cmd, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
-    time.sleep(8)
-    proc.send_signal(signal.SIGTERM)       # mpiexec forwards it to the ranks
-    _, err = proc.communicate(timeout=60)
+                            text=True, start_new_session=True)
+    try:
+        time.sleep(8)
+        proc.send_signal(signal.SIGTERM)       # mpiexec forwards it to the ranks
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:                # never leave the job running
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=30)
     assert proc.returncode != 0 and "stopped by a signal" in err
     files = list((tmp_path / "o" / "ckpt").glob("step_*.h5"))
     assert len(files) == 1 and read_checkpoint(files[0]).step > 0
