@@ -188,7 +188,8 @@ def _execute(make_sim, steps, quiet, comm, say):
         t0 = time.perf_counter()
         sim.start(n)
         t_setup = time.perf_counter() - t0
-        extra = (lambda: f"  lambda {sim.ctx.lam:.3f}") if comm is not None else None
+        extra = (lambda: f"  lambda {sim.ctx.lam:.3f}  weights "
+                 + " ".join(f"{w:.3f}" for w in sim.ctx.weights)) if comm is not None else None
         progress = Progress(sim.state.step, sim.state.step + n, n_all,
                             enabled=not quiet and rank == 0, extra=extra)
         try:

@@ -57,3 +57,19 @@ def test_rcb_on_comm_self_with_lattice_planes():
                         (0, 0, 0), (1, 1, 1), parts=3)
     share = np.bincount(part.dest, minlength=3) / len(x)
     assert np.all(np.abs(share - caps) <= 0.01 * caps)
+
+
+def test_rcb_is_incremental():
+    """A 1 % change of the capacities moves few particles: the cuts move a little, they are
+    not drawn anew. 4 parts of a random cloud; at most ~3 % of the particles change rank
+    (the moved share of each cut is about the change of its target, 1 % of a part)."""
+    rng = np.random.default_rng(3)
+    x = rng.uniform(0, 1, size=(20000, 3))
+    caps = np.array([0.25, 0.25, 0.25, 0.25])
+    nudged = caps * np.array([1.01, 0.99, 1.0, 1.0])
+    a = weighted_rcb(MPI.COMM_SELF, x, np.ones(len(x)), np.arange(len(x)), caps,
+                     (0, 0, 0), (1, 1, 1), parts=4)
+    b = weighted_rcb(MPI.COMM_SELF, x, np.ones(len(x)), np.arange(len(x)), nudged / nudged.sum(),
+                     (0, 0, 0), (1, 1, 1), parts=4)
+    moved = np.mean(a.dest != b.dest)
+    assert 0 < moved < 0.03
