@@ -2,7 +2,6 @@
 class of bad input."""
 
 import xml.etree.ElementTree as ET
-from pathlib import Path
 
 import h5py
 import numpy as np

@@ -31,7 +31,7 @@ def migrate(comm, p: Particles, nl: NeighbourList | None, dest: np.ndarray, hist
             step: int) -> NeighbourList:
     """Send every owned particle to ``dest[i]``; return the history of the new owned rows as a
     NeighbourList whose rows follow the new order (its nbr and mirror are not used)."""
-    size, rank = comm.size, comm.rank
+    size = comm.size
     n = p.n_owned
     before = id_checksum(comm, p.gid[:n])
     names = Particles.MIGRATING

@@ -137,7 +137,7 @@ def check(scene: Scene, init: InitialParticles, source_name: str) -> None:
         raise ConfigError(problems)
     pairs = overlapping_pairs(init.x, init.radius, tol)
     for i, j, frac in pairs[:MAX_LISTED]:
-        what = "coincides with" if frac >= 1.0 else f"overlaps"
+        what = "coincides with" if frac >= 1.0 else "overlaps"
         amount = "" if frac >= 1.0 else f" by {frac:.3g} of the smaller radius"
         problems.append(f"{source_name}: in {_label(scene, init, i)}: {what} particle id {j} "
                         f"({_label(scene, init, j)}){amount}; expected at most {tol:g} "

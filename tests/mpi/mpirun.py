@@ -8,7 +8,6 @@ import sys
 from pathlib import Path
 
 import h5py
-import numpy as np
 import yaml
 
 BIN = Path(sys.executable).parent

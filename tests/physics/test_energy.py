@@ -19,7 +19,6 @@ against a dt/64 reference; the observed order log2(err(dt)/err(dt/2)) must lie i
 import math
 
 import numpy as np
-import pytest
 
 from demflow import physics
 from demflow.diagnostics import totals

@@ -1,7 +1,6 @@
 """The stage pipeline: only what the scene requires is built, data flow is checked, and any
 stage can be replaced by key."""
 
-import numpy as np
 import pytest
 
 from demflow.pipeline import DataFlowError, Pipeline, Stage

@@ -2,7 +2,6 @@
 Prints one JSON line from rank 0."""
 
 import json
-import sys
 
 import numpy as np
 from mpi4py import MPI
