@@ -54,6 +54,16 @@ def test_resume_is_bit_identical(reference, before, after):
         assert ref[k].tobytes() == got[k].tobytes(), f"{k} differs after {before}->{after}"
 
 
+def _kill_ranks(out):
+    """Some launchers (Open MPI) start ranks outside mpiexec's process group: kill every
+    process that names this run's folder, and wait until none is left."""
+    for _ in range(50):
+        subprocess.run(["pkill", "-9", "-f", str(out)], check=False)
+        if subprocess.run(["pgrep", "-f", str(out)], capture_output=True).returncode != 0:
+            return
+        time.sleep(0.2)
+
+
 def test_kill_during_a_checkpoint_write_keeps_the_previous_one(reference):
     tmp, scene, ref = reference
     out = tmp / "killed"
@@ -76,6 +86,7 @@ def test_kill_during_a_checkpoint_write_keeps_the_previous_one(reference):
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
+        _kill_ranks(out)
     assert not (out / "ckpt" / "step_0000000200.h5").exists()
     previous = out / "ckpt" / "step_0000000100.h5"
     assert read_checkpoint(previous).step == 100            # intact
@@ -103,6 +114,7 @@ def test_sigterm_writes_a_checkpoint_and_stops(reference, tmp_path):
         if proc.poll() is None:                # never leave the job running
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(timeout=30)
+        _kill_ranks(tmp_path / "o")
     assert proc.returncode != 0 and "stopped by a signal" in err
     files = list((tmp_path / "o" / "ckpt").glob("step_*.h5"))
     assert len(files) == 1 and read_checkpoint(files[0]).step > 0
