@@ -24,14 +24,15 @@ def totals(state, ctx) -> dict:
         "ke_rot": float(0.5 * np.sum(inertia * np.einsum("ij,ij->i", w, w))),
         "pe_grav": float(-np.sum(m * (p.x[:n].astype(np.float64) @ np.asarray(ctx.gravity)))),
     }
-    out["pe_elastic"] = elastic_energy(state, ctx)
+    wall_delta = _wall_overlaps(state, ctx)
+    out["pe_elastic"] = elastic_energy(state, ctx, wall_delta)
     nl = state.neighbours
     pair_contacts = 0
     if nl is not None and nl.n_entries:
         pair_contacts = int(cpu.count_touching(nl.n_rows, p.gid, nl.offsets, nl.nbr, nl.nbr_gid,
                                                nl.touching))
     out["contacts"] = pair_contacts
-    out["wall_contacts"] = int(np.sum(_wall_overlaps(state, ctx) > 0.0))
+    out["wall_contacts"] = int(np.sum(wall_delta > 0.0))
     if ctx.comm is not None and ctx.size > 1:
         from mpi4py import MPI
 
@@ -51,7 +52,7 @@ def _wall_overlaps(state, ctx):
     return p.radius[:n, None] - d
 
 
-def elastic_energy(state, ctx) -> float:
+def elastic_energy(state, ctx, wall_delta=None) -> float:
     p = state.particles
     n = p.n_owned
     t = ctx.tables
@@ -64,7 +65,7 @@ def elastic_energy(state, ctx) -> float:
         else:
             total += float(cpu.hertz_pair_energy(nl.n_rows, p.gid, p.x, p.radius, p.material,
                                                  nl.offsets, nl.nbr, nl.nbr_gid, t.e_star))
-    delta = _wall_overlaps(state, ctx)
+    delta = _wall_overlaps(state, ctx) if wall_delta is None else wall_delta
     if delta.size:
         dpos = np.where(delta > 0.0, delta, 0.0)
         r = p.radius[:n, None].astype(np.float64)
