@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from .dispatch import jit, parallel_kernel
+from .dispatch import STREAMING_MIN, jit, parallel_kernel
 
 from . import jitable  # noqa: F401  (registers the law functions)
 from . import laws
@@ -352,7 +352,7 @@ def wall_forces(n, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, 
             force[i, 2] += m * g[2]
 
 
-@parallel_kernel
+@parallel_kernel(min_rows=STREAMING_MIN)
 def body_force(n, mass, g, force, assign):
     """Gravity: F += m g (N)."""
     for i in prange(n):
@@ -363,7 +363,7 @@ def body_force(n, mass, g, force, assign):
                 force[i, d] += mass[i] * g[d]
 
 
-@parallel_kernel
+@parallel_kernel(min_rows=STREAMING_MIN)
 def verlet_first(n, x, v, w, force, torque, inv_mass, inv_inertia, dt, rotate, x_ref):
     """First half of velocity Verlet: v += F/m dt/2, x += v dt, omega += T/I dt/2.
 
@@ -388,7 +388,7 @@ def verlet_first(n, x, v, w, force, torque, inv_mass, inv_inertia, dt, rotate, x
     return moved
 
 
-@parallel_kernel
+@parallel_kernel(min_rows=STREAMING_MIN)
 def verlet_final(n, v, w, force, torque, inv_mass, inv_inertia, dt, rotate):
     """Second half of velocity Verlet: v += F/m dt/2, omega += T/I dt/2."""
     half = 0.5 * dt

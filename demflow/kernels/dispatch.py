@@ -21,6 +21,10 @@ import numba
 from numba import njit
 
 PARALLEL_MIN = 2048   # below this many rows a kernel runs serially
+# streaming kernels (a few flops per row) gain from threads only on long arrays: below this a
+# thread launch (tens of microseconds, much more when another process holds a core) costs
+# more than the work
+STREAMING_MIN = 32768
 
 
 def _source_hash() -> str:
@@ -73,7 +77,8 @@ class Kernel:
     numba runs one thread.
     """
 
-    def __init__(self, fn):
+    def __init__(self, fn, min_rows: int = PARALLEL_MIN):
+        self.min_rows = min_rows
         with _cache_dir():
             self.parallel = njit(parallel=True, cache=True, error_model="numpy")(fn)
             self.serial = njit(cache=True, error_model="numpy")(_clone(fn, "_serial"))
@@ -82,10 +87,13 @@ class Kernel:
         self.__wrapped__ = fn
 
     def __call__(self, n, *args):
-        if n < PARALLEL_MIN or numba.get_num_threads() == 1:
+        if n < self.min_rows or numba.get_num_threads() == 1:
             return self.serial(n, *args)
         return self.parallel(n, *args)
 
 
-def parallel_kernel(fn) -> Kernel:
-    return Kernel(fn)
+def parallel_kernel(fn=None, *, min_rows: int = PARALLEL_MIN):
+    """``@parallel_kernel`` or ``@parallel_kernel(min_rows=STREAMING_MIN)``."""
+    if fn is None:
+        return lambda f: Kernel(f, min_rows)
+    return Kernel(fn, min_rows)
