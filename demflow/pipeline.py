@@ -171,7 +171,7 @@ class Pipeline:
             with ctx.timers.time("setup"):
                 for s in self.stages:
                     if s.key in keys:
-                        s.run(state, ctx)
+                        self._run_stage(s, state, ctx)
         finally:
             ctx.priming = False
             state.rebuild = False
@@ -191,8 +191,19 @@ class Pipeline:
         for s in self.stages:
             if s.trigger(state, ctx):
                 t0, c0 = wall(), cpu()
-                s.run(state, ctx)
+                self._run_stage(s, state, ctx)
                 timers.add(s.key, wall() - t0, cpu() - c0)
+
+    @staticmethod
+    def _run_stage(s, state, ctx) -> None:
+        """Run one stage; with a device, move data to the side the stage runs on first."""
+        device = state.device
+        if device is None:
+            s.run(state, ctx)
+            return
+        device.before(s, state)
+        s.run(state, ctx)
+        device.after(s, state)
 
     def run(self, state, ctx, n_steps: int, progress: Callable[[int], None] | None = None) -> None:
         ctx.last_step = state.step + n_steps
@@ -204,6 +215,13 @@ class Pipeline:
             if ctx.stop_requested:   # a signal: the checkpoint stage (if any) has written
                 break
         ctx.timers.add("loop", time.perf_counter() - t0)
+        self.sync_host(state)
+
+    @staticmethod
+    def sync_host(state) -> None:
+        """Make the host arrays current (after a run on a device)."""
+        if state.device is not None and state.device.device_dirty:
+            state.device.download(state)
 
     def teardown(self, state, ctx) -> None:
         for s in self.stages:

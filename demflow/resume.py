@@ -20,7 +20,7 @@ from .parallel.migrate import HISTORY_WIDTH, _history_as_list
 from .scenes import InitialParticles
 
 
-def resume(path, comm=None, out_dir=None, steps: int | None = None) -> Simulation:
+def resume(path, comm=None, out_dir=None, steps: int | None = None, device=None) -> Simulation:
     ck = read_checkpoint(path)
     scene = parse_scene(ck.scene_text, f"{path} (its scene)")
     P = ck.particles
@@ -35,7 +35,7 @@ def resume(path, comm=None, out_dir=None, steps: int | None = None) -> Simulatio
     size = comm.size if comm is not None else 1
     out = Path(out_dir) if out_dir is not None else Path(path).resolve().parent.parent
     sim = build(scene, ck.scene_text, ck.scene_path, out_dir=out, init=init, comm=comm,
-                weights=ck.weights if size == ck.n_ranks else None)
+                weights=ck.weights if size == ck.n_ranks else None, device=device)
     if sim.state.dt != ck.dt:
         raise ConfigError(f"{path}: the scene gives dt = {sim.state.dt!r} s but the checkpoint "
                           f"was written with dt = {ck.dt!r} s")

@@ -46,6 +46,7 @@ class GhostExchanger:
         self.halo = halo
         self.send = [np.zeros(0, dtype=np.int64)] * comm.size
         self.recv_counts = np.zeros(comm.size, dtype=np.int64)
+        self.version = 0          # changes whenever the send lists do
 
     def rebuild(self, p: Particles) -> None:
         comm = self.comm
@@ -56,6 +57,7 @@ class GhostExchanger:
         self.recv_counts = np.empty_like(send_counts)
         comm.Alltoall(send_counts, self.recv_counts)
         n_ghost = int(self.recv_counts.sum())
+        self.version += 1
         p.resize(n, n_ghost)
         self._exchange(p, Particles.GHOST_FULL, send_counts)
 
@@ -63,19 +65,27 @@ class GhostExchanger:
         send_counts = np.array([len(s) for s in self.send], dtype=np.int64)
         self._exchange(p, Particles.GHOST_STEP, send_counts)
 
+    def send_rows(self) -> np.ndarray:
+        return np.concatenate(self.send) if self.send else np.zeros(0, dtype=np.int64)
+
     def _exchange(self, p: Particles, names, send_counts) -> None:
         width = p.row_width(names)
-        rows = np.concatenate(self.send) if self.send else np.zeros(0, dtype=np.int64)
-        sendbuf = p.pack(rows, names).ravel()
+        recv = self.exchange_rows(p.pack(self.send_rows(), names), width)
+        p.unpack_into(recv, p.n_owned, names)
+
+    def exchange_rows(self, sendbuf: np.ndarray, width: int) -> np.ndarray:
+        """Packed float64 rows (in send-list order) out, the ghosts' rows in."""
+        send_counts = np.array([len(s) for s in self.send], dtype=np.int64)
         recvbuf = np.empty(int(self.recv_counts.sum()) * width)
         s_sizes = send_counts * width
         r_sizes = self.recv_counts * width
-        self.comm.Alltoallv([sendbuf, (s_sizes, _displ(s_sizes)), MPI.DOUBLE],
-                            [recvbuf, (r_sizes, _displ(r_sizes)), MPI.DOUBLE])
-        p.unpack_into(recvbuf.reshape(-1, width), p.n_owned, names)
+        self.comm.Alltoallv([np.ascontiguousarray(sendbuf).ravel(), (s_sizes, _displ(s_sizes)),
+                             MPI.DOUBLE], [recvbuf, (r_sizes, _displ(r_sizes)), MPI.DOUBLE])
+        return recvbuf.reshape(-1, width)
 
     def permuted(self, perm: np.ndarray) -> None:
         """The owned rows were re-ordered (new row i = old row perm[i])."""
         inverse = np.empty_like(perm)
         inverse[perm] = np.arange(len(perm))
         self.send = [inverse[s] for s in self.send]
+        self.version += 1

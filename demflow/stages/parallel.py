@@ -156,6 +156,7 @@ class GhostExchange(Stage):
     key = "ghost_exchange"
     reads = ("x", "v", "omega")
     writes = ("ghosts",)
+    device_aware = True     # a GPU rank moves only the ghost rows between steps
 
     @classmethod
     def needed(cls, scene, ctx):
@@ -168,7 +169,45 @@ class GhostExchange(Stage):
         state.permute_hooks.append(self.exchanger.permuted)
 
     def run(self, state, ctx):
-        if state.rebuild:
+        d = state.device
+        if d is None:
+            if state.rebuild:
+                self.exchanger.rebuild(state.particles)
+            else:
+                self.exchanger.refresh(state.particles)
+        elif state.rebuild:        # new ghost sets and array sizes: through the host
+            if d.device_dirty:
+                d.download(state)
             self.exchanger.rebuild(state.particles)
+            d.host_dirty = True
         else:
-            self.exchanger.refresh(state.particles)
+            self._refresh_on_device(state, d)
+
+    def _refresh_on_device(self, state, d):
+        """Pack the sent rows' x, v, omega on the device, exchange only those, unpack the
+        received ghosts into place on the device."""
+        from numba import cuda
+
+        from ..kernels import cuda as k
+
+        if d.host_dirty:
+            d.upload(state)
+        ex = self.exchanger
+        if getattr(self, "_rows_version", None) != ex.version:
+            rows = ex.send_rows()
+            self._rows = cuda.to_device(rows if len(rows) else np.zeros(1, dtype=np.int64))
+            self._n_send = len(rows)
+            self._rows_version = ex.version
+        a = d.arrays
+        buf = cuda.device_array((max(self._n_send, 1), 9), dtype=np.float64)
+        if self._n_send:
+            k.pack_ghost_rows[k.blocks(self._n_send), k.THREADS](self._n_send, self._rows, a["x"],
+                                                                 a["v"], a["omega"], buf)
+        recv = ex.exchange_rows(buf.copy_to_host()[:self._n_send], 9)
+        n_recv = recv.shape[0]
+        if n_recv:
+            dev = cuda.to_device(np.ascontiguousarray(recv))
+            k.unpack_ghost_rows[k.blocks(n_recv), k.THREADS](n_recv, d.n_owned, dev, a["x"],
+                                                             a["v"], a["omega"])
+        d.device_dirty = True
+        d.synchronize()

@@ -1,0 +1,290 @@
+"""The kernel stages on a CUDA device: the same keys, reads, writes, triggers and ``needed``
+as their CPU counterparts (they subclass them), with ``run`` launching the kernels of
+:mod:`demflow.kernels.cuda` on the device copy of the state (:mod:`demflow.device`).
+
+Each ``run`` ends with a device synchronisation, so that a stage's timer holds its kernels'
+time (kernel launches are asynchronous) and the load the balancer measures is real.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import PhysicsError
+from ..kernels import cpu
+from .forces import ContactForces
+from .guards import Guards
+from .integrate import IntegrateFinal, IntegrateFirst
+from .neighbours import ContactSearch, HistoryRemap, RebuildCheck
+from .walls import Gravity, Walls
+
+
+def _k():
+    from ..kernels import cuda as k
+
+    return k
+
+
+class _OnDevice:
+    on_device = True
+
+    def dev(self, state):
+        return state.device
+
+
+class CudaIntegrateFirst(_OnDevice, IntegrateFirst):
+    def run(self, state, ctx):
+        k, d = _k(), state.device
+        a = d.arrays
+        n = d.n_owned
+        d.scalar[0:1].copy_to_device(np.zeros(1))
+        if n:
+            k.verlet_first[k.blocks(n), k.THREADS](n, a["x"], a["v"], a["omega"], a["force"],
+                                                   a["torque"], a["inv_mass"], a["inv_inertia"],
+                                                   state.dt, ctx.rotate, a["x_ref"], d.scalar)
+        d.synchronize()
+
+
+class CudaRebuildCheck(_OnDevice, RebuildCheck):
+    writes = ()       # it changes no device data
+
+    def run(self, state, ctx):
+        state.moved_sq = float(state.device.scalar[0:1].copy_to_host()[0])
+        RebuildCheck.run(self, state, ctx)
+
+
+class CudaContactSearch(_OnDevice, ContactSearch):
+    """Kernel 1 on the device: bounds, cell index and per-cell counts (atomics), prefix sum,
+    scatter and per-cell sort; owned rows re-ordered by cell; neighbour rows counted, summed,
+    filled and sorted by partner id; mirrors."""
+
+    def setup(self, state, ctx):
+        ContactSearch.setup(self, state, ctx)
+        self.two_pass = ctx.scene.neighbour.kernel == "two_pass"
+
+    def _bin(self, n, x, lo, inv_h, dims, n_cells):
+        k, cuda = _k(), state_cuda()
+        cell = cuda.device_array(max(n, 1), dtype=np.int64)
+        counts = cuda.to_device(np.zeros(n_cells, dtype=np.int64))
+        if n:
+            k.cell_index[k.blocks(n), k.THREADS](n, x, lo, inv_h, dims, cell, counts)
+        start = k.exclusive_scan(counts, n_cells)
+        fill = cuda.to_device(np.zeros(n_cells, dtype=np.int64))
+        order = cuda.device_array(max(n, 1), dtype=np.int64)
+        if n:
+            k.scatter_to_cells[k.blocks(n), k.THREADS](n, cell, start, fill, order)
+            k.sort_cells[k.blocks(n_cells), k.THREADS](n_cells, start, order)
+        return cell, start, order
+
+    def _grid(self, d, n_total):
+        """The host grid rule of :func:`demflow.kernels.cells.grid_for` on device bounds."""
+        k, cuda = _k(), state_cuda()
+        box = cuda.to_device(np.array([np.inf] * 3 + [-np.inf] * 3))
+        if n_total:
+            k.bounds[k.blocks(n_total), k.THREADS](n_total, d.arrays["x"], box)
+        b = box.copy_to_host()
+        if n_total == 0:
+            return np.zeros(3), np.ones(3), np.ones(3, dtype=np.int64)
+        lo, extent = b[:3], np.maximum(b[3:] - b[:3], 0.0)
+        budget = 4 * n_total + 64
+        size = float(self.cell_size)
+        while True:
+            dims = np.floor(extent / size).astype(np.int64) + 1
+            if int(np.prod(dims)) <= budget:
+                break
+            size *= 1.26
+        return lo, np.full(3, 1.0 / size), dims
+
+    def _permute(self, d, perm, n):
+        k, cuda = _k(), state_cuda()
+        for name, arr in list(d.arrays.items()):
+            if arr.shape[0] == 0 or n == 0:
+                continue
+            width = int(np.prod(arr.shape[1:]))
+            flat = arr.reshape(arr.shape[0], width) if arr.ndim > 2 else arr
+            out = cuda.device_array(arr.shape, dtype=arr.dtype)
+            oflat = out.reshape(arr.shape[0], width) if arr.ndim > 2 else out
+            if arr.ndim == 1:
+                k.gather_rows_1d[k.blocks(n), k.THREADS](n, perm, flat, oflat)
+            elif width:
+                k.gather_rows_2d[k.blocks(n), k.THREADS](n, perm, flat, oflat)
+            if arr.shape[0] > n:       # ghost rows keep their place
+                out[n:].copy_to_device(arr[n:])
+            d.arrays[name] = out
+
+    def run(self, state, ctx):
+        from ..device import DeviceNeighbours
+
+        k, cuda, d = _k(), state_cuda(), state.device
+        n, n_total = d.n_owned, d.n_owned + d.n_ghost
+        lo, inv_h, dims = self._grid(d, n_total)
+        n_cells = int(np.prod(dims))
+        g_lo, g_inv, g_dims = cuda.to_device(lo), cuda.to_device(inv_h), cuda.to_device(dims)
+        # spatial order of the owned rows, for locality
+        _, _, perm = self._bin(n, d.arrays["x"], g_lo, g_inv, g_dims, n_cells)
+        self._permute(d, perm, n)
+        if state.permute_hooks:
+            host_perm = perm.copy_to_host()[:n]
+            for hook in state.permute_hooks:
+                hook(host_perm)
+        cell, start, order = self._bin(n_total, d.arrays["x"], g_lo, g_inv, g_dims, n_cells)
+        a = d.arrays
+        counts = cuda.device_array(max(n, 1), dtype=np.int64)
+        if n:
+            k.count_neighbours[k.blocks(n), k.THREADS](n, a["x"], a["radius"], self.skin, cell,
+                                                       start, order, g_dims, counts)
+        offsets = k.exclusive_scan(counts, n)
+        m = int(offsets[n:n + 1].copy_to_host()[0])
+        nbr = cuda.device_array(max(m, 1), dtype=np.int64)
+        nbr_gid = cuda.device_array(max(m, 1), dtype=np.int64)
+        mirror = cuda.device_array(max(m, 1), dtype=np.int64)
+        if n:
+            k.fill_neighbours[k.blocks(n), k.THREADS](n, a["x"], a["radius"], self.skin, cell,
+                                                      start, order, g_dims, a["gid"], offsets,
+                                                      nbr, nbr_gid)
+            k.find_mirrors[k.blocks(n), k.THREADS](n, a["gid"], offsets, nbr, nbr_gid, mirror)
+        spring = cuda.to_device(np.zeros((m if ctx.history else 0, 3), dtype=d.real))
+        touching = cuda.to_device(np.zeros(m, dtype=np.int8))
+        d.previous_neighbours, d.previous_order = d.neighbours, perm
+        d.neighbours = DeviceNeighbours(n, m, {
+            "offsets": offsets, "nbr": nbr[:m], "nbr_gid": nbr_gid[:m], "mirror": mirror[:m],
+            "touching": touching, "spring": spring})
+        if self.two_pass:
+            d.pairs(m)
+        if n:
+            k.copy_rows[k.blocks(n), k.THREADS](n, a["x"], a["x_ref"])
+        d.synchronize()
+        state.n_builds += 1
+
+
+class CudaHistoryRemap(_OnDevice, HistoryRemap):
+    def run(self, state, ctx):
+        k, d = _k(), state.device
+        old, new = d.previous_neighbours, d.neighbours
+        n = new.n_rows
+        if n and new.n_entries:
+            if old is None or old.n_entries == 0:
+                old_spring = state_cuda().to_device(np.zeros((1, 3), dtype=d.real))
+                old_offsets = state_cuda().to_device(np.zeros(n + 1, dtype=np.int64))
+                old_gid = state_cuda().to_device(np.zeros(1, dtype=np.int64))
+            else:
+                old_spring, old_offsets, old_gid = old.spring, old.offsets, old.nbr_gid
+            k.remap_history[k.blocks(n), k.THREADS](n, d.previous_order, old_offsets, old_gid,
+                                                    old_spring, new.offsets, new.nbr_gid,
+                                                    new.spring)
+        d.previous_neighbours = None
+        d.synchronize()
+
+
+class CudaContactForces(_OnDevice, ContactForces):
+    def setup(self, state, ctx):
+        ContactForces.setup(self, state, ctx)
+        cuda = state_cuda()
+        self.d_prm = cuda.to_device(self.prm)
+        self.d_opt = cuda.to_device(self.opt)
+        self.d_opt_setup = cuda.to_device(self.opt_setup)
+
+    def run(self, state, ctx):
+        k, d = _k(), state.device
+        a, nl = d.arrays, d.neighbours
+        n = nl.n_rows
+        opt = self.d_opt_setup if ctx.priming else self.d_opt
+        args = (n, a["gid"], a["x"], a["v"], a["omega"], a["radius"], a["mass"], a["material"],
+                nl.offsets, nl.nbr, nl.nbr_gid, d.e_star, d.g_star, self.d_prm, opt, nl.spring)
+        if n == 0:
+            d.synchronize()
+            return
+        if ctx.scene.neighbour.kernel == "two_pass" and nl.n_entries:
+            pf, pta, ptb = d.pairs(nl.n_entries)
+            k.pair_pass[k.blocks(n), k.THREADS](*args, pf, pta, ptb, nl.touching, d.status)
+            k.gather_pass[k.blocks(n), k.THREADS](n, a["gid"], nl.offsets, nl.nbr, nl.nbr_gid,
+                                                  nl.mirror, nl.touching, pf, pta, ptb,
+                                                  ctx.history, nl.spring, a["force"],
+                                                  a["torque"])
+        else:
+            k.gather_contacts[k.blocks(n), k.THREADS](*args, nl.touching, a["force"],
+                                                      a["torque"], d.status)
+        status = d.status.copy_to_host()
+        if status[0] == cpu.STATUS_COINCIDENT:
+            raise PhysicsError(
+                "two particles have coincident centres", step=state.step,
+                particle=int(status[1]), rank=ctx.rank,
+                cause="particles placed at the same position", fix="move one of the particles")
+
+
+class CudaWalls(_OnDevice, Walls):
+    def setup(self, state, ctx):
+        Walls.setup(self, state, ctx)
+        cuda = state_cuda()
+        self.d_prm = cuda.to_device(self.prm)
+        self.d_opt = cuda.to_device(self.opt)
+        self.d_opt_setup = cuda.to_device(self.opt_setup)
+
+    def run(self, state, ctx):
+        k, d = _k(), state.device
+        a = d.arrays
+        n = d.n_owned
+        if n:
+            k.wall_forces[k.blocks(n), k.THREADS](
+                n, a["x"], a["v"], a["omega"], a["radius"], a["mass"], a["material"],
+                d.wall_points, d.wall_normals, d.e_wall, d.g_wall, self.d_prm,
+                self.d_opt_setup if ctx.priming else self.d_opt, a["wall_spring"],
+                a["wall_touch"], d.gravity, self.gravity, a["force"], a["torque"], self.assign)
+        d.synchronize()
+
+
+class CudaGravity(_OnDevice, Gravity):
+    def run(self, state, ctx):
+        k, d = _k(), state.device
+        n = d.n_owned
+        if n:
+            k.body_force[k.blocks(n), k.THREADS](n, d.arrays["mass"], d.gravity,
+                                                 d.arrays["force"], self.assign)
+        d.synchronize()
+
+
+class CudaIntegrateFinal(_OnDevice, IntegrateFinal):
+    def run(self, state, ctx):
+        k, d = _k(), state.device
+        a = d.arrays
+        n = d.n_owned
+        if n:
+            k.verlet_final[k.blocks(n), k.THREADS](n, a["v"], a["omega"], a["force"], a["torque"],
+                                                   a["inv_mass"], a["inv_inertia"], state.dt,
+                                                   ctx.rotate)
+        d.synchronize()
+
+
+class CudaGuards(_OnDevice, Guards):
+    """The guards' scan on the device; only on a failure is the state downloaded, so that the
+    host guard can name the particle."""
+
+    def run(self, state, ctx):
+        k, d = _k(), state.device
+        a, nl = d.arrays, d.neighbours
+        n = d.n_owned
+        if n == 0:
+            return
+        d.scalar.copy_to_device(np.zeros(2))
+        if not hasattr(self, "d_lo"):
+            cuda = state_cuda()
+            self.d_lo, self.d_hi = cuda.to_device(self.lo), cuda.to_device(self.hi)
+        k.guard_scan[k.blocks(n), k.THREADS](n, a["x"], a["v"], a["omega"], a["radius"],
+                                             a["gid"], self.d_lo, self.d_hi, d.wall_points,
+                                             d.wall_normals, nl.offsets, nl.nbr, nl.nbr_gid,
+                                             d.scalar)
+        code, ratio = d.scalar.copy_to_host()
+        if code > 0 or not ratio <= self.limit:
+            d.download(state)
+            Guards.run(self, state, ctx)
+
+
+def state_cuda():
+    from numba import cuda
+
+    return cuda
+
+
+CUDA_STAGES = {cls.key: cls for cls in (
+    CudaIntegrateFirst, CudaRebuildCheck, CudaContactSearch, CudaHistoryRemap, CudaContactForces,
+    CudaWalls, CudaGravity, CudaIntegrateFinal, CudaGuards)}

@@ -1,0 +1,103 @@
+"""GPU backend cases, run in a child process so that the CUDA target (or numba's CUDA
+simulator, ``NUMBA_ENABLE_CUDASIM=1``, which numba reads at import) is chosen before numba
+loads. Each case prints one JSON object; ``test_cuda_backend.py`` asserts on it.
+
+    python tests/gpu/cases.py compare|scan|neighbours
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from helpers import make_sim, scene_dict  # noqa: E402
+
+STEPS = 40
+
+
+def scene(kernel="two_pass", precision="float64", cells=(4, 4, 3)):
+    """Frictional, rolling-resistant spheres in a closed box under gravity: every kernel and
+    the contact history are exercised, and the list is rebuilt during the run."""
+    return scene_dict(
+        domain={"lo": [0, 0, 0], "hi": [0.04, 0.04, 0.04]},
+        materials={"m": {"density": 2500.0, "youngs_modulus": 5e6, "poisson_ratio": 0.25}},
+        contact={"restitution": 0.5, "friction": 0.5, "rolling_friction": 0.02},
+        walls={"box": True}, gravity=[0, 0, -9.81], precision=precision,
+        time={"dt": 2e-5, "steps": STEPS}, neighbour={"skin": 0.0005, "kernel": kernel},
+        particles=[{"lattice": {"region": {"lo": [0, 0, 0], "hi": [0.04, 0.04, 0.03]},
+                                "cells": list(cells), "diameter_fraction": 0.98,
+                                "speed": [0.2, 0.5], "seed": 3, "material": "m"}}])
+
+
+def run(d, device):
+    sim = make_sim(d, device=device)
+    sim.run(STEPS)
+    out = {k: v.astype(np.float64) for k, v in sim.owned_sorted().items()}
+    out["builds"] = sim.state.n_builds
+    nl = sim.state.neighbours
+    out["contacts"] = int(nl.touching.sum())
+    return out
+
+
+def case_compare():
+    ref = run(scene(), "cpu")
+    res = {"builds": ref["builds"], "contacts": ref["contacts"]}
+    for label, kernel, precision in (("two_pass", "two_pass", "float64"),
+                                     ("gather", "gather", "float64"),
+                                     ("float32", "two_pass", "float32")):
+        got = run(scene(kernel, precision), "cuda")
+        res[label] = {k: float(np.abs(got[k] - ref[k]).max() / np.abs(ref[k]).max())
+                      for k in ("x", "v", "omega", "force")}
+        res[label]["ids"] = bool(np.array_equal(got["gid"], ref["gid"]))
+        res[label]["contacts"] = got["contacts"]
+    cpu32 = run(scene("two_pass", "float32"), "cpu")
+    res["cpu_float32"] = {k: float(np.abs(cpu32[k] - ref[k]).max() / np.abs(ref[k]).max())
+                          for k in ("x", "v", "omega", "force")}
+    return res
+
+
+def case_scan():
+    from numba import cuda
+
+    from demflow.kernels.cuda import SCAN_BLOCK, exclusive_scan
+
+    rng = np.random.default_rng(1)
+    sizes = [0, 1, SCAN_BLOCK - 1, SCAN_BLOCK, SCAN_BLOCK + 1, 3 * SCAN_BLOCK + 7]
+    ok = {}
+    for n in sizes:
+        a = rng.integers(0, 40, size=max(n, 1)).astype(np.int64)
+        got = exclusive_scan(cuda.to_device(a), n).copy_to_host()
+        want = np.concatenate([[0], np.cumsum(a[:n])])
+        ok[str(n)] = bool(np.array_equal(got, want))
+    return ok
+
+
+def case_neighbours():
+    """The device neighbour list of a polydisperse packing against brute force."""
+    from demflow.kernels.cells import brute_force_neighbours
+
+    d = scene(cells=(5, 4, 3))
+    d["particles"][0]["lattice"]["diameter_fraction"] = 1.0
+    rng = np.random.default_rng(7)
+    sim = make_sim(d, device="cuda")
+    p = sim.state.particles
+    p.radius[:] *= rng.uniform(0.9, 1.0, size=p.n_owned)
+    p.set_mass_properties(sim.ctx.tables.density)
+    sim.start(1)                     # uploads, builds the list on the device
+    sim.state.device.download(sim.state)
+    p, nl = sim.state.particles, sim.state.neighbours
+    ref = brute_force_neighbours(p.x, p.radius, sim.ctx.skin, p.gid)
+    rows = [[int(g) for g in nl.nbr_gid[nl.offsets[i]:nl.offsets[i + 1]]] for i in range(p.n_owned)]
+    mirrors_ok = all(nl.nbr[nl.mirror[k]] == i for i in range(p.n_owned)
+                     for k in range(nl.offsets[i], nl.offsets[i + 1]))
+    return {"equal": rows == ref, "entries": int(nl.offsets[-1]), "mirrors": bool(mirrors_ok),
+            "sorted_rows": all(r == sorted(r) for r in rows)}
+
+
+if __name__ == "__main__":
+    print(json.dumps(globals()["case_" + sys.argv[1]]()))

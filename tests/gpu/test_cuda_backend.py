@@ -1,0 +1,87 @@
+"""The CUDA backend against the CPU backend.
+
+Without a GPU (CI) the CUDA kernels run under numba's CUDA simulator; on a GPU machine they run
+for real (``DEMFLOW_CUDASIM=1`` forces the simulator). Each case runs in a child process
+(numba chooses its CUDA target at import).
+
+Tolerances. float64: bit identity is not expected across devices (the GPU contracts
+a*b + c into fused multiply-adds, ~1 ulp per operation), and 40 steps of a contact network
+amplify such differences by orders of magnitude at most; 1e-9 of each field's largest value
+is far above that and far below any physical difference. float32 (against the float64 CPU
+run): positions carry float32's 6e-8 relative rounding per step, 1e-5 allows 40 steps of it
+with margin; contact forces depend on overlaps ~1e-3 of the coordinates, so their float32
+precision is ~6e-8 / 1e-3 = 6e-5 per evaluation, and 1e-2 bounds 40 steps of it for forces,
+velocities and spins.
+"""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+CASES = Path(__file__).with_name("cases.py")
+
+
+def real_gpu() -> bool:
+    if os.environ.get("DEMFLOW_CUDASIM") == "1" or not shutil.which("nvidia-smi"):
+        return False
+    return subprocess.run(["nvidia-smi", "-L"], capture_output=True).returncode == 0
+
+
+REAL = real_gpu()
+
+
+def gpu_env():
+    env = dict(os.environ, NUMBA_NUM_THREADS="1")
+    if not REAL:
+        env["NUMBA_ENABLE_CUDASIM"] = "1"
+    return env
+
+
+def case(name, timeout=900):
+    pytest.importorskip("numba.cuda")
+    res = subprocess.run([sys.executable, str(CASES), name], env=gpu_env(), capture_output=True,
+                         text=True, timeout=timeout)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def compare():
+    return case("compare")
+
+
+def test_device_prefix_sum_equals_numpy():
+    assert all(case("scan").values())
+
+
+def test_device_neighbour_list_equals_brute_force():
+    r = case("neighbours")
+    assert r["entries"] > 60, "the case must have neighbours to compare"
+    assert r["equal"] and r["sorted_rows"] and r["mirrors"]
+
+
+@pytest.mark.parametrize("kernel", ["two_pass", "gather"])
+def test_cuda_float64_agrees_with_cpu(compare, kernel, report):
+    r = compare[kernel]
+    assert compare["builds"] >= 2 and compare["contacts"] > 0, "the case must rebuild and touch"
+    assert r["ids"]
+    for k in ("x", "v", "omega", "force"):
+        report(f"cuda {kernel} float64 against cpu: {k} (rel. to max)", r[k], 0.0, 1e-9)
+        assert r[k] <= 1e-9, (k, r[k])
+
+
+def test_cuda_float32_error_within_float32_precision(compare, report):
+    r = compare["float32"]
+    assert r["ids"]
+    assert r["x"] <= 1e-5
+    for k in ("v", "omega", "force"):
+        assert r[k] <= 1e-2, (k, r[k])
+    for k in ("x", "v", "omega", "force"):
+        report(f"cuda float32 against cpu float64: {k} (rel. to max)", r[k], 0.0, 0.0)
+        # the two backends' float32 runs share their error to within the same bounds
+        assert abs(r[k] - compare["cpu_float32"][k]) <= (1e-5 if k == "x" else 1e-2)

@@ -1,0 +1,222 @@
+"""GPU ranks, measured on a GPU machine: one GPU on the reference packing, against one CPU rank
+of many threads, and the paper's heterogeneous run (one GPU rank beside CPU ranks of unequal
+thread counts) with weighted against unweighted repartitioning.
+
+    python tools/bench_gpu.py --out DIR [--parts single,big,cpu,hetero]
+        [--steps-1m 10000] [--steps-4m 300] [--cpu-steps 200] [--hetero-steps 2000]
+        [--cpu-threads 16] [--hetero-threads 2,2,2,2,2,5]
+
+Each part runs ``demflow run`` in a child process and reads its report: particle-steps/s of
+the time loop (set-up and JIT compilation excluded, reported on their own), the device memory
+the state holds per particle, and for the MPI runs ``balance.json`` and ``timings.h5``.
+Writes DIR/gpu.json, DIR/gpu.md and, for the heterogeneous runs, DIR/hetero-*/plots/*.png.
+The ideal gain of weighting comes from the rank speeds measured in the unweighted run:
+unweighted, the step lasts max_i(n_i / s_i); weighted at best N / sum(s_i).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from benchinfo import ROOT, command_line, header  # noqa: E402
+
+KERNEL_STAGES = ("integrate_first", "contact_search", "history_remap", "contact_forces",
+                 "walls", "gravity", "integrate_final")
+
+
+def scene_file(work: Path, name: str, base: str, **over) -> Path:
+    d = yaml.safe_load((ROOT / "configs" / base).read_text())
+    for k, v in over.items():
+        if isinstance(v, dict):
+            d.setdefault(k, {}).update(v)
+        else:
+            d[k] = v
+    path = work / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(d, sort_keys=False))
+    return path
+
+
+def parse(log: str) -> dict:
+    m = re.search(r"done: ([\d,]+) steps in ([\d.]+) s \(([\d.e+]+) particle-steps/s; set-up "
+                  r"and compilation ([\d.]+) s", log)
+    if not m:
+        raise RuntimeError("no report in the log:\n" + log[-3000:])
+    out = {"steps": int(m.group(1).replace(",", "")), "seconds": float(m.group(2)),
+           "rate": float(m.group(3)), "setup_s": float(m.group(4))}
+    d = re.search(r"state (\d+) B/particle .*?device memory in use (\d+) of (\d+) MiB", log)
+    if d:
+        out.update(state_bytes_per_particle=int(d.group(1)), device_used_mib=int(d.group(2)),
+                   device_total_mib=int(d.group(3)))
+    return out
+
+
+def demflow(args, env=None, ranks=None):
+    cmd = [sys.executable, "-m", "demflow", *map(str, args)]
+    if ranks:
+        mpi = os.environ.get("DEMFLOW_MPIEXEC") or shutil.which("mpiexec")
+        cmd = [mpi, *os.environ.get("DEMFLOW_MPIEXEC_ARGS", "").split(), "-n", str(ranks)] + cmd
+    res = subprocess.run(cmd, env=dict(os.environ, **(env or {})), capture_output=True,
+                         text=True, cwd=ROOT)
+    if res.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{res.stderr[-4000:]}")
+    print(res.stderr[-1500:], flush=True)
+    return res.stderr
+
+
+def part_single(work, args):
+    out = {}
+    for precision in ("float64", "float32"):
+        path = scene_file(work, f"p1m-{precision}", "packing1m.yaml", precision=precision)
+        log = demflow(["run", path, "--device", "cuda", "--steps", args.steps_1m, "--quiet",
+                       "--out", work / f"p1m-{precision}"])
+        out[precision] = parse(log)
+    return out
+
+
+def part_big(work, args):
+    path = scene_file(work, "p4m", "packing4m.yaml")
+    return parse(demflow(["run", path, "--device", "cuda", "--steps", args.steps_4m, "--quiet",
+                          "--out", work / "p4m"]))
+
+
+def part_cpu(work, args):
+    path = scene_file(work, "p1m-cpu", "packing1m.yaml")
+    env = {"NUMBA_NUM_THREADS": str(args.cpu_threads)}
+    demflow(["run", path, "--steps", 5, "--quiet", "--threads", args.cpu_threads, "--out",
+             work / "p1m-cpu-warm"], env)                 # compiles the parallel kernels
+    return parse(demflow(["run", path, "--steps", args.cpu_steps, "--quiet", "--threads",
+                          args.cpu_threads, "--out", work / "p1m-cpu"], env))
+
+
+def part_hetero(work, args):
+    cpu = [int(t) for t in args.hetero_threads.split(",")]
+    ranks = len(cpu) + 1
+    threads = [1] + cpu
+    devices = ["cuda"] + ["cpu"] * len(cpu)
+    out = {"ranks": ranks, "threads": threads, "devices": devices}
+    env = {"NUMBA_NUM_THREADS": str(max(threads))}
+    for weighted in (False, True, False, True):       # alternating, two of each
+        tag = "weighted" if weighted else "unweighted"
+        path = scene_file(work, f"hetero-{tag}", "packing1m.yaml", parallel={
+            "threads": threads, "devices": devices,
+            "repartition": {"weighted": weighted, "period": 1000, "check_every": 100,
+                            "imbalance_threshold": 0.1, "hysteresis": 0.05}},
+            output={"rerun": {"every": 100, "points": 20000}})
+        run_dir = work / f"hetero-{tag}"
+        log = demflow(["run", path, "--steps", args.hetero_steps, "--quiet", "--out", run_dir],
+                      env, ranks=ranks)
+        res = parse(log)
+        bal = json.loads((run_dir / "balance.json").read_text())
+        res["balance"] = bal
+        demflow(["plot", run_dir])
+        out.setdefault(tag, []).append(res)
+    # rank speeds (particles x steps per kernel second) from the unweighted runs
+    un = out["unweighted"][-1]["balance"]
+    steps = out["unweighted"][-1]["steps"]
+    speeds, shares = [], []
+    for owned, sec in zip(un["owned"], un["seconds_per_stage"]):
+        kernel = sum(sec.get(k, 0.0) for k in KERNEL_STAGES)
+        speeds.append(owned * steps / kernel if kernel > 0 else 0.0)
+        shares.append(owned)
+    n = sum(shares)
+    t_un = max(s / v for s, v in zip(shares, speeds) if v > 0)
+    t_w = n / sum(speeds)
+    out["rank_speeds"] = speeds
+    out["ideal_gain"] = 1.0 - t_w / t_un
+    tw = min(r["seconds"] for r in out["weighted"])
+    tu = min(r["seconds"] for r in out["unweighted"])
+    out["achieved_gain"] = 1.0 - tw / tu
+    return out
+
+
+def report(res, args) -> str:
+    lines = [header(command_line()), "", f"GPU: {res.get('gpu', 'unknown')}", ""]
+    if "single" in res:
+        lines += ["## One GPU, configs/packing1m.yaml (1,000,188 particles)", "",
+                  "| precision | steps | loop (s) | particle-steps/s | set-up + JIT (s) | "
+                  "state B/particle | device MiB in use |", "|---|---|---|---|---|---|---|"]
+        for p, r in res["single"].items():
+            lines.append(f"| {p} | {r['steps']:,} | {r['seconds']:.2f} | {r['rate']:.3e} | "
+                         f"{r['setup_s']:.1f} | {r.get('state_bytes_per_particle', '')} | "
+                         f"{r.get('device_used_mib', '')} |")
+        lines.append("")
+    if "big" in res:
+        r = res["big"]
+        lines += ["## One GPU, configs/packing4m.yaml", "",
+                  f"{r['steps']:,} steps in {r['seconds']:.2f} s: {r['rate']:.3e} "
+                  f"particle-steps/s; the state holds {r.get('state_bytes_per_particle')} "
+                  f"B/particle on the device; {r.get('device_used_mib')} of "
+                  f"{r.get('device_total_mib')} MiB in use.", ""]
+    if "cpu" in res:
+        r = res["cpu"]
+        lines += [f"## One CPU rank, {args.cpu_threads} threads, configs/packing1m.yaml", "",
+                  f"{r['steps']:,} steps in {r['seconds']:.2f} s: {r['rate']:.3e} "
+                  f"particle-steps/s."]
+        if "single" in res:
+            lines.append(f"GPU (float64) / CPU rank: "
+                         f"{res['single']['float64']['rate'] / r['rate']:.1f}x.")
+        lines.append("")
+    if "hetero" in res:
+        h = res["hetero"]
+        lines += ["## Heterogeneous run: one GPU rank and CPU ranks of unequal threads", "",
+                  f"{h['ranks']} ranks, devices {h['devices']}, threads {h['threads']}; "
+                  f"configs/packing1m.yaml, {args.hetero_steps} steps; repartition every 1000 "
+                  "steps or when lambda > 0.1 (checked every 100).", "",
+                  "| mode | loop (s), each run | last lambda | final owned | final weights |",
+                  "|---|---|---|---|---|"]
+        for tag in ("unweighted", "weighted"):
+            runs = h[tag]
+            b = runs[-1]["balance"]
+            lam = b["checks"][-1]["lambda"] if b["checks"] else 0.0
+            times = ", ".join(f"{r['seconds']:.2f}" for r in runs)
+            lines.append(f"| {tag} | {times} | "
+                         f"{lam:.3f} | {b['owned']} | "
+                         f"{[round(w, 3) for w in b['weights']]} |")
+        lines += ["", f"Rank speeds (particle-steps per kernel second, unweighted run): "
+                  f"{[f'{s:.3g}' for s in h['rank_speeds']]}.",
+                  f"Ideal gain of weighting from these speeds: {100 * h['ideal_gain']:.1f} %; "
+                  f"achieved (best weighted against best unweighted): "
+                  f"{100 * h['achieved_gain']:.1f} %.", "",
+                  "Per-rank load, weights, lambda, communication and wait time over time: "
+                  "`hetero-*/plots/`.", ""]
+    return "\n".join(lines)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--parts", default="single,big,cpu,hetero")
+    ap.add_argument("--steps-1m", type=int, default=10000)
+    ap.add_argument("--steps-4m", type=int, default=300)
+    ap.add_argument("--cpu-steps", type=int, default=200)
+    ap.add_argument("--cpu-threads", type=int, default=16)
+    ap.add_argument("--hetero-steps", type=int, default=2000)
+    ap.add_argument("--hetero-threads", default="2,2,2,2,2,5")
+    args = ap.parse_args()
+    out = Path(args.out)
+    work = out / "work"
+    work.mkdir(parents=True, exist_ok=True)
+    res_path = out / "gpu.json"
+    res = json.loads(res_path.read_text()) if res_path.exists() else {}
+    smi = shutil.which("nvidia-smi")
+    if smi:
+        res["gpu"] = subprocess.run([smi, "-L"], capture_output=True, text=True).stdout.strip()
+    for part in args.parts.split(","):
+        res[part] = globals()[f"part_{part}"](work, args)
+        res_path.write_text(json.dumps(res, indent=1))
+    (out / "gpu.md").write_text(report(res, args) + "\n")
+    print((out / "gpu.md").read_text())
+
+
+if __name__ == "__main__":
+    main()
