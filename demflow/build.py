@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from . import physics
+from .kernels import laws
 from .config.schema import Scene
 from .pipeline import STEP_ORDER, Pipeline
 from .scenes import InitialParticles, generate, wall_planes
@@ -22,6 +23,7 @@ from .stages.guards import Guards
 from .stages.integrate import IntegrateFinal, IntegrateFirst
 from .stages.neighbours import ContactSearch, HistoryRemap, RebuildCheck
 from .stages.parallel import DecideRepartition, GhostExchange, MeasureLoad, RcbMigrate
+from .stages.rerun_log import RerunLog
 from .stages.snapshots import Snapshots
 from .stages.walls import Gravity, Walls
 from .state import NeighbourList, Particles, RunContext, SimState
@@ -30,7 +32,7 @@ from .state import NeighbourList, Particles, RunContext, SimState
 REGISTRY = {cls.key: cls for cls in (IntegrateFirst, RebuildCheck, MeasureLoad, DecideRepartition,
                                      RcbMigrate, GhostExchange, ContactSearch, HistoryRemap,
                                      ContactForces, Walls, Gravity, IntegrateFinal, Guards,
-                                     Snapshots, Checkpoint)}
+                                     Snapshots, Checkpoint, RerunLog)}
 
 FORCE_WRITERS = ("contact_forces", "walls", "gravity")
 
@@ -43,8 +45,10 @@ INITIAL_FIELDS = ("gid", "x", "v", "omega", "radius", "mass", "inv_mass", "inv_i
 def _make_stage(cls, scene: Scene):
     if cls is Snapshots:
         return Snapshots(scene.output.snapshots.every)
-    if cls is Guards:
-        return Guards(scene.guards.every)
+    if cls is RerunLog:
+        return RerunLog(scene.output.rerun.every)
+    if issubclass(cls, Guards):
+        return cls(scene.guards.every)
     if cls is Checkpoint:
         c = scene.output.checkpoints
         return Checkpoint(c.every, c.keep)
@@ -52,10 +56,49 @@ def _make_stage(cls, scene: Scene):
 
 
 def time_step(scene: Scene, init: InitialParticles) -> float:
-    """dt (s): given, or a fraction of the smallest Rayleigh time of the particles."""
-    if scene.time.dt is not None:
-        return float(scene.time.dt)
-    return scene.time.rayleigh_fraction * min_rayleigh_time(scene, init)
+    """dt (s): given; a fraction of the smallest Rayleigh time of the particles; or ``auto``,
+    min(f T_R, t_c / N) with t_c the contact time at the expected impact speed."""
+    t = scene.time
+    if t.dt == "auto":
+        dt = t.auto.rayleigh_fraction * min_rayleigh_time(scene, init)
+        speed, _ = expected_impact_speed(scene, init, t.auto.impact_speed)
+        if speed > 0.0:
+            dt = min(dt, smallest_contact_time(scene, init, speed)[0] / t.auto.steps_per_contact)
+        return dt
+    if t.dt is not None:
+        return float(t.dt)
+    return t.rayleigh_fraction * min_rayleigh_time(scene, init)
+
+
+def expected_impact_speed(scene: Scene, init: InitialParticles, given=None):
+    """The largest relative speed expected at a contact (m/s) and where it comes from: the
+    larger of twice the fastest initial speed (head-on) and the free-fall speed over the domain
+    height, unless given."""
+    if given is not None:
+        return float(given), "given"
+    fastest = float(np.linalg.norm(init.v, axis=1).max()) if init.n else 0.0
+    g = float(np.linalg.norm(scene.gravity))
+    height = float(np.asarray(scene.domain.hi)[2] - np.asarray(scene.domain.lo)[2])
+    speed, note = 2.0 * fastest, "twice the fastest initial speed (head-on)"
+    if g > 0.0 and math.sqrt(2.0 * g * height) > speed:
+        speed, note = math.sqrt(2.0 * g * height), "free fall over the domain height"
+    return speed, note
+
+
+def smallest_contact_time(scene: Scene, init: InitialParticles, speed: float):
+    """Contact time (s) of two of the smallest particles meeting at ``speed`` (m/s), and the
+    name of their material: Hertz t_c = 2.9432 delta_max / v, or pi sqrt(m*/kn) for the
+    linear law (undamped)."""
+    k = int(np.argmin(init.radius))
+    name = list(scene.materials)[int(init.material[k])]
+    mat = scene.materials[name]
+    r = float(init.radius[k])
+    m = mat.density * 4.0 / 3.0 * math.pi * r ** 3
+    if scene.contact.law == "hertz_mindlin":
+        e_star = laws.effective_modulus(mat.youngs_modulus, mat.poisson_ratio,
+                                        mat.youngs_modulus, mat.poisson_ratio)
+        return physics.hertz_contact_time(e_star, r / 2, m / 2, speed), name
+    return math.pi / math.sqrt(scene.contact.stiffness.normal / (m / 2)), name
 
 
 def min_rayleigh_time(scene: Scene, init: InitialParticles) -> float:
@@ -91,10 +134,15 @@ class Simulation:
 
     def start(self, n_steps: int) -> None:
         self.ctx.last_step = self.state.step + n_steps
+        if self.ctx.device != "cpu" and self.state.device is None:
+            from .device import DeviceMirror, activate
+
+            activate(self.ctx.device)
+            self.state.device = DeviceMirror(self.state, self.ctx)
         self.pipeline.setup(self.state, self.ctx)
         self.pipeline.prime(self.state, self.ctx, forces=not self.resumed)
         for s in self.pipeline.stages:
-            if s.key in ("snapshots",) and s.trigger(self.state, self.ctx):
+            if s.key in ("snapshots", "rerun_log") and s.trigger(self.state, self.ctx):
                 s.run(self.state, self.ctx)
         self.started = True
 
@@ -131,15 +179,20 @@ def initial_partition(scene: Scene, init: InitialParticles, size: int, weights) 
 
 def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
           out_dir: str | Path | None = None, init: InitialParticles | None = None,
-          replace: dict | None = None, comm=None, weights=None) -> Simulation:
+          replace: dict | None = None, comm=None, weights=None,
+          device: str | None = None) -> Simulation:
     """Build the simulation of a validated scene on this rank of ``comm`` (None: one rank).
-    ``replace`` maps stage keys to stage objects."""
+    ``replace`` maps stage keys to stage objects; ``device`` is cpu, cuda or auto (default:
+    the scene's ``parallel.devices``, else cpu)."""
+    from .device import choose_device
+
     base = Path(scene_path).parent if scene_path and not scene_path.startswith("<") else Path(".")
     size = comm.size if comm is not None else 1
     rank = comm.rank if comm is not None else 0
     if init is None:
         init = generate(scene, base, scene_path)
     dt = time_step(scene, init)
+    on = choose_device(device, scene, comm)
     real = np.float64 if scene.precision == "float64" else np.float32
     points, normals = wall_planes(scene)
     history = physics.needs_history(scene)
@@ -168,8 +221,9 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
                      wall_points=points, wall_normals=normals,
                      gravity=np.asarray(scene.gravity, dtype=np.float64), out_dir=out,
                      history=history, rotate=rotate, rank=rank, size=size, comm=comm,
-                     weights=weights, boxes=boxes)
+                     weights=weights, boxes=boxes, device=on)
     ctx.r_max = float(init.radius.max())
+    ctx.n_particles = init.n
     ctx.skin = float(scene.neighbour.skin if scene.neighbour.skin is not None else 0.2 * ctx.r_max)
     state.neighbours = NeighbourList.empty(p.n_owned, p.real, history, ctx.skin)
     facts = {"n_particles": init.n, "n_walls": points.shape[0], "size": size}
@@ -181,8 +235,13 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
         ok, why = cls.needed(scene, facts)
         reasons[key] = (ok, why)
         if ok:
+            if on != "cpu":
+                from .stages.cuda import CUDA_STAGES
+
+                cls = CUDA_STAGES.get(key, cls)
             stage = (replace or {}).get(key) or _make_stage(cls, scene)
             stages.append(stage)
+    ctx.stage_keys = [s.key for s in stages]
     ctx.assigning_force_stage = next((s.key for s in stages if s.key in FORCE_WRITERS), "")
     pipeline = Pipeline(stages, INITIAL_FIELDS)
     sim = Simulation(pipeline, state, ctx, reasons, n_steps(scene, dt), init)
@@ -204,31 +263,23 @@ def describe(sim: Simulation) -> str:
     lines.append(f"  contact history: {'per contact, remapped at rebuilds' if sim.ctx.history else 'none'}")
     mass = float(p.mass[:p.n_owned].sum())
     t_r = min_rayleigh_time(scene, init)
-    v_max = float(np.linalg.norm(init.v, axis=1).max()) if init.n else 0.0
-    g = float(np.linalg.norm(scene.gravity))
-    height = float(np.asarray(scene.domain.hi)[2] - np.asarray(scene.domain.lo)[2])
-    impact, impact_note = 2.0 * v_max, "twice the fastest initial speed (head-on)"
-    if g > 0.0 and math.sqrt(2.0 * g * height) > impact:
-        impact, impact_note = math.sqrt(2.0 * g * height), "free fall over the domain height"
+    impact, impact_note = expected_impact_speed(
+        scene, init, scene.time.auto.impact_speed if scene.time.dt == "auto" else None)
+    how = {"auto": f"auto: min({scene.time.auto.rayleigh_fraction} T_R, t_c/"
+                   f"{scene.time.auto.steps_per_contact:g})"}.get(scene.time.dt, "")
     lines += ["", "derived numbers:",
               f"  particles            {init.n:,}",
               f"  total mass           {mass:.6g} kg",
               f"  radius               {init.radius.min():.6g} .. {init.radius.max():.6g} m",
-              f"  time step dt         {dt:.6g} s ({sim.steps:,} steps, {sim.steps * dt:.6g} s)",
+              f"  time step dt         {dt:.6g} s ({sim.steps:,} steps, {sim.steps * dt:.6g} s)"
+              + (f" [{how}]" if how else ""),
               f"  Rayleigh time T_R    {t_r:.6g} s (dt = {dt / t_r:.3g} T_R)"]
     warnings = []
     if dt > 0.2 * t_r:
         warnings.append(f"dt is {dt / t_r:.2f} of the Rayleigh time; above 0.2 the packing may "
                         f"be inaccurate or unstable")
     if impact > 0.0:
-        k = int(np.argmin(init.radius))
-        name = list(scene.materials)[int(init.material[k])]
-        e_star = sim.ctx.tables.e_star[int(init.material[k]), int(init.material[k])]
-        r, m = float(init.radius[k]), float(p.mass[np.argmin(p.radius[:p.n_owned])])
-        if scene.contact.law == "hertz_mindlin":
-            t_c = physics.hertz_contact_time(e_star, r / 2, m / 2, impact)
-        else:
-            t_c = math.pi / math.sqrt(float(sim.ctx.tables.prm[0]) / (m / 2))
+        t_c, name = smallest_contact_time(scene, init, impact)
         lines.append(f"  contact time t_c     {t_c:.6g} s at {impact:.3g} m/s ({impact_note}; "
                      f"smallest '{name}' particles) (dt = {dt / t_c:.3g} t_c)")
         if dt > t_c / 20.0:

@@ -123,7 +123,10 @@ def cli():
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), help="output folder")
 @click.option("--threads", type=int, help="numba threads of this process")
 @click.option("--quiet", is_flag=True, help="no progress bar")
-def run(scene_path, steps, out_dir, threads, quiet):
+@click.option("--device", type=click.Choice(["cpu", "cuda", "auto"]),
+              help="where the kernels run, for every rank (default: the scene's "
+                   "parallel.devices, else cpu); auto: local rank i takes GPU i if present")
+def run(scene_path, steps, out_dir, threads, quiet, device):
     """Run a scene."""
     comm = _world()
     rank = comm.rank if comm is not None else 0
@@ -139,8 +142,8 @@ def run(scene_path, steps, out_dir, threads, quiet):
     # from here on an error may be local to one rank: under MPI the abort hook ends all ranks
     from .build import build
 
-    _execute(lambda: build(scene, text, scene_path, out_dir=out_dir, comm=comm), steps, quiet,
-             comm, say)
+    _execute(lambda: build(scene, text, scene_path, out_dir=out_dir, comm=comm, device=device),
+             steps, quiet, comm, say)
 
 
 @cli.command()
@@ -151,7 +154,9 @@ def run(scene_path, steps, out_dir, threads, quiet):
               help="output folder (default: the run folder of the checkpoint)")
 @click.option("--threads", type=int, help="numba threads of this process")
 @click.option("--quiet", is_flag=True, help="no progress bar")
-def resume(checkpoint, steps, out_dir, threads, quiet):
+@click.option("--device", type=click.Choice(["cpu", "cuda", "auto"]),
+              help="where the kernels run (default: the scene's parallel.devices, else cpu)")
+def resume(checkpoint, steps, out_dir, threads, quiet, device):
     """Continue a run from a checkpoint, on any number of ranks."""
     comm = _world()
     rank = comm.rank if comm is not None else 0
@@ -161,7 +166,7 @@ def resume(checkpoint, steps, out_dir, threads, quiet):
 
     try:
         _set_threads(threads)
-        sim = resume_sim(checkpoint, comm=comm, out_dir=out_dir, steps=steps)
+        sim = resume_sim(checkpoint, comm=comm, out_dir=out_dir, steps=steps, device=device)
     except DemflowError as exc:      # bad files are seen alike by every rank
         if rank == 0:
             _fail(exc)
@@ -182,7 +187,11 @@ def _execute(make_sim, steps, quiet, comm, say):
         n = sim.steps if steps is None else steps
         n_all = sim.init.n
         say(f"demflow {__version__}: {n_all:,} particles, {n:,} steps of dt = "
-            f"{sim.state.dt:.4g} s; stages: {', '.join(sim.pipeline.keys)}")
+            f"{sim.state.dt:.4g} s ({sim.ctx.scene.precision}); stages: "
+            f"{', '.join(sim.pipeline.keys)}")
+        devices = [sim.ctx.device] if comm is None else comm.allgather(sim.ctx.device)
+        if any(d != "cpu" for d in devices):
+            say("devices: " + ", ".join(f"rank {r} {d}" for r, d in enumerate(devices)))
         if comm is not None:
             _announce_ranks(sim.ctx.scene, comm, say)
         t0 = time.perf_counter()
@@ -216,6 +225,8 @@ def _execute(make_sim, steps, quiet, comm, say):
             f"{per:.2f} contacts per particle, {final['wall_contacts']} wall contacts "
             f"at the end)")
         say(_timing_table(sim.ctx.timers))
+        if comm is not None or sim.state.device is not None:
+            _report_device(sim, comm, say)     # collective under MPI
         if comm is not None:
             _report_balance(sim, comm, say)
         if sim.ctx.stop_requested:
@@ -239,6 +250,7 @@ def _failure_checkpoint(sim, say):
     from .io.checkpoint import write_checkpoint
 
     try:
+        sim.pipeline.sync_host(sim.state)
         path = write_checkpoint(sim.ctx.out_dir / "ckpt" / f"failure_step_{sim.state.step:010d}.h5",
                                 sim.state, sim.ctx)
         say(f"failure checkpoint: {path}")
@@ -256,9 +268,30 @@ def _announce_ranks(scene, comm, say):
             f"{r} x{f:g}" for r, f in sorted(scene.parallel.slow.items())))
 
 
+def _report_device(sim, comm, say):
+    """GPU ranks: device memory held by the state, and what the device reports in use."""
+    d = sim.state.device
+    line = None
+    if d is not None:
+        from numba import cuda
+
+        n = max(sim.state.particles.n_owned, 1)
+        free, total = cuda.current_context().get_memory_info()
+        line = (f"rank {sim.ctx.rank} {sim.ctx.device}: state {d.memory_bytes() / n:.0f} "
+                f"B/particle ({d.memory_bytes() / 2**20:.1f} MiB for "
+                f"{sim.state.particles.n_owned:,} particles); device memory in use "
+                f"{(total - free) / 2**20:.0f} of {total / 2**20:.0f} MiB; {d.uploads} uploads, "
+                f"{d.downloads} downloads of the whole state")
+    for text in ([line] if comm is None else comm.gather(line, root=0) or []):
+        if text:
+            say(text)
+
+
 def _report_balance(sim, comm, say):
     counts = comm.gather(sim.state.particles.n_owned, root=0)
     loads = comm.gather(sim.ctx.load, root=0)
+    timers = comm.gather(dict(sim.ctx.timers.seconds), root=0)
+    devices = comm.gather(sim.ctx.device, root=0)
     say(f"ranks: owned particles {counts}; weights "
         f"{[round(float(w), 4) for w in sim.ctx.weights]}; last lambda {sim.ctx.lam:.4f}; "
         f"{len(sim.ctx.history_log)} repartitions")
@@ -269,7 +302,8 @@ def _report_balance(sim, comm, say):
 
         sim.ctx.out_dir.mkdir(parents=True, exist_ok=True)
         (sim.ctx.out_dir / "balance.json").write_text(json.dumps({
-            "ranks": comm.size, "owned": counts,
+            "ranks": comm.size, "owned": counts, "devices": devices,
+            "seconds_per_stage": timers,
             "weights": [float(w) for w in sim.ctx.weights],
             "checks": [{"step": s, "lambda": lam} for s, lam in sim.ctx.lambda_log],
             "repartitions": [{"step": s, "lambda": lam, "loads": ld, "weights": w}
@@ -315,6 +349,56 @@ def describe(scene_path):
     except DemflowError as exc:
         if comm is not None and comm.rank != 0:
             sys.exit(exc.exit_status)
+        _fail(exc)
+
+
+@cli.command()
+@click.argument("scene_path", metavar="SCENE.yaml", type=click.Path(dir_okay=False))
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default="out/tradeoff",
+              show_default=True, help="folder for tradeoff.csv, tradeoff.md, tradeoff.png")
+@click.option("--threads", type=int, help="numba threads of this process")
+def tradeoff(scene_path, out_dir, threads):
+    """Run SCENE.yaml over a grid of dt, precision, skin and contact law; report the cost
+    (particle-steps/s) and the error of each against the finest setting, with the Pareto
+    front (DESIGN section 8)."""
+    from .tradeoff import tradeoff as run_grid
+
+    _set_threads(threads)
+    try:
+        run_grid(scene_path, out_dir, say=lambda t: click.echo(t, err=True))
+    except DemflowError as exc:
+        _fail(exc)
+    click.echo(f"wrote {out_dir}/tradeoff.md, tradeoff.csv, tradeoff.png", err=True)
+
+
+@cli.command()
+@click.argument("recording", metavar="RUN.rrd", type=click.Path(exists=True, dir_okay=False))
+@click.option("--web", is_flag=True, help="serve the web viewer on 127.0.0.1 and print its URL")
+@click.option("--port", type=int, default=9090, show_default=True, help="web viewer port")
+def view(recording, web, port):
+    """Open a run's rerun recording: the native viewer where a display exists, or the web
+    viewer (--web)."""
+    from .viewer import view as open_viewer
+
+    try:
+        open_viewer(recording, web=web, port=port, say=lambda t: click.echo(t, err=True))
+    except DemflowError as exc:
+        _fail(exc)
+
+
+@cli.command()
+@click.argument("run_dir", metavar="RUN", type=click.Path(exists=True))
+@click.option("--out", "out_dir", type=click.Path(file_okay=False),
+              help="folder for the PNGs (default: RUN/plots)")
+def plot(run_dir, out_dir):
+    """PNG plots of a run's per-rank load, weights, lambda, communication and wait time
+    over time (from RUN/timings.h5; RUN may be the run folder or its run.rrd)."""
+    from .plots import plot_run
+
+    try:
+        for path in plot_run(run_dir, out_dir):
+            click.echo(f"wrote {path}", err=True)
+    except DemflowError as exc:
         _fail(exc)
 
 

@@ -216,6 +216,7 @@ class SimState:
     status: np.ndarray = field(default_factory=lambda: np.zeros(2, dtype=np.int64))
     # called with the permutation whenever the owned rows are re-ordered
     permute_hooks: list = field(default_factory=list)
+    device: object = None       # a DeviceMirror when the kernels run on a GPU
 
 
 @dataclass
@@ -240,6 +241,8 @@ class RunContext:
     rotate: bool = False
     assigning_force_stage: str = ""
     r_max: float = 0.0          # largest radius of the whole scene (m)
+    n_particles: int = 0        # particles of the whole scene
+    stage_keys: list = field(default_factory=list)   # the pipeline's stages, in step order
     skin: float = 0.0           # neighbour-list skin (m)
     # MPI: rank weights, this rank's load since the last repartition, the last imbalance
     weights: np.ndarray = None
@@ -251,4 +254,5 @@ class RunContext:
     history_log: list = field(default_factory=list)   # (step, lambda, loads, new weights)
     lambda_log: list = field(default_factory=list)    # (step, lambda) at every check
     resumed: bool = False          # continuing from a checkpoint
+    device: str = "cpu"            # where this rank's kernels run: cpu or cuda:<i>
     stop_requested: bool = False   # a signal arrived: checkpoint (if configured) and stop

@@ -7,7 +7,7 @@ is an error (with the near miss suggested by :mod:`demflow.config.load`), never 
 from __future__ import annotations
 
 import math
-from typing import Annotated, List, Literal, Optional
+from typing import Annotated, List, Literal, Optional, Union
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -118,18 +118,32 @@ class Walls(Strict):
         return self
 
 
-class Time(Strict):
-    """The time step, in seconds or as a fraction of the Rayleigh time, and the run length."""
+class AutoStep(Strict):
+    """How ``time.dt: auto`` chooses the step (DESIGN section 5; defaults from
+    ``benchmarks/tradeoff.md``): dt = min(rayleigh_fraction T_R, t_c / steps_per_contact), with
+    t_c the Hertz contact time of the smallest particles at ``impact_speed``."""
 
-    dt: Optional[PositiveFloat] = Field(default=None, description="s")
+    rayleigh_fraction: Annotated[float, Field(gt=0.0, le=1.0)] = 0.15
+    steps_per_contact: Annotated[float, Field(ge=5.0)] = 30.0
+    impact_speed: Optional[PositiveFloat] = Field(
+        default=None, description="m/s; default: the larger of twice the fastest initial speed "
+                                  "and the free-fall speed over the domain height")
+
+
+class Time(Strict):
+    """The time step: in seconds, as a fraction of the Rayleigh time, or ``auto``; the run
+    length in steps or seconds."""
+
+    dt: Optional[Union[PositiveFloat, Literal["auto"]]] = Field(default=None, description="s")
     rayleigh_fraction: Optional[Annotated[float, Field(gt=0.0, le=1.0)]] = None
+    auto: AutoStep = Field(default_factory=AutoStep)
     steps: Optional[Annotated[int, Field(ge=0)]] = None
     end_time: Optional[PositiveFloat] = Field(default=None, description="s")
 
     @model_validator(mode="after")
     def _one_of_each(self):
         if (self.dt is None) == (self.rayleigh_fraction is None):
-            raise ValueError("give exactly one of 'dt' (s) and 'rayleigh_fraction'")
+            raise ValueError("give exactly one of 'dt' (s or auto) and 'rayleigh_fraction'")
         if (self.steps is None) == (self.end_time is None):
             raise ValueError("give exactly one of 'steps' and 'end_time' (s)")
         return self
@@ -214,10 +228,25 @@ class Checkpoints(Strict):
     keep: Annotated[int, Field(ge=1)] = 2
 
 
+class Rerun(Strict):
+    """A rerun recording (``run.rrd``) every ``every`` steps: particles (decimated to
+    ``points`` in all, coloured by owning rank or by speed), the RCB boxes at each
+    repartition, the walls, and per-rank timings, load, weights and counts; the same series
+    go to ``timings.h5`` for ``demflow plot``."""
+
+    every: Annotated[int, Field(ge=1)] = 100
+    points: Annotated[int, Field(ge=0)] = 200_000
+    colour: Literal["rank", "speed"] = "rank"
+    ranks: Literal["gather", "merge"] = Field(
+        default="gather", description="gather: rank 0 logs every rank's points; merge: each "
+                                      "rank writes its own file, merged into run.rrd at the end")
+
+
 class Output(Strict):
     dir: Optional[str] = Field(default=None, description="default: out/<scene name>")
     snapshots: Optional[Snapshots] = None
     checkpoints: Optional[Checkpoints] = None
+    rerun: Optional[Rerun] = None
 
 
 class Guards(Strict):
@@ -253,6 +282,9 @@ class Parallel(Strict):
     repartition: Repartition = Field(default_factory=Repartition)
     threads: Optional[List[Annotated[int, Field(ge=1)]]] = Field(
         default=None, description="numba threads of each rank (rank order)")
+    devices: Optional[List[Literal["cpu", "cuda", "auto"]]] = Field(
+        default=None, description="the device of each rank (rank order); auto: local rank i "
+                                  "takes GPU i when there is one, else the CPU")
     slow: dict[int, Annotated[float, Field(ge=1.0)]] = Field(
         default_factory=dict, description="test aid: rank -> factor by which it is slowed")
     load_clock: Literal["wall", "cpu"] = Field(
