@@ -143,7 +143,7 @@ class Simulation:
         self.pipeline.prime(self.state, self.ctx, forces=not self.resumed)
         for s in self.pipeline.stages:
             if s.key in ("snapshots", "rerun_log") and s.trigger(self.state, self.ctx):
-                s.run(self.state, self.ctx)
+                self.pipeline.run_stage(s, self.state, self.ctx)   # host data made current first
         self.started = True
 
     def run(self, n_steps: int | None = None, progress=None) -> None:

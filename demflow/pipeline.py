@@ -171,7 +171,7 @@ class Pipeline:
             with ctx.timers.time("setup"):
                 for s in self.stages:
                     if s.key in keys:
-                        self._run_stage(s, state, ctx)
+                        self.run_stage(s, state, ctx)
         finally:
             ctx.priming = False
             state.rebuild = False
@@ -191,11 +191,11 @@ class Pipeline:
         for s in self.stages:
             if s.trigger(state, ctx):
                 t0, c0 = wall(), cpu()
-                self._run_stage(s, state, ctx)
+                self.run_stage(s, state, ctx)
                 timers.add(s.key, wall() - t0, cpu() - c0)
 
     @staticmethod
-    def _run_stage(s, state, ctx) -> None:
+    def run_stage(s, state, ctx) -> None:
         """Run one stage; with a device, move data to the side the stage runs on first."""
         device = state.device
         if device is None:

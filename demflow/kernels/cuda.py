@@ -57,7 +57,7 @@ def blocks(n: int, threads: int = THREADS) -> int:
 
 # --- prefix sum -----------------------------------------------------------------------------
 
-@cuda.jit
+@cuda.jit(cache=True)
 def _scan_blocks(src, n, dst, sums):
     """Exclusive scan of each SCAN_BLOCK-element tile (Blelloch, in shared memory)."""
     tmp = cuda.shared.array(SCAN_BLOCK, dtype=np.int64)
@@ -98,14 +98,14 @@ def _scan_blocks(src, n, dst, sums):
             dst[base + k] = tmp[k]
 
 
-@cuda.jit
+@cuda.jit(cache=True)
 def _add_block_offsets(dst, n, offs):
     i = cuda.grid(1)
     if i < n:
         dst[i] += offs[i // SCAN_BLOCK]
 
 
-@cuda.jit
+@cuda.jit(cache=True)
 def _set_last(dst, n, src):
     """dst[n] = dst[n - 1] + src[n - 1]: the total after an exclusive scan."""
     if cuda.grid(1) == 0:
@@ -132,7 +132,7 @@ def exclusive_scan(src, n: int, dst=None):
 
 # --- cell grid and neighbour list -----------------------------------------------------------
 
-@cuda.jit
+@cuda.jit(cache=True)
 def bounds(n, x, out):
     """out[0:3] = min, out[3:6] = max of the first n positions (out preset to +-inf)."""
     i = cuda.grid(1)
@@ -143,7 +143,7 @@ def bounds(n, x, out):
             cuda.atomic.max(out, 3 + d, v)
 
 
-@cuda.jit
+@cuda.jit(cache=True)
 def cell_index(n, x, lo, inv_h, dims, cell, counts):
     """Linear cell (x fastest) of the first n particles, clamped; counts members per cell."""
     i = cuda.grid(1)
@@ -162,7 +162,7 @@ def cell_index(n, x, lo, inv_h, dims, cell, counts):
         cuda.atomic.add(counts, c, 1)
 
 
-@cuda.jit
+@cuda.jit(cache=True)
 def scatter_to_cells(n, cell, start, fill, order):
     i = cuda.grid(1)
     if i < n:
@@ -170,7 +170,7 @@ def scatter_to_cells(n, cell, start, fill, order):
         order[start[c] + cuda.atomic.add(fill, c, 1)] = i
 
 
-@cuda.jit
+@cuda.jit(cache=True)
 def sort_cells(n_cells, start, order):
     """Members of each cell in ascending row (atomics filled them in any order)."""
     c = cuda.grid(1)
@@ -190,7 +190,7 @@ def _cell_coords(c, dims):
     return c % dims[0], (c // dims[0]) % dims[1], c // (dims[0] * dims[1])
 
 
-@cuda.jit
+@cuda.jit(cache=True)
 def count_neighbours(n_rows, x, radius, skin, cell, start, order, dims, counts):
     i = cuda.grid(1)
     if i < n_rows:
@@ -222,7 +222,7 @@ def count_neighbours(n_rows, x, radius, skin, cell, start, order, dims, counts):
         counts[i] = count
 
 
-@cuda.jit
+@cuda.jit(cache=True)
 def fill_neighbours(n_rows, x, radius, skin, cell, start, order, dims, gid, offsets, nbr,
                     nbr_gid):
     """Fill each row, then insertion-sort it by partner global id."""
@@ -268,7 +268,7 @@ def fill_neighbours(n_rows, x, radius, skin, cell, start, order, dims, gid, offs
             nbr[b + 1] = jj
 
 
-@cuda.jit
+@cuda.jit(cache=True)
 def find_mirrors(n_rows, gid, offsets, nbr, nbr_gid, mirror):
     """mirror[k]: the entry of row j = nbr[k] pointing back at i, or -1 for a ghost j."""
     i = cuda.grid(1)
@@ -290,7 +290,7 @@ def find_mirrors(n_rows, gid, offsets, nbr, nbr_gid, mirror):
             mirror[k] = lo
 
 
-@cuda.jit
+@cuda.jit(cache=True)
 def remap_history(n_rows, perm, old_offsets, old_nbr_gid, old_spring, offsets, nbr_gid, spring):
     """Springs of the old list -> the new one, merged by partner id (both rows sorted)."""
     i = cuda.grid(1)
@@ -312,14 +312,14 @@ def remap_history(n_rows, perm, old_offsets, old_nbr_gid, old_spring, offsets, n
                 spring[k, 2] = 0.0
 
 
-@cuda.jit
+@cuda.jit(cache=True)
 def gather_rows_1d(n, perm, src, dst):
     i = cuda.grid(1)
     if i < n:
         dst[i] = src[perm[i]]
 
 
-@cuda.jit
+@cuda.jit(cache=True)
 def gather_rows_2d(n, perm, src, dst):
     i = cuda.grid(1)
     if i < n:
@@ -327,7 +327,7 @@ def gather_rows_2d(n, perm, src, dst):
             dst[i, d] = src[perm[i], d]
 
 
-@cuda.jit
+@cuda.jit(cache=True)
 def pack_ghost_rows(n, rows, x, v, w, out):
     """out[r] = (x, v, omega) of row rows[r]: the per-step ghost data to send."""
     r = cuda.grid(1)
@@ -339,7 +339,7 @@ def pack_ghost_rows(n, rows, x, v, w, out):
             out[r, 6 + d] = w[i, d]
 
 
-@cuda.jit
+@cuda.jit(cache=True)
 def unpack_ghost_rows(n, start, buf, x, v, w):
     r = cuda.grid(1)
     if r < n:
@@ -389,7 +389,7 @@ def _pair(a, b, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, sx, sy, sz):
             res[9], res[10], res[11], False)
 
 
-@cuda.jit
+@cuda.jit(cache=True)
 def gather_contacts(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, e_tab,
                     g_tab, prm, opt, spring, touching, force, torque, status):
     """Each particle evaluates all of its pairs itself (the canonical pair from identical
@@ -456,7 +456,7 @@ def gather_contacts(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_g
     torque[i, 2] = tz
 
 
-@cuda.jit
+@cuda.jit(cache=True)
 def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, e_tab, g_tab,
               prm, opt, spring, pair_f, pair_ta, pair_tb, touching, status):
     """Pass 1 of ``two_pass``: every pair once, at the entry of its lower-id particle (or at
@@ -502,7 +502,7 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, e_
             spring[k, 2] = res[12]
 
 
-@cuda.jit
+@cuda.jit(cache=True)
 def gather_pass(n_rows, gid, offsets, nbr, nbr_gid, mirror, touching, pair_f, pair_ta, pair_tb,
                 history, spring, force, torque):
     """Pass 2 of ``two_pass``: each particle sums its contacts in ascending partner id and
@@ -556,7 +556,7 @@ def gather_pass(n_rows, gid, offsets, nbr, nbr_gid, mirror, touching, pair_f, pa
 
 # --- walls, gravity, integration ------------------------------------------------------------
 
-@cuda.jit
+@cuda.jit(cache=True)
 def wall_forces(n, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, g_wall, prm, opt,
                 wall_spring, wall_touch, g, gravity, force, torque, assign):
     """Planar walls (the partner b of infinite radius and mass, at rest), then m g; as
@@ -637,7 +637,7 @@ def wall_forces(n, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, 
         force[i, 2] += m * g[2]
 
 
-@cuda.jit
+@cuda.jit(cache=True)
 def body_force(n, mass, g, force, assign):
     i = cuda.grid(1)
     if i < n:
@@ -648,7 +648,7 @@ def body_force(n, mass, g, force, assign):
                 force[i, d] += mass[i] * g[d]
 
 
-@cuda.jit
+@cuda.jit(cache=True)
 def verlet_first(n, x, v, w, force, torque, inv_mass, inv_inertia, dt, rotate, x_ref, moved):
     """v += F/m dt/2, x += v dt, omega += T/I dt/2; moved[0] = max |x - x_ref|^2 (m^2)."""
     i = cuda.grid(1)
@@ -669,7 +669,7 @@ def verlet_first(n, x, v, w, force, torque, inv_mass, inv_inertia, dt, rotate, x
             w[i, d] += b * torque[i, d]
 
 
-@cuda.jit
+@cuda.jit(cache=True)
 def verlet_final(n, v, w, force, torque, inv_mass, inv_inertia, dt, rotate):
     i = cuda.grid(1)
     if i >= n:
@@ -684,7 +684,7 @@ def verlet_final(n, v, w, force, torque, inv_mass, inv_inertia, dt, rotate):
             w[i, d] += b * torque[i, d]
 
 
-@cuda.jit
+@cuda.jit(cache=True)
 def copy_rows(n, src, dst):
     i = cuda.grid(1)
     if i < n:
@@ -694,7 +694,7 @@ def copy_rows(n, src, dst):
 
 # --- guards ---------------------------------------------------------------------------------
 
-@cuda.jit
+@cuda.jit(cache=True)
 def guard_scan(n, x, v, w, radius, gid, lo, hi, wall_point, wall_normal, offsets, nbr, nbr_gid,
                out):
     """out[0] = max code (1 non-finite, 2 outside the domain; as floats), out[1] = largest
