@@ -11,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
+from . import jitable  # noqa: F401  (registers the row functions)
+from . import rows
 from .dispatch import jit, parallel_kernel
 
 def grid_for(x, n, cell_size):
@@ -40,17 +42,7 @@ def cell_index(n, x, lo, inv_h, dims):
     """Linear cell index (x fastest) of the first n particles; outside points are clamped."""
     out = np.empty(n, dtype=np.int64)
     for i in prange(n):
-        c = 0
-        stride = 1
-        for d in range(3):
-            k = int((x[i, d] - lo[d]) * inv_h[d])
-            if k < 0:
-                k = 0
-            elif k >= dims[d]:
-                k = dims[d] - 1
-            c += k * stride
-            stride *= dims[d]
-        out[i] = c
+        out[i] = rows.cell_of(np.int64(i), x, lo, inv_h, dims)
     return out
 
 
@@ -71,138 +63,39 @@ def bin_by_cell(cell, n_cells):
     return start, order
 
 
-@jit
-def _visit_count(i, x, radius, skin, cell, start, order, dims):
-    c = cell[i]
-    cx = c % dims[0]
-    cy = (c // dims[0]) % dims[1]
-    cz = c // (dims[0] * dims[1])
-    count = 0
-    for dz in range(-1, 2):
-        z = cz + dz
-        if z < 0 or z >= dims[2]:
-            continue
-        for dy in range(-1, 2):
-            y = cy + dy
-            if y < 0 or y >= dims[1]:
-                continue
-            for dx in range(-1, 2):
-                xx = cx + dx
-                if xx < 0 or xx >= dims[0]:
-                    continue
-                cc = xx + dims[0] * (y + dims[1] * z)
-                for s in range(start[cc], start[cc + 1]):
-                    j = order[s]
-                    if j == i:
-                        continue
-                    rx = x[j, 0] - x[i, 0]
-                    ry = x[j, 1] - x[i, 1]
-                    rz = x[j, 2] - x[i, 2]
-                    cut = radius[i] + radius[j] + skin
-                    if rx * rx + ry * ry + rz * rz < cut * cut:
-                        count += 1
-    return count
-
-
 @parallel_kernel
 def count_neighbours(n_rows, x, radius, skin, cell, start, order, dims):
     counts = np.empty(n_rows, dtype=np.int64)
+    none = np.empty(0, dtype=np.int64)
     for i in prange(n_rows):
-        counts[i] = _visit_count(i, x, radius, skin, cell, start, order, dims)
+        counts[i] = rows.neighbours_of(np.int64(i), x, radius, skin, cell, start, order, dims,
+                                       none, 0, none, none, False)
     return counts
 
 
 @parallel_kernel
 def fill_neighbours(n_rows, x, radius, skin, cell, start, order, dims, gid, offsets, nbr, nbr_gid):
-    """Fill each row, then insertion-sort it by partner global id (rows are short)."""
+    """Fill each row, then sort it by partner global id."""
     for i in prange(n_rows):
-        c = cell[i]
-        cx = c % dims[0]
-        cy = (c // dims[0]) % dims[1]
-        cz = c // (dims[0] * dims[1])
-        k = offsets[i]
-        for dz in range(-1, 2):
-            z = cz + dz
-            if z < 0 or z >= dims[2]:
-                continue
-            for dy in range(-1, 2):
-                y = cy + dy
-                if y < 0 or y >= dims[1]:
-                    continue
-                for dx in range(-1, 2):
-                    xx = cx + dx
-                    if xx < 0 or xx >= dims[0]:
-                        continue
-                    cc = xx + dims[0] * (y + dims[1] * z)
-                    for s in range(start[cc], start[cc + 1]):
-                        j = order[s]
-                        if j == i:
-                            continue
-                        rx = x[j, 0] - x[i, 0]
-                        ry = x[j, 1] - x[i, 1]
-                        rz = x[j, 2] - x[i, 2]
-                        cut = radius[i] + radius[j] + skin
-                        if rx * rx + ry * ry + rz * rz < cut * cut:
-                            nbr[k] = j
-                            nbr_gid[k] = gid[j]
-                            k += 1
-        lo = offsets[i]
-        for a in range(lo + 1, offsets[i + 1]):
-            g = nbr_gid[a]
-            jj = nbr[a]
-            b = a - 1
-            while b >= lo and nbr_gid[b] > g:
-                nbr_gid[b + 1] = nbr_gid[b]
-                nbr[b + 1] = nbr[b]
-                b -= 1
-            nbr_gid[b + 1] = g
-            nbr[b + 1] = jj
+        rows.neighbours_of(np.int64(i), x, radius, skin, cell, start, order, dims, gid,
+                           offsets[i], nbr, nbr_gid, True)
+        rows.sort_row(offsets[i], offsets[i + 1], nbr, nbr_gid)
 
 
 @parallel_kernel
 def find_mirrors(n_rows, gid, offsets, nbr, nbr_gid, mirror):
     """mirror[k]: the entry of row j = nbr[k] that points back at i, or -1 for a ghost j."""
     for i in prange(n_rows):
-        g = gid[i]
-        for k in range(offsets[i], offsets[i + 1]):
-            j = nbr[k]
-            if j >= n_rows:
-                mirror[k] = -1
-                continue
-            lo = offsets[j]
-            hi = offsets[j + 1]
-            while lo < hi:
-                mid = (lo + hi) // 2
-                if nbr_gid[mid] < g:
-                    lo = mid + 1
-                else:
-                    hi = mid
-            mirror[k] = lo
+        rows.mirrors_of(np.int64(i), n_rows, gid, offsets, nbr, nbr_gid, mirror)
 
 
 @parallel_kernel
 def remap_history(n_rows, perm, old_offsets, old_nbr_gid, old_spring, offsets, nbr_gid, spring):
-    """Carry each contact's tangential spring to the new list by partner global id.
-
-    Both rows are sorted by partner global id, so one merge per particle suffices. Row i of
-    the new list belongs to the particle that was row perm[i] of the old one.
-    """
+    """Carry each contact's tangential spring to the new list by partner global id. Row i of
+    the new list belongs to the particle that was row perm[i] of the old one."""
     for i in prange(n_rows):
-        o = perm[i]
-        a = old_offsets[o]
-        a_end = old_offsets[o + 1]
-        for k in range(offsets[i], offsets[i + 1]):
-            g = nbr_gid[k]
-            while a < a_end and old_nbr_gid[a] < g:
-                a += 1
-            if a < a_end and old_nbr_gid[a] == g:
-                spring[k, 0] = old_spring[a, 0]
-                spring[k, 1] = old_spring[a, 1]
-                spring[k, 2] = old_spring[a, 2]
-            else:
-                spring[k, 0] = 0.0
-                spring[k, 1] = 0.0
-                spring[k, 2] = 0.0
+        rows.remap_row(np.int64(i), perm, old_offsets, old_nbr_gid, old_spring, offsets,
+                       nbr_gid, spring)
 
 
 def brute_force_neighbours(x, radius, skin, gid, n_rows=None):

@@ -1,4 +1,5 @@
-"""Make the plain law functions of :mod:`demflow.kernels.laws` callable from numba kernels.
+"""Make the plain law and row functions (:mod:`demflow.kernels.laws`, :mod:`demflow.kernels.rows`)
+callable from numba kernels.
 
 ``register_jitable`` leaves each function a plain Python function (so the GPU backend can
 register the same source for its target) and teaches numba to compile it where a kernel
@@ -7,7 +8,7 @@ calls it.
 
 from numba.extending import register_jitable
 
-from . import laws
+from . import laws, rows
 
 LAW_FUNCTIONS = (
     laws.damping_beta,
@@ -25,3 +26,9 @@ LAW_FUNCTIONS = (
 
 for _fn in LAW_FUNCTIONS:
     register_jitable(error_model="numpy")(_fn)
+
+# the row bodies of the kernels are inlined into their loops at numba IR level: a call
+# would pass every array structure on each row
+ROW_FUNCTIONS = rows.ROW_FUNCTIONS
+for _fn in ROW_FUNCTIONS:
+    register_jitable(error_model="numpy", inline="always")(_fn)

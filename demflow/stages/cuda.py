@@ -28,8 +28,12 @@ def _k():
 class _OnDevice:
     on_device = True
 
-    def dev(self, state):
-        return state.device
+    def upload_parameters(self):
+        """Device copies of the contact parameters the CPU stage's setup prepared."""
+        cuda = state_cuda()
+        self.d_prm = cuda.to_device(self.prm)
+        self.d_opt = cuda.to_device(self.opt)
+        self.d_opt_setup = cuda.to_device(self.opt_setup)
 
 
 class CudaIntegrateFirst(_OnDevice, IntegrateFirst):
@@ -179,10 +183,7 @@ class CudaHistoryRemap(_OnDevice, HistoryRemap):
 class CudaContactForces(_OnDevice, ContactForces):
     def setup(self, state, ctx):
         ContactForces.setup(self, state, ctx)
-        cuda = state_cuda()
-        self.d_prm = cuda.to_device(self.prm)
-        self.d_opt = cuda.to_device(self.opt)
-        self.d_opt_setup = cuda.to_device(self.opt_setup)
+        self.upload_parameters()
 
     def run(self, state, ctx):
         k, d = _k(), state.device
@@ -215,10 +216,7 @@ class CudaContactForces(_OnDevice, ContactForces):
 class CudaWalls(_OnDevice, Walls):
     def setup(self, state, ctx):
         Walls.setup(self, state, ctx)
-        cuda = state_cuda()
-        self.d_prm = cuda.to_device(self.prm)
-        self.d_opt = cuda.to_device(self.opt)
-        self.d_opt_setup = cuda.to_device(self.opt_setup)
+        self.upload_parameters()
 
     def run(self, state, ctx):
         k, d = _k(), state.device

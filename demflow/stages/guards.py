@@ -13,6 +13,7 @@ import numpy as np
 from numba import prange
 
 from ..errors import PhysicsError
+from ..kernels import jitable, rows  # noqa: F401  (jitable registers the row functions)
 from ..kernels.dispatch import parallel_kernel
 from ..pipeline import Stage, Trigger
 
@@ -21,36 +22,12 @@ from ..pipeline import Stage, Trigger
 def _scan(n, x, v, w, radius, gid, lo, hi, wall_point, wall_normal, offsets, nbr, nbr_gid,
           code, ratio):
     """Per particle: code 1 non-finite state, 2 outside the domain; ratio the largest overlap
-    (pairs counted at their lower id, and walls) over the smaller radius."""
+    over the smaller radius (:func:`demflow.kernels.rows.guard_row`)."""
     for i in prange(n):
-        c = 0
-        for d in range(3):
-            s = x[i, d] + v[i, d] + w[i, d]
-            if not np.isfinite(s):
-                c = 1
-            elif c == 0 and (x[i, d] < lo[d] or x[i, d] > hi[d]):
-                c = 2
+        c, r = rows.guard_row(np.int64(i), x, v, w, radius, gid, lo, hi, wall_point,
+                              wall_normal, offsets, nbr, nbr_gid)
         code[i] = c
-        best = 0.0
-        ri = radius[i]
-        for q in range(wall_point.shape[0]):
-            dd = ((x[i, 0] - wall_point[q, 0]) * wall_normal[q, 0]
-                  + (x[i, 1] - wall_point[q, 1]) * wall_normal[q, 1]
-                  + (x[i, 2] - wall_point[q, 2]) * wall_normal[q, 2])
-            best = max(best, (ri - dd) / ri)
-        gi = gid[i]
-        for k in range(offsets[i], offsets[i + 1]):
-            if gi > nbr_gid[k]:
-                continue
-            j = nbr[k]
-            dx = x[j, 0] - x[i, 0]
-            dy = x[j, 1] - x[i, 1]
-            dz = x[j, 2] - x[i, 2]
-            rs = ri + radius[j]
-            r2 = dx * dx + dy * dy + dz * dz
-            if r2 < rs * rs:
-                best = max(best, (rs - np.sqrt(r2)) / min(ri, radius[j]))
-        ratio[i] = best
+        ratio[i] = r
 
 
 class EveryN(Trigger):

@@ -1,0 +1,477 @@
+"""The work of one row (one particle, or one cell) of every kernel, written once for both
+backends.
+
+These are plain functions, like the laws they call: :mod:`demflow.kernels.cpu` and
+:mod:`demflow.kernels.cells` loop over them with ``prange`` (registered with numba and inlined
+into the loop, :mod:`demflow.kernels.jitable`), and :mod:`demflow.kernels.cuda` launches one
+GPU thread per row on the same source compiled as CUDA device functions. A backend adds only
+its loop (or thread index) and its reductions.
+
+Contact parameters travel in one float array ``prm`` and one int array ``opt`` (the indices
+below), so that no signature changes when a law gains a parameter. Conventions of the pair
+(lower global id first, normal from a to b) are those of :mod:`demflow.kernels.laws`.
+"""
+
+import math
+
+import numpy as np
+
+from .laws import contact
+
+# prm: float parameters
+P_KN, P_KT, P_BETA, P_MU, P_MUR, P_DT = range(6)
+# opt: integer options
+O_LAW, O_CLIP, O_DAMP, O_HISTORY, O_UPDATE, O_CAP_TOTAL = range(6)
+
+# status codes written by the contact rows (status[0]); status[1] holds a particle global id
+STATUS_OK = 0
+STATUS_COINCIDENT = 1
+
+
+# --- contact search -------------------------------------------------------------------------
+
+def cell_of(i, x, lo, inv_h, dims):
+    """Linear cell index (x fastest) of particle i; points outside the grid are clamped."""
+    c = 0
+    stride = 1
+    for d in range(3):
+        k = int((x[i, d] - lo[d]) * inv_h[d])
+        if k < 0:
+            k = 0
+        elif k >= dims[d]:
+            k = dims[d] - 1
+        c += k * stride
+        stride *= dims[d]
+    return c
+
+
+def neighbours_of(i, x, radius, skin, cell, start, order, dims, gid, k, nbr, nbr_gid, fill):
+    """Visit the particles j != i of the 27 cells around i's with |x_i - x_j| < r_i + r_j +
+    skin: count them, or (``fill``) write them from entry k on. Returns the count."""
+    c = cell[i]
+    cx = c % dims[0]
+    cy = (c // dims[0]) % dims[1]
+    cz = c // (dims[0] * dims[1])
+    count = 0
+    for dz in range(-1, 2):
+        z = cz + dz
+        if z < 0 or z >= dims[2]:
+            continue
+        for dy in range(-1, 2):
+            y = cy + dy
+            if y < 0 or y >= dims[1]:
+                continue
+            for dx in range(-1, 2):
+                xx = cx + dx
+                if xx < 0 or xx >= dims[0]:
+                    continue
+                cc = xx + dims[0] * (y + dims[1] * z)
+                for s in range(start[cc], start[cc + 1]):
+                    j = order[s]
+                    if j == i:
+                        continue
+                    rx = x[j, 0] - x[i, 0]
+                    ry = x[j, 1] - x[i, 1]
+                    rz = x[j, 2] - x[i, 2]
+                    cut = radius[i] + radius[j] + skin
+                    if rx * rx + ry * ry + rz * rz < cut * cut:
+                        if fill:
+                            nbr[k + count] = j
+                            nbr_gid[k + count] = gid[j]
+                        count += 1
+    return count
+
+
+def sort_row(lo, hi, nbr, nbr_gid):
+    """Insertion sort of entries [lo, hi) by partner global id (rows are short)."""
+    for a in range(lo + 1, hi):
+        g = nbr_gid[a]
+        jj = nbr[a]
+        b = a - 1
+        while b >= lo and nbr_gid[b] > g:
+            nbr_gid[b + 1] = nbr_gid[b]
+            nbr[b + 1] = nbr[b]
+            b -= 1
+        nbr_gid[b + 1] = g
+        nbr[b + 1] = jj
+
+
+def mirrors_of(i, n_rows, gid, offsets, nbr, nbr_gid, mirror):
+    """mirror[k]: the entry of row j = nbr[k] that points back at i, or -1 for a ghost j."""
+    g = gid[i]
+    for k in range(offsets[i], offsets[i + 1]):
+        j = nbr[k]
+        if j >= n_rows:
+            mirror[k] = -1
+            continue
+        lo = offsets[j]
+        hi = offsets[j + 1]
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if nbr_gid[mid] < g:
+                lo = mid + 1
+            else:
+                hi = mid
+        mirror[k] = lo
+
+
+def remap_row(i, perm, old_offsets, old_nbr_gid, old_spring, offsets, nbr_gid, spring):
+    """Carry row i's springs from the old list (its old row perm[i]) by partner global id:
+    both rows are sorted by partner id, so one merge suffices."""
+    o = perm[i]
+    a = old_offsets[o]
+    a_end = old_offsets[o + 1]
+    for k in range(offsets[i], offsets[i + 1]):
+        g = nbr_gid[k]
+        while a < a_end and old_nbr_gid[a] < g:
+            a += 1
+        if a < a_end and old_nbr_gid[a] == g:
+            spring[k, 0] = old_spring[a, 0]
+            spring[k, 1] = old_spring[a, 1]
+            spring[k, 2] = old_spring[a, 2]
+        else:
+            spring[k, 0] = 0.0
+            spring[k, 1] = 0.0
+            spring[k, 2] = 0.0
+
+
+# --- contact forces -------------------------------------------------------------------------
+
+def overlapping(a, b, x, radius):
+    """|x_b - x_a| < R_a + R_b: the cheap test that most entries of a list with skin fail."""
+    dx = x[b, 0] - x[a, 0]
+    dy = x[b, 1] - x[a, 1]
+    dz = x[b, 2] - x[a, 2]
+    rsum = radius[a] + radius[b]
+    return dx * dx + dy * dy + dz * dz < rsum * rsum
+
+
+def pair(a, b, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, sx, sy, sz):
+    """Evaluate the pair (a, b), a having the lower global id.
+
+    Returns (touching, fx, fy, fz, tax, tay, taz, tbx, tby, tbz, sx, sy, sz, coincident).
+    """
+    dx = x[b, 0] - x[a, 0]
+    dy = x[b, 1] - x[a, 1]
+    dz = x[b, 2] - x[a, 2]
+    r2 = dx * dx + dy * dy + dz * dz
+    ra = radius[a]
+    rb = radius[b]
+    rsum = ra + rb
+    if r2 >= rsum * rsum:
+        return (False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False)
+    if r2 == 0.0:
+        return (False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True)
+    r = math.sqrt(r2)
+    nx = dx / r
+    ny = dy / r
+    nz = dz / r
+    delta = rsum - r
+    r_star = ra * rb / rsum
+    ma = mass[a]
+    mb = mass[b]
+    m_star = ma * mb / (ma + mb)
+    ia = mat[a]
+    ib = mat[b]
+    res = contact(
+        opt[O_LAW], e_tab[ia, ib], g_tab[ia, ib], r_star, m_star, prm[P_KN], prm[P_KT],
+        prm[P_BETA], prm[P_MU], prm[P_MUR], opt[O_CLIP] != 0, opt[O_DAMP] != 0,
+        opt[O_HISTORY] != 0, opt[O_UPDATE] != 0, opt[O_CAP_TOTAL] != 0, prm[P_DT],
+        nx, ny, nz, delta, ra - 0.5 * delta, rb - 0.5 * delta,
+        v[a, 0] - v[b, 0], v[a, 1] - v[b, 1], v[a, 2] - v[b, 2],
+        w[a, 0], w[a, 1], w[a, 2], w[b, 0], w[b, 1], w[b, 2], sx, sy, sz)
+    return (True, res[0], res[1], res[2], res[3], res[4], res[5], res[6], res[7], res[8],
+            res[9], res[10], res[11], False)
+
+
+def pair_pass_row(i, n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, e_tab,
+                  g_tab, prm, opt, spring, pair_f, pair_ta, pair_tb, touching, status):
+    """Pass 1 of ``two_pass`` for row i: each of its pairs that it computes (its partner has
+    a higher id, or is a ghost), stored at the entry."""
+    history = opt[O_HISTORY] != 0
+    gi = gid[i]
+    for k in range(offsets[i], offsets[i + 1]):
+        j = nbr[k]
+        gj = nbr_gid[k]
+        if gi > gj and j < n_rows:
+            continue  # computed by j
+        # int64 on both sides: a CPU prange index may be unsigned, and int64/uint64 unify
+        # to float
+        if gi < gj:
+            a = np.int64(i)
+            b = np.int64(j)
+        else:
+            a = np.int64(j)
+            b = np.int64(i)
+        if not overlapping(a, b, x, radius):
+            touching[k] = 0
+            if history:
+                spring[k, 0] = 0.0
+                spring[k, 1] = 0.0
+                spring[k, 2] = 0.0
+            continue
+        sx = 0.0
+        sy = 0.0
+        sz = 0.0
+        if history:
+            sx = spring[k, 0]
+            sy = spring[k, 1]
+            sz = spring[k, 2]
+        res = pair(a, b, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, sx, sy, sz)
+        if res[13]:
+            status[0] = STATUS_COINCIDENT
+            status[1] = min(gi, gj)
+        if not res[0]:
+            touching[k] = 0
+            continue
+        touching[k] = 1
+        pair_f[k, 0] = res[1]
+        pair_f[k, 1] = res[2]
+        pair_f[k, 2] = res[3]
+        pair_ta[k, 0] = res[4]
+        pair_ta[k, 1] = res[5]
+        pair_ta[k, 2] = res[6]
+        pair_tb[k, 0] = res[7]
+        pair_tb[k, 1] = res[8]
+        pair_tb[k, 2] = res[9]
+        if history:
+            spring[k, 0] = res[10]
+            spring[k, 1] = res[11]
+            spring[k, 2] = res[12]
+
+
+def gather_pass_row(i, n_rows, gid, offsets, nbr, nbr_gid, mirror, touching, pair_f, pair_ta,
+                    pair_tb, history, spring, force, torque):
+    """Pass 2 of ``two_pass`` for row i: sum its contacts in ascending partner id into
+    force[i], torque[i] (overwritten: contacts are the first force stage), and copy the
+    canonical spring into its own entries so that each particle carries its whole history."""
+    gi = gid[i]
+    fx = 0.0
+    fy = 0.0
+    fz = 0.0
+    tx = 0.0
+    ty = 0.0
+    tz = 0.0
+    for k in range(offsets[i], offsets[i + 1]):
+        j = nbr[k]
+        gj = nbr_gid[k]
+        own = gi < gj or j >= n_rows
+        p = k if own else mirror[k]
+        if touching[p] == 0:
+            if history and not own:
+                spring[k, 0] = 0.0
+                spring[k, 1] = 0.0
+                spring[k, 2] = 0.0
+            continue
+        if gi < gj:
+            fx += pair_f[p, 0]
+            fy += pair_f[p, 1]
+            fz += pair_f[p, 2]
+            tx += pair_ta[p, 0]
+            ty += pair_ta[p, 1]
+            tz += pair_ta[p, 2]
+        else:
+            fx -= pair_f[p, 0]
+            fy -= pair_f[p, 1]
+            fz -= pair_f[p, 2]
+            tx += pair_tb[p, 0]
+            ty += pair_tb[p, 1]
+            tz += pair_tb[p, 2]
+        if history and not own:
+            spring[k, 0] = spring[p, 0]
+            spring[k, 1] = spring[p, 1]
+            spring[k, 2] = spring[p, 2]
+    force[i, 0] = fx
+    force[i, 1] = fy
+    force[i, 2] = fz
+    torque[i, 0] = tx
+    torque[i, 1] = ty
+    torque[i, 2] = tz
+
+
+def gather_contacts_row(i, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, e_tab,
+                        g_tab, prm, opt, spring, touching, force, torque, status):
+    """The ``gather`` kernel's row i: it evaluates all of its pairs itself. Both sides
+    evaluate the canonical pair from identical inputs, so their forces are exact negatives and
+    their springs identical copies."""
+    history = opt[O_HISTORY] != 0
+    gi = gid[i]
+    fx = 0.0
+    fy = 0.0
+    fz = 0.0
+    tx = 0.0
+    ty = 0.0
+    tz = 0.0
+    for k in range(offsets[i], offsets[i + 1]):
+        j = nbr[k]
+        gj = nbr_gid[k]
+        lower = gi < gj
+        if lower:
+            a = np.int64(i)
+            b = np.int64(j)
+        else:
+            a = np.int64(j)
+            b = np.int64(i)
+        sx = 0.0
+        sy = 0.0
+        sz = 0.0
+        if history:
+            sx = spring[k, 0]
+            sy = spring[k, 1]
+            sz = spring[k, 2]
+        res = pair(a, b, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, sx, sy, sz)
+        if res[13]:
+            status[0] = STATUS_COINCIDENT
+            status[1] = min(gi, gj)
+        if not res[0]:
+            touching[k] = 0
+            if history:
+                spring[k, 0] = 0.0
+                spring[k, 1] = 0.0
+                spring[k, 2] = 0.0
+            continue
+        touching[k] = 1
+        if lower:
+            fx += res[1]
+            fy += res[2]
+            fz += res[3]
+            tx += res[4]
+            ty += res[5]
+            tz += res[6]
+        else:
+            fx -= res[1]
+            fy -= res[2]
+            fz -= res[3]
+            tx += res[7]
+            ty += res[8]
+            tz += res[9]
+        if history:
+            spring[k, 0] = res[10]
+            spring[k, 1] = res[11]
+            spring[k, 2] = res[12]
+    force[i, 0] = fx
+    force[i, 1] = fy
+    force[i, 2] = fz
+    torque[i, 0] = tx
+    torque[i, 1] = ty
+    torque[i, 2] = tz
+
+
+# --- walls ---------------------------------------------------------------------------------
+
+def wall_row(i, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, g_wall, prm, opt,
+             wall_spring, wall_touch, g, gravity, force, torque, assign):
+    """Planar walls on particle i: each wall is the partner b (infinite radius and mass, at
+    rest), the normal from the particle to the wall is -wall_normal and the overlap
+    delta = R - d, with d the signed distance from the plane. Adds to force and torque
+    unless ``assign``; then, with ``gravity``, adds m g. ``wall_touch`` holds one bit per wall
+    in contact, so that the springs of walls out of contact are cleared once."""
+    n_walls = wall_point.shape[0]
+    history = opt[O_HISTORY] != 0
+    fx = 0.0
+    fy = 0.0
+    fz = 0.0
+    tx = 0.0
+    ty = 0.0
+    tz = 0.0
+    ri = radius[i]
+    mi = mat[i]
+    touched = wall_touch[i]
+    for q in range(n_walls):
+        px = wall_normal[q, 0]
+        py = wall_normal[q, 1]
+        pz = wall_normal[q, 2]
+        d = ((x[i, 0] - wall_point[q, 0]) * px + (x[i, 1] - wall_point[q, 1]) * py
+             + (x[i, 2] - wall_point[q, 2]) * pz)
+        delta = ri - d
+        bit = np.int64(1) << q
+        if delta <= 0.0:
+            if touched & bit:
+                touched &= ~bit
+                if history:
+                    wall_spring[i, q, 0] = 0.0
+                    wall_spring[i, q, 1] = 0.0
+                    wall_spring[i, q, 2] = 0.0
+            continue
+        touched |= bit
+        sx = 0.0
+        sy = 0.0
+        sz = 0.0
+        if history:
+            sx = wall_spring[i, q, 0]
+            sy = wall_spring[i, q, 1]
+            sz = wall_spring[i, q, 2]
+        res = contact(
+            opt[O_LAW], e_wall[mi], g_wall[mi], ri, mass[i], prm[P_KN], prm[P_KT],
+            prm[P_BETA], prm[P_MU], prm[P_MUR], opt[O_CLIP] != 0, opt[O_DAMP] != 0,
+            history, opt[O_UPDATE] != 0, opt[O_CAP_TOTAL] != 0, prm[P_DT],
+            -px, -py, -pz, delta, ri - 0.5 * delta, 0.0,
+            v[i, 0], v[i, 1], v[i, 2], w[i, 0], w[i, 1], w[i, 2], 0.0, 0.0, 0.0, sx, sy, sz)
+        fx += res[0]
+        fy += res[1]
+        fz += res[2]
+        tx += res[3]
+        ty += res[4]
+        tz += res[5]
+        if history:
+            wall_spring[i, q, 0] = res[9]
+            wall_spring[i, q, 1] = res[10]
+            wall_spring[i, q, 2] = res[11]
+    wall_touch[i] = touched
+    if assign:
+        force[i, 0] = fx
+        force[i, 1] = fy
+        force[i, 2] = fz
+        torque[i, 0] = tx
+        torque[i, 1] = ty
+        torque[i, 2] = tz
+    else:
+        force[i, 0] += fx
+        force[i, 1] += fy
+        force[i, 2] += fz
+        torque[i, 0] += tx
+        torque[i, 1] += ty
+        torque[i, 2] += tz
+    if gravity:
+        m = mass[i]
+        force[i, 0] += m * g[0]
+        force[i, 1] += m * g[1]
+        force[i, 2] += m * g[2]
+
+
+# --- guards ---------------------------------------------------------------------------------
+
+def guard_row(i, x, v, w, radius, gid, lo, hi, wall_point, wall_normal, offsets, nbr, nbr_gid):
+    """Particle i: (code, ratio) with code 1 non-finite state, 2 outside the domain, and ratio
+    the largest overlap over the smaller radius (pairs counted at their lower id, and walls)."""
+    c = 0
+    for d in range(3):
+        s = x[i, d] + v[i, d] + w[i, d]
+        if not math.isfinite(s):
+            c = 1
+        elif c == 0 and (x[i, d] < lo[d] or x[i, d] > hi[d]):
+            c = 2
+    best = 0.0
+    ri = radius[i]
+    for q in range(wall_point.shape[0]):
+        dd = ((x[i, 0] - wall_point[q, 0]) * wall_normal[q, 0]
+              + (x[i, 1] - wall_point[q, 1]) * wall_normal[q, 1]
+              + (x[i, 2] - wall_point[q, 2]) * wall_normal[q, 2])
+        best = max(best, (ri - dd) / ri)
+    gi = gid[i]
+    for k in range(offsets[i], offsets[i + 1]):
+        if gi > nbr_gid[k]:
+            continue
+        j = nbr[k]
+        dx = x[j, 0] - x[i, 0]
+        dy = x[j, 1] - x[i, 1]
+        dz = x[j, 2] - x[i, 2]
+        rs = ri + radius[j]
+        r2 = dx * dx + dy * dy + dz * dz
+        if r2 < rs * rs:
+            best = max(best, (rs - math.sqrt(r2)) / min(ri, radius[j]))
+    return c, best
+
+
+ROW_FUNCTIONS = (cell_of, neighbours_of, sort_row, mirrors_of, remap_row, overlapping, pair,
+                 pair_pass_row, gather_pass_row, gather_contacts_row, wall_row, guard_row)
