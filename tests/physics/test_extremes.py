@@ -259,3 +259,23 @@ def test_single_particle_falls_exactly():
     p = sim.state.particles
     assert p.x[0, 2] == pytest.approx(0.5 - 0.5 * G * t * t, rel=1e-12)
     assert p.v[0, 2] == pytest.approx(-G * t, rel=1e-12)
+
+
+def test_dt_auto_is_the_smaller_of_its_two_limits():
+    """time.dt: auto = min(f T_R, t_c / N), T_R and t_c from their closed forms (DESIGN 5):
+    a slow scene is limited by the Rayleigh time, a fast one by the contact time."""
+    r = 0.01
+    e_star = laws.effective_modulus(1.0e7, NU, 1.0e7, NU)
+    t_r = physics.rayleigh_time(r, RHO, 1.0e7, NU)
+    for speed in (1e-3, 10.0):
+        d = scene_dict(time={"dt": "auto", "steps": 1,
+                             "auto": {"rayleigh_fraction": 0.15, "steps_per_contact": 30}},
+                       particles=[{"list": [particle((-0.5, 0, 0), r, (speed, 0, 0)),
+                                            particle((0.5, 0, 0), r, (-speed, 0, 0))]}])
+        t_c = physics.hertz_contact_time(e_star, r / 2, sphere_mass(r) / 2, 2 * speed)
+        want = min(0.15 * t_r, t_c / 30)
+        assert make_sim(d).state.dt == pytest.approx(want, rel=1e-12)
+    # the slow pair is Rayleigh-limited, the fast one contact-limited
+    slow_tc = physics.hertz_contact_time(e_star, r / 2, sphere_mass(r) / 2, 2e-3)
+    fast_tc = physics.hertz_contact_time(e_star, r / 2, sphere_mass(r) / 2, 20.0)
+    assert slow_tc / 30 > 0.15 * t_r > fast_tc / 30
