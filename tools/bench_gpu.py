@@ -105,20 +105,21 @@ def part_hetero(work, args):
     devices = ["cuda"] + ["cpu"] * len(cpu)
     out = {"ranks": ranks, "threads": threads, "devices": devices}
     env = {"NUMBA_NUM_THREADS": str(max(threads))}
-    for weighted in (False, True, False, True):       # alternating, two of each
+    for weighted in (False, True) * args.pairs:       # alternating
         tag = "weighted" if weighted else "unweighted"
         path = scene_file(work, f"hetero-{tag}", "packing1m.yaml", parallel={
             "threads": threads, "devices": devices,
             "repartition": {"weighted": weighted, "period": 1000, "check_every": 100,
                             "imbalance_threshold": 0.1, "hysteresis": 0.05}},
-            output={"rerun": {"every": 100, "points": 20000}})
+            output={"rerun": {"every": 100, "points": 20000}} if args.rerun else {})
         run_dir = work / f"hetero-{tag}"
         log = demflow(["run", path, "--steps", args.hetero_steps, "--quiet", "--out", run_dir],
                       env, ranks=ranks)
         res = parse(log)
         bal = json.loads((run_dir / "balance.json").read_text())
         res["balance"] = bal
-        demflow(["plot", run_dir])
+        if args.rerun:
+            demflow(["plot", run_dir])
         out.setdefault(tag, []).append(res)
     # rank speeds (particles x steps per kernel second) from the unweighted runs
     un = out["unweighted"][-1]["balance"]
@@ -202,6 +203,9 @@ def main():
     ap.add_argument("--cpu-threads", type=int, default=16)
     ap.add_argument("--hetero-steps", type=int, default=2000)
     ap.add_argument("--hetero-threads", default="2,2,2,2,2,5")
+    ap.add_argument("--pairs", type=int, default=2, help="weighted/unweighted pairs")
+    ap.add_argument("--rerun", action="store_true",
+                    help="record the heterogeneous runs (needs rerun-sdk) and plot them")
     args = ap.parse_args()
     out = Path(args.out)
     work = out / "work"

@@ -23,7 +23,13 @@ import math
 import types
 
 import numpy as np
-from numba import cuda
+
+# numba-cuda 0.30 registers an overload of np.row_stack, which numpy 2.4 removed (it was an
+# alias of np.vstack); without the alias its target fails to load on the first compilation
+if not hasattr(np, "row_stack"):
+    np.row_stack = np.vstack
+
+from numba import cuda  # noqa: E402
 
 from . import laws, rows
 from .jitable import LAW_FUNCTIONS
