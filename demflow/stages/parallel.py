@@ -101,7 +101,9 @@ class DecideRepartition(Stage):
         ctx.lam, ctx.loads = lam, loads
         ctx.lambda_log.append((step, lam))
         low = cfg.imbalance_threshold - cfg.hysteresis
-        due_lambda = lam > (cfg.imbalance_threshold if self.balanced else low)
+        # unweighted shares are equal whatever the loads: a repartition for lambda could not
+        # change them, only migrate particles for nothing
+        due_lambda = cfg.weighted and lam > (cfg.imbalance_threshold if self.balanced else low)
         if lam < low:
             self.balanced = True
         if not (due_period or due_rebuild or due_lambda):

@@ -81,7 +81,10 @@ def test_unweighted_mode_keeps_equal_counts(tmp_path):
     res = mpiexec(4, "run", scene, "--out", tmp_path / "o", "--quiet", timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads((tmp_path / "o" / "balance.json").read_text())
-    assert data["repartitions"], "lambda exceeds the threshold, so it repartitions"
+    # rank 3 is slowed 3x, so lambda is far above the threshold; equal shares cannot change,
+    # so an unweighted run does not repartition for it (no period is set)
+    assert max(c["lambda"] for c in data["checks"]) > 0.3
+    assert data["repartitions"] == []
     counts = np.array(data["owned"])
     assert np.all(np.abs(counts - counts.mean()) <= 1e-3 * counts.sum())
     assert data["weights"] == [0.25] * 4
