@@ -169,6 +169,26 @@ def test_a_scene_without_rerun_never_imports_it(tmp_path):
     assert res.stdout.strip().splitlines()[-1] == "False", res.stderr[-2000:]
 
 
+def test_timings_without_a_recording_need_no_rerun(tmp_path):
+    """output.rerun.recording: false writes timings.h5 alone, for machines without rerun-sdk."""
+    d = json.loads(json.dumps(SCENE))
+    d["output"]["rerun"]["recording"] = False
+    path = write_scene(tmp_path / "scene.yaml", d)
+    out = tmp_path / "o"
+    code = ("import sys; from demflow.cli import cli\n"
+            f"try:\n    cli(['run', {str(path)!r}, '--out', {str(out)!r}, '--quiet'])\n"
+            "except SystemExit:\n    pass\n"
+            "print('rerun' in sys.modules)")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300)
+    assert res.stdout.strip().splitlines()[-1] == "False", res.stderr[-2000:]
+    assert not (out / "run.rrd").exists()
+    import h5py
+
+    with h5py.File(out / "timings.h5") as f:
+        assert f["step"].shape[0] == 11 and f["load"].shape == (11, 1)
+
+
 def test_view_without_a_display_says_how_to_view(tmp_path, monkeypatch):
     from click.testing import CliRunner
 

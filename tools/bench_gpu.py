@@ -98,6 +98,10 @@ def part_cpu(work, args):
                           args.cpu_threads, "--out", work / "p1m-cpu"], env))
 
 
+def out_dir_of(work: Path) -> Path:
+    return work.parent
+
+
 def part_hetero(work, args):
     cpu = [int(t) for t in args.hetero_threads.split(",")]
     ranks = len(cpu) + 1
@@ -111,15 +115,15 @@ def part_hetero(work, args):
             "threads": threads, "devices": devices,
             "repartition": {"weighted": weighted, "period": 1000, "check_every": 100,
                             "imbalance_threshold": 0.1, "hysteresis": 0.05}},
-            output={"rerun": {"every": 100, "points": 20000}} if args.rerun else {})
+            output={"rerun": {"every": 100, "recording": False}} if args.rerun else {})
         run_dir = work / f"hetero-{tag}"
         log = demflow(["run", path, "--steps", args.hetero_steps, "--quiet", "--out", run_dir],
                       env, ranks=ranks)
         res = parse(log)
         bal = json.loads((run_dir / "balance.json").read_text())
         res["balance"] = bal
-        if args.rerun:
-            demflow(["plot", run_dir])
+        if args.rerun:      # the per-rank series (no rerun-sdk needed), plotted by demflow plot
+            shutil.copy(run_dir / "timings.h5", out_dir_of(work) / f"timings-{tag}.h5")
         out.setdefault(tag, []).append(res)
     # rank speeds (particles x steps per kernel second) from the unweighted runs
     un = out["unweighted"][-1]["balance"]
@@ -189,7 +193,7 @@ def report(res, args) -> str:
                   f"achieved (best weighted against best unweighted): "
                   f"{100 * h['achieved_gain']:.1f} %.", "",
                   "Per-rank load, weights, lambda, communication and wait time over time: "
-                  "`hetero-*/plots/`.", ""]
+                  "`demflow plot` of `timings-*.h5` (with --rerun).", ""]
     return "\n".join(lines)
 
 
@@ -205,7 +209,8 @@ def main():
     ap.add_argument("--hetero-threads", default="2,2,2,2,2,5")
     ap.add_argument("--pairs", type=int, default=2, help="weighted/unweighted pairs")
     ap.add_argument("--rerun", action="store_true",
-                    help="record the heterogeneous runs (needs rerun-sdk) and plot them")
+                    help="write the heterogeneous runs' per-rank series (timings-*.h5, for "
+                         "demflow plot)")
     args = ap.parse_args()
     out = Path(args.out)
     work = out / "work"

@@ -240,6 +240,9 @@ class Rerun(Strict):
     ranks: Literal["gather", "merge"] = Field(
         default="gather", description="gather: rank 0 logs every rank's points; merge: each "
                                       "rank writes its own file, merged into run.rrd at the end")
+    recording: bool = Field(
+        default=True, description="false: only timings.h5 (no rerun-sdk needed), for "
+                                  "machines without it; demflow plot reads it")
 
 
 class Output(Strict):

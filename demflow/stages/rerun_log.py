@@ -54,7 +54,8 @@ class RerunLog(Stage):
 
         cfg = ctx.scene.output.rerun
         self.cfg = cfg
-        self.merge = cfg.ranks == "merge" and ctx.size > 1
+        self.record = cfg.recording
+        self.merge = cfg.ranks == "merge" and ctx.size > 1 and self.record
         rid = str(uuid.uuid4()) if ctx.rank == 0 else None
         if ctx.size > 1:
             rid = ctx.comm.bcast(rid, root=0)
@@ -65,13 +66,13 @@ class RerunLog(Stage):
             ctx.comm.Barrier()
         self.path = out / "run.rrd"
         self.part = out / f"run.rank{ctx.rank}.rrd" if self.merge else self.path
-        if ctx.rank == 0 or self.merge:
+        if self.record and (ctx.rank == 0 or self.merge):
             self.rec = RerunRecording(self.part, rid, ranks=ctx.size)
         self.n_total = int(ctx.n_particles)
         self.last = {}        # timer totals at the last log
         self.last_step = state.step
         self.logged_boxes = False
-        if ctx.rank == 0:
+        if ctx.rank == 0 and self.record:
             self.rec.at(state.step, state.time)
             s = ctx.scene
             self.rec.walls(s.domain.lo, s.domain.hi, s.walls.box,
@@ -79,6 +80,8 @@ class RerunLog(Stage):
             self.stage_keys = None
             self.timing = None
         self.v_max = None
+        self.stage_keys = None
+        self.timing = None
 
     # -- what each rank contributes -------------------------------------------------------------
     def _rank_row(self, state, ctx):
@@ -126,6 +129,11 @@ class RerunLog(Stage):
 
     def run(self, state, ctx):
         row = self._rank_row(state, ctx)
+        if not self.record:
+            rows = ctx.comm.gather(row, root=0) if ctx.size > 1 else [row]
+            if ctx.rank == 0:
+                self._timings(state, ctx, rows)
+            return
         pts = self._points(state, ctx)
         if ctx.size > 1:
             rows = ctx.comm.gather(row, root=0)
@@ -148,6 +156,22 @@ class RerunLog(Stage):
         if ctx.boxes is not None and (getattr(state, "repartition", False) or not self.logged_boxes):
             rec.boxes(np.asarray(ctx.boxes), range(ctx.size))
             self.logged_boxes = True
+        weights = self._timings(state, ctx, rows)
+        for r, rw in enumerate(rows):
+            for k in self.stage_keys:
+                rec.scalar(f"timing/rank{r}/{k}", rw["stages"].get(k, 0.0))
+            rec.scalar(f"balance/load/rank{r}", rw["load"])
+            rec.scalar(f"balance/weight/rank{r}", weights[r])
+            rec.scalar(f"comm/communication/rank{r}", rw["comm"])
+            rec.scalar(f"comm/wait/rank{r}", rw["wait"])
+            rec.scalar(f"counts/owned/rank{r}", rw["owned"])
+            rec.scalar(f"counts/ghosts/rank{r}", rw["ghosts"])
+        rec.scalar("balance/lambda", ctx.lam)
+        rec.scalar("global/kinetic_energy", sum(rw["ke"] for rw in rows))
+        rec.scalar("global/contacts", sum(rw["contacts"] for rw in rows))
+
+    def _timings(self, state, ctx, rows):
+        """Rank 0: one row of timings.h5; returns the weights it wrote."""
         if self.timing is None:
             from ..io.rerun_log import TimingFile
 
@@ -161,19 +185,8 @@ class RerunLog(Stage):
                       "ghosts": [rw["ghosts"] for rw in rows],
                       "communication": [rw["comm"] for rw in rows],
                       "wait": [rw["wait"] for rw in rows]})
-        for r, rw in enumerate(rows):
-            for k in self.stage_keys:
-                rec.scalar(f"timing/rank{r}/{k}", rw["stages"].get(k, 0.0))
-            rec.scalar(f"balance/load/rank{r}", rw["load"])
-            rec.scalar(f"balance/weight/rank{r}", weights[r])
-            rec.scalar(f"comm/communication/rank{r}", rw["comm"])
-            rec.scalar(f"comm/wait/rank{r}", rw["wait"])
-            rec.scalar(f"counts/owned/rank{r}", rw["owned"])
-            rec.scalar(f"counts/ghosts/rank{r}", rw["ghosts"])
-        rec.scalar("balance/lambda", ctx.lam)
-        rec.scalar("global/kinetic_energy", sum(rw["ke"] for rw in rows))
-        rec.scalar("global/contacts", sum(rw["contacts"] for rw in rows))
         self.timing.append(state.step, state.time, ctx.lam, table)
+        return weights
 
     def teardown(self, state, ctx):
         if self.rec is not None:
