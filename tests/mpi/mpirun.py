@@ -18,10 +18,15 @@ MPIEXEC_ARGS = os.environ.get("DEMFLOW_MPIEXEC_ARGS", "").split()
 # variables of an MPI singleton in this process would confuse the child's mpiexec
 _LEAKY = ("OMPI_", "PMIX_", "PMI_", "PRTE_", "ORTE_", "HYDRA_", "MPIR_", "MPICH_")
 _KEEP = ("OMPI_ALLOW_RUN_AS_ROOT", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM")
+# Open MPI settings the user gave (present before this process could start MPI) are kept:
+# a launcher may need them (e.g. the rsh agent of a machine without ssh)
+_USER_MCA = {k for k in os.environ if k.startswith("OMPI_MCA_")
+             and not any(w in k for w in ("_ess_", "orte_", "pmix", "initial_wdir"))}
 
 
 def env(**extra):
-    e = {k: v for k, v in os.environ.items() if not k.startswith(_LEAKY) or k in _KEEP}
+    e = {k: v for k, v in os.environ.items()
+         if not k.startswith(_LEAKY) or k in _KEEP or k in _USER_MCA}
     e.update(NUMBA_NUM_THREADS="1", PYTHONUNBUFFERED="1")
     e.update(extra)
     return e
