@@ -148,7 +148,8 @@ def choose_device(requested: str | None, scene, comm) -> str:
     rank = comm.rank if comm is not None else 0
     size = comm.size if comm is not None else 1
     choice = requested
-    if choice is None and scene.parallel.devices is not None:
+    # like parallel.threads, the per-rank list applies under MPI only
+    if choice is None and scene.parallel.devices is not None and comm is not None:
         if len(scene.parallel.devices) != size:
             raise ConfigError(f"in key 'parallel.devices': expected {size} entries (one per "
                               f"rank), got {len(scene.parallel.devices)}")
