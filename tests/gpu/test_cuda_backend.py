@@ -85,3 +85,37 @@ def test_cuda_float32_error_within_float32_precision(compare, report):
         report(f"cuda float32 against cpu float64: {k} (rel. to max)", r[k], 0.0, 0.0)
         # the two backends' float32 runs share their error to within the same bounds
         assert abs(r[k] - compare["cpu_float32"][k]) <= (1e-5 if k == "x" else 1e-2)
+
+
+def test_checkpoint_and_resume_on_the_gpu_are_exact(tmp_path):
+    """A GPU run checkpointed halfway and resumed on the GPU ends where the uninterrupted GPU
+    run ends, bit for bit: the checkpoint takes the state from the device, the resumed run
+    puts it back (same device, same kernels, same order of operations)."""
+    pytest.importorskip("numba.cuda")
+    import yaml
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "mpi"))
+    from mpirun import last_snapshot
+
+    sys.path.insert(0, str(CASES.parent))
+    from cases import scene
+
+    d = scene()
+    d["time"] = {"dt": 2e-5, "steps": 30}
+    d["output"] = {"snapshots": {"every": 30}, "checkpoints": {"every": 15}}
+    path = tmp_path / "s.yaml"
+    path.write_text(yaml.safe_dump(d))
+
+    def demflow(*args):
+        res = subprocess.run([sys.executable, "-m", "demflow", *map(str, args), "--device",
+                              "cuda", "--quiet"], env=gpu_env(), capture_output=True,
+                             text=True, timeout=600)
+        assert res.returncode == 0, res.stderr[-3000:]
+
+    demflow("run", path, "--out", tmp_path / "whole")
+    demflow("run", path, "--out", tmp_path / "half", "--steps", 15)
+    demflow("resume", tmp_path / "half" / "ckpt" / "step_0000000015.h5")
+    (a, sa), (b, sb) = last_snapshot(tmp_path / "whole"), last_snapshot(tmp_path / "half")
+    assert sa["step"] == sb["step"] == 30
+    for k in ("id", "x", "v", "omega"):
+        assert a[k].tobytes() == b[k].tobytes(), k
