@@ -17,15 +17,23 @@ from .dispatch import jit, parallel_kernel
 
 def grid_for(x, n, cell_size):
     """A grid over the bounding box of the first n points, cells of edge >= ``cell_size`` (m).
+    Returns (lo, inv_h, dims)."""
+    if n == 0:
+        return grid_for_bounds(None, None, 0, cell_size)
+    pts = np.asarray(x[:n], dtype=np.float64)
+    return grid_for_bounds(pts.min(axis=0), pts.max(axis=0), n, cell_size)
+
+
+def grid_for_bounds(lo, hi, n, cell_size):
+    """The grid of n points within [lo, hi] (m), cells of edge >= ``cell_size``.
 
     The cell count is bounded by a few cells per particle, so that a sparse scene (a particle
     rolling across a large domain) never allocates a huge grid. Returns (lo, inv_h, dims).
     """
     if n == 0:
         return np.zeros(3), np.ones(3), np.ones(3, dtype=np.int64)
-    pts = np.asarray(x[:n], dtype=np.float64)
-    lo = pts.min(axis=0)
-    extent = np.maximum(pts.max(axis=0) - lo, 0.0)
+    lo = np.asarray(lo, dtype=np.float64)
+    extent = np.maximum(np.asarray(hi, dtype=np.float64) - lo, 0.0)
     budget = 4 * n + 64
     size = float(cell_size)
     while True:

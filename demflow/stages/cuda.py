@@ -81,23 +81,15 @@ class CudaContactSearch(_OnDevice, ContactSearch):
         return cell, start, order
 
     def _grid(self, d, n_total):
-        """The host grid rule of :func:`demflow.kernels.cells.grid_for` on device bounds."""
+        """The grid rule of :func:`demflow.kernels.cells.grid_for_bounds` on device bounds."""
+        from ..kernels.cells import grid_for_bounds
+
         k, cuda = _k(), state_cuda()
         box = cuda.to_device(np.array([np.inf] * 3 + [-np.inf] * 3))
         if n_total:
             k.bounds[k.blocks(n_total), k.THREADS](n_total, d.arrays["x"], box)
         b = box.copy_to_host()
-        if n_total == 0:
-            return np.zeros(3), np.ones(3), np.ones(3, dtype=np.int64)
-        lo, extent = b[:3], np.maximum(b[3:] - b[:3], 0.0)
-        budget = 4 * n_total + 64
-        size = float(self.cell_size)
-        while True:
-            dims = np.floor(extent / size).astype(np.int64) + 1
-            if int(np.prod(dims)) <= budget:
-                break
-            size *= 1.26
-        return lo, np.full(3, 1.0 / size), dims
+        return grid_for_bounds(b[:3], b[3:], n_total, self.cell_size)
 
     def _permute(self, d, perm, n):
         k, cuda = _k(), state_cuda()
