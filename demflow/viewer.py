@@ -7,21 +7,13 @@ The viewer binds its gRPC port on every interface unless told otherwise, so both
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 from .errors import ConfigError
+from .io.rerun_log import rerun_executable
 
 GRPC_PORT = 9877
-
-
-def rerun_executable() -> str:
-    exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
-    if not Path(exe).exists():
-        raise ConfigError("the rerun viewer is not installed: pip install rerun-sdk")
-    return exe
 
 
 def web_url(port: int, grpc_port: int = GRPC_PORT) -> str:

@@ -6,7 +6,6 @@ Deselect with ``-m "not browser"``. Under CI it must run (``.ci/run`` installs c
 """
 
 import os
-import shutil
 import socket
 import subprocess
 import sys
@@ -71,9 +70,19 @@ def recording(tmp_path_factory):
     return tmp / "out" / "run.rrd"
 
 
+def has_rerun_viewer() -> bool:
+    from demflow.errors import ConfigError
+    from demflow.io.rerun_log import rerun_executable
+
+    try:
+        rerun_executable()
+    except ConfigError:
+        return False
+    return True
+
+
 def test_web_viewer_renders_the_recording(recording, tmp_path):
-    if not Path(CHROMIUM).exists() or shutil.which("rerun") is None and \
-            not (Path(sys.executable).parent / "rerun").exists():
+    if not Path(CHROMIUM).exists() or not has_rerun_viewer():
         if os.environ.get("CI"):
             pytest.fail(f"{CHROMIUM} or the rerun viewer is missing: .ci/run installs them")
         pytest.skip(f"needs {CHROMIUM} (apt-get install chromium) and rerun-sdk")

@@ -146,15 +146,26 @@ class TimingFile:
         self.f.close()
 
 
-def merge(parts, out) -> None:
-    """Merge per-rank recordings (one recording id) into one file with rerun's own tool."""
+def rerun_executable() -> str:
+    """rerun's command-line tool (viewer, ``rrd merge``), installed with rerun-sdk."""
     import shutil
-    import subprocess
     import sys
     from pathlib import Path
 
+    from ..errors import ConfigError
+
     exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
-    res = subprocess.run([exe, "rrd", "merge", *map(str, parts), "-o", str(out)],
+    if not Path(exe).exists():
+        raise ConfigError("the rerun viewer is not installed: pip install rerun-sdk")
+    return exe
+
+
+def merge(parts, out) -> None:
+    """Merge per-rank recordings (one recording id) into one file with rerun's own tool."""
+    import subprocess
+    from pathlib import Path
+
+    res = subprocess.run([rerun_executable(), "rrd", "merge", *map(str, parts), "-o", str(out)],
                          capture_output=True, text=True)
     if res.returncode != 0:
         raise RuntimeError(f"rerun rrd merge failed: {res.stderr[-2000:]}")
