@@ -50,7 +50,13 @@ class DeviceMirror:
         self.wall_normals = put(np.ascontiguousarray(ctx.wall_normals, dtype=np.float64))
         self.gravity = put(np.asarray(ctx.gravity, dtype=np.float64))
         self.status = put(np.zeros(2, dtype=np.int64))
-        self.scalar = put(np.zeros(2, dtype=np.float64))    # reductions: moved, guards
+        # reductions read back by the host, with host buffers made once (no per-step allocation)
+        self.moved = put(np.zeros(1))               # max |x - x_ref|^2 of integrate_first
+        self.guard_out = put(np.zeros(2))           # max guard code, max overlap ratio
+        self.zeros = np.zeros(2)
+        self.host_moved = np.zeros(1)
+        self.host_guard = np.zeros(2)
+        self.host_status = np.zeros(2, dtype=np.int64)
         self.real = real
         self.arrays: dict = {}
         self.neighbours: DeviceNeighbours | None = None

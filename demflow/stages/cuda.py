@@ -41,11 +41,11 @@ class CudaIntegrateFirst(_OnDevice, IntegrateFirst):
         k, d = _k(), state.device
         a = d.arrays
         n = d.n_owned
-        d.scalar[0:1].copy_to_device(np.zeros(1))
+        d.moved.copy_to_device(d.zeros[:1])
         if n:
             k.verlet_first[k.blocks(n), k.THREADS](n, a["x"], a["v"], a["omega"], a["force"],
                                                    a["torque"], a["inv_mass"], a["inv_inertia"],
-                                                   state.dt, ctx.rotate, a["x_ref"], d.scalar)
+                                                   state.dt, ctx.rotate, a["x_ref"], d.moved)
         d.synchronize()
 
 
@@ -53,7 +53,8 @@ class CudaRebuildCheck(_OnDevice, RebuildCheck):
     writes = ()       # it changes no device data
 
     def run(self, state, ctx):
-        state.moved_sq = float(state.device.scalar[0:1].copy_to_host()[0])
+        d = state.device
+        state.moved_sq = float(d.moved.copy_to_host(d.host_moved)[0])
         RebuildCheck.run(self, state, ctx)
 
 
@@ -197,7 +198,7 @@ class CudaContactForces(_OnDevice, ContactForces):
         else:
             k.gather_contacts[k.blocks(n), k.THREADS](*args, nl.touching, a["force"],
                                                       a["torque"], d.status)
-        status = d.status.copy_to_host()
+        status = d.status.copy_to_host(d.host_status)
         if status[0] == cpu.STATUS_COINCIDENT:
             raise PhysicsError(
                 "two particles have coincident centres", step=state.step,
@@ -255,15 +256,15 @@ class CudaGuards(_OnDevice, Guards):
         n = d.n_owned
         if n == 0:
             return
-        d.scalar.copy_to_device(np.zeros(2))
+        d.guard_out.copy_to_device(d.zeros)
         if not hasattr(self, "d_lo"):
             cuda = state_cuda()
             self.d_lo, self.d_hi = cuda.to_device(self.lo), cuda.to_device(self.hi)
         k.guard_scan[k.blocks(n), k.THREADS](n, a["x"], a["v"], a["omega"], a["radius"],
                                              a["gid"], self.d_lo, self.d_hi, d.wall_points,
                                              d.wall_normals, nl.offsets, nl.nbr, nl.nbr_gid,
-                                             d.scalar)
-        code, ratio = d.scalar.copy_to_host()
+                                             d.guard_out)
+        code, ratio = d.guard_out.copy_to_host(d.host_guard)
         if code > 0 or not ratio <= self.limit:
             d.download(state)
             Guards.run(self, state, ctx)

@@ -196,20 +196,24 @@ class GhostExchange(Stage):
             d.upload(state)
         ex = self.exchanger
         if getattr(self, "_rows_version", None) != ex.version:
+            # the send and receive sets change only at rebuilds: so do these buffers
             rows = ex.send_rows()
-            self._rows = cuda.to_device(rows if len(rows) else np.zeros(1, dtype=np.int64))
             self._n_send = len(rows)
+            self._n_recv = int(ex.recv_counts.sum())
+            self._rows = cuda.to_device(rows if len(rows) else np.zeros(1, dtype=np.int64))
+            self._send_dev = cuda.device_array((max(self._n_send, 1), 9), dtype=np.float64)
+            self._send_host = np.empty((max(self._n_send, 1), 9))
+            self._recv_dev = cuda.device_array((max(self._n_recv, 1), 9), dtype=np.float64)
             self._rows_version = ex.version
         a = d.arrays
-        buf = cuda.device_array((max(self._n_send, 1), 9), dtype=np.float64)
         if self._n_send:
-            k.pack_ghost_rows[k.blocks(self._n_send), k.THREADS](self._n_send, self._rows, a["x"],
-                                                                 a["v"], a["omega"], buf)
-        recv = ex.exchange_rows(buf.copy_to_host()[:self._n_send], 9)
-        n_recv = recv.shape[0]
-        if n_recv:
-            dev = cuda.to_device(np.ascontiguousarray(recv))
-            k.unpack_ghost_rows[k.blocks(n_recv), k.THREADS](n_recv, d.n_owned, dev, a["x"],
-                                                             a["v"], a["omega"])
+            k.pack_ghost_rows[k.blocks(self._n_send), k.THREADS](
+                self._n_send, self._rows, a["x"], a["v"], a["omega"], self._send_dev)
+        self._send_dev.copy_to_host(self._send_host)
+        recv = ex.exchange_rows(self._send_host[:self._n_send], 9)
+        if self._n_recv:
+            self._recv_dev[:self._n_recv].copy_to_device(np.ascontiguousarray(recv))
+            k.unpack_ghost_rows[k.blocks(self._n_recv), k.THREADS](
+                self._n_recv, d.n_owned, self._recv_dev, a["x"], a["v"], a["omega"])
         d.device_dirty = True
         d.synchronize()
