@@ -12,26 +12,36 @@ import numpy as np
 from .kernels import cpu
 
 
+def translational_energy(p, n=None) -> float:
+    """This rank's sum 1/2 m v^2 over its first n (default: owned) particles (J)."""
+    n = p.n_owned if n is None else n
+    v = p.v[:n].astype(np.float64)
+    return float(0.5 * np.sum(p.mass[:n].astype(np.float64) * np.einsum("ij,ij->i", v, v)))
+
+
+def pair_contacts(state) -> int:
+    """This rank's touching pairs, each counted on the rank that owns its lower id."""
+    p, nl = state.particles, state.neighbours
+    if nl is None or not nl.n_entries:
+        return 0
+    return int(cpu.count_touching(nl.n_rows, p.gid, nl.offsets, nl.nbr, nl.nbr_gid,
+                                  nl.touching))
+
+
 def totals(state, ctx) -> dict:
     p = state.particles
     n = p.n_owned
     m = p.mass[:n].astype(np.float64)
-    v = p.v[:n].astype(np.float64)
     w = p.omega[:n].astype(np.float64)
     inertia = 0.4 * m * p.radius[:n].astype(np.float64) ** 2
     out = {
-        "ke_trans": float(0.5 * np.sum(m * np.einsum("ij,ij->i", v, v))),
+        "ke_trans": translational_energy(p),
         "ke_rot": float(0.5 * np.sum(inertia * np.einsum("ij,ij->i", w, w))),
         "pe_grav": float(-np.sum(m * (p.x[:n].astype(np.float64) @ np.asarray(ctx.gravity)))),
     }
     wall_delta = _wall_overlaps(state, ctx)
     out["pe_elastic"] = elastic_energy(state, ctx, wall_delta)
-    nl = state.neighbours
-    pair_contacts = 0
-    if nl is not None and nl.n_entries:
-        pair_contacts = int(cpu.count_touching(nl.n_rows, p.gid, nl.offsets, nl.nbr, nl.nbr_gid,
-                                               nl.touching))
-    out["contacts"] = pair_contacts
+    out["contacts"] = pair_contacts(state)
     out["wall_contacts"] = int(np.sum(wall_delta > 0.0))
     if ctx.comm is not None and ctx.size > 1:
         from mpi4py import MPI

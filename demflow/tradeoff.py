@@ -35,6 +35,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from .diagnostics import translational_energy
+
 DT_FRACTIONS = (0.01, 0.02, 0.05, 0.1, 0.2, 0.35, 0.5)
 SKINS = (0.05, 0.1, 0.2, 0.5)           # diameters
 BASELINE_DT = 0.1
@@ -114,7 +116,7 @@ def _bed(sim) -> dict:
     h = 2.0 * float(z.mean())
     area = float((hi[0] - lo[0]) * (hi[1] - lo[1]))
     vol = float((4.0 / 3.0 * math.pi * p.radius[:n].astype(np.float64) ** 3).sum())
-    ke = 0.5 * float((p.mass[:n] * (p.v[:n].astype(np.float64) ** 2).sum(axis=1)).sum())
+    ke = translational_energy(p)
     return {"bed_height_m": h, "packing_fraction": vol / (area * h) if h > 0 else 0.0,
             "kinetic_energy_J": ke}
 
@@ -131,10 +133,7 @@ def _run_impact(sim, steps: int) -> tuple[float, dict]:
         n = n / np.linalg.norm(n)
         return float(np.dot(p.v[a] - p.v[b], n))
 
-    def ke():
-        return 0.5 * float((p.mass[:2] * (p.v[:2].astype(np.float64) ** 2).sum(axis=1)).sum())
-
-    u0, e0 = normal_speed(), ke()
+    u0, e0 = normal_speed(), translational_energy(p)
     max_overlap, touching = 0.0, 0
     t0 = time.perf_counter()
     for _ in range(steps):
@@ -144,7 +143,7 @@ def _run_impact(sim, steps: int) -> tuple[float, dict]:
             touching += 1
             max_overlap = max(max_overlap, delta)
     wall = time.perf_counter() - t0
-    u1, e1 = normal_speed(), ke()
+    u1, e1 = normal_speed(), translational_energy(p)
     return wall, {"restitution": -u1 / u0 if u0 != 0 else math.nan,
                   "max_overlap_m": max_overlap, "contact_time_s": touching * st.dt,
                   "energy_ratio": e1 / e0 if e0 > 0 else math.nan}
@@ -161,11 +160,10 @@ def run_variant(base: dict, v: Variant, out_dir: Path, diameter: float, kn: floa
     n = sim.state.particles.n_owned
     res = Result(v, n, sim.steps, sim.state.dt, 0.0, 0.0)
     try:
+        sim.start(sim.steps)
         if impact:
-            sim.start(sim.steps)
             wall, m = _run_impact(sim, sim.steps)
         else:
-            sim.start(sim.steps)
             t0 = time.perf_counter()
             sim.run()
             wall = time.perf_counter() - t0

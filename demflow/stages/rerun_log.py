@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..diagnostics import pair_contacts, translational_energy
+from ..io.rerun_log import COMM_STAGES, WAIT_STAGES
 from ..pipeline import Stage, Trigger
 
 
@@ -50,7 +52,7 @@ class RerunLog(Stage):
     def setup(self, state, ctx):
         import uuid
 
-        from ..io.rerun_log import RerunRecording, TimingFile
+        from ..io.rerun_log import RerunRecording
 
         cfg = ctx.scene.output.rerun
         self.cfg = cfg
@@ -93,18 +95,10 @@ class RerunLog(Stage):
         self.last_step = state.step
         p = state.particles
         n = p.n_owned
-        ke = 0.5 * float(np.sum(p.mass[:n] * np.einsum("ij,ij->i", p.v[:n].astype(np.float64),
-                                                       p.v[:n].astype(np.float64))))
-        nl = state.neighbours
-        contacts = 0
-        if nl is not None and nl.n_entries:
-            from ..kernels import cpu
-
-            contacts = int(cpu.count_touching(nl.n_rows, p.gid, nl.offsets, nl.nbr, nl.nbr_gid,
-                                              nl.touching))
-        comm = sum(per.get(k, 0.0) for k in ("ghost_exchange", "rcb_migrate"))
-        wait = sum(per.get(k, 0.0) for k in ("rebuild_check", "measure_load",
-                                             "decide_repartition"))
+        ke = translational_energy(p)
+        contacts = pair_contacts(state)
+        comm = sum(per.get(k, 0.0) for k in COMM_STAGES)
+        wait = sum(per.get(k, 0.0) for k in WAIT_STAGES)
         return {"stages": per, "load": float(ctx.load), "owned": n, "ghosts": int(p.n_ghost),
                 "comm": comm, "wait": wait, "ke": ke, "contacts": contacts}
 
