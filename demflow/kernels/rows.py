@@ -184,6 +184,41 @@ def pair(a, b, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, sx, sy, sz):
             res[9], res[10], res[11], False)
 
 
+def clear_entry(k, history, spring, touching):
+    """Entry k is out of contact: no touch, no spring."""
+    touching[k] = 0
+    if history:
+        spring[k, 0] = 0.0
+        spring[k, 1] = 0.0
+        spring[k, 2] = 0.0
+
+
+def pair_at_entry(k, a, b, gi, gj, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, history,
+                  spring, touching, status):
+    """Evaluate the pair (a, b) of entry k from its spring, report coincident centres, and
+    leave entry k's touch flag and spring updated; returns :func:`pair`'s tuple."""
+    sx = 0.0
+    sy = 0.0
+    sz = 0.0
+    if history:
+        sx = spring[k, 0]
+        sy = spring[k, 1]
+        sz = spring[k, 2]
+    res = pair(a, b, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, sx, sy, sz)
+    if res[13]:
+        status[0] = STATUS_COINCIDENT
+        status[1] = min(gi, gj)
+    if not res[0]:
+        clear_entry(k, history, spring, touching)
+        return res
+    touching[k] = 1
+    if history:
+        spring[k, 0] = res[10]
+        spring[k, 1] = res[11]
+        spring[k, 2] = res[12]
+    return res
+
+
 def pair_pass_row(i, n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, e_tab,
                   g_tab, prm, opt, spring, pair_f, pair_ta, pair_tb, touching, status):
     """Pass 1 of ``two_pass`` for row i: each of its pairs that it computes (its partner has
@@ -204,27 +239,12 @@ def pair_pass_row(i, n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_
             a = np.int64(j)
             b = np.int64(i)
         if not overlapping(a, b, x, radius):
-            touching[k] = 0
-            if history:
-                spring[k, 0] = 0.0
-                spring[k, 1] = 0.0
-                spring[k, 2] = 0.0
+            clear_entry(k, history, spring, touching)
             continue
-        sx = 0.0
-        sy = 0.0
-        sz = 0.0
-        if history:
-            sx = spring[k, 0]
-            sy = spring[k, 1]
-            sz = spring[k, 2]
-        res = pair(a, b, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, sx, sy, sz)
-        if res[13]:
-            status[0] = STATUS_COINCIDENT
-            status[1] = min(gi, gj)
+        res = pair_at_entry(k, a, b, gi, gj, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt,
+                            history, spring, touching, status)
         if not res[0]:
-            touching[k] = 0
             continue
-        touching[k] = 1
         pair_f[k, 0] = res[1]
         pair_f[k, 1] = res[2]
         pair_f[k, 2] = res[3]
@@ -234,10 +254,6 @@ def pair_pass_row(i, n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_
         pair_tb[k, 0] = res[7]
         pair_tb[k, 1] = res[8]
         pair_tb[k, 2] = res[9]
-        if history:
-            spring[k, 0] = res[10]
-            spring[k, 1] = res[11]
-            spring[k, 2] = res[12]
 
 
 def gather_pass_row(i, n_rows, gid, offsets, nbr, nbr_gid, mirror, touching, pair_f, pair_ta,
@@ -312,25 +328,10 @@ def gather_contacts_row(i, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gi
         else:
             a = np.int64(j)
             b = np.int64(i)
-        sx = 0.0
-        sy = 0.0
-        sz = 0.0
-        if history:
-            sx = spring[k, 0]
-            sy = spring[k, 1]
-            sz = spring[k, 2]
-        res = pair(a, b, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, sx, sy, sz)
-        if res[13]:
-            status[0] = STATUS_COINCIDENT
-            status[1] = min(gi, gj)
+        res = pair_at_entry(k, a, b, gi, gj, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt,
+                            history, spring, touching, status)
         if not res[0]:
-            touching[k] = 0
-            if history:
-                spring[k, 0] = 0.0
-                spring[k, 1] = 0.0
-                spring[k, 2] = 0.0
             continue
-        touching[k] = 1
         if lower:
             fx += res[1]
             fy += res[2]
@@ -345,10 +346,6 @@ def gather_contacts_row(i, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gi
             tx += res[7]
             ty += res[8]
             tz += res[9]
-        if history:
-            spring[k, 0] = res[10]
-            spring[k, 1] = res[11]
-            spring[k, 2] = res[12]
     force[i, 0] = fx
     force[i, 1] = fy
     force[i, 2] = fz
@@ -474,4 +471,5 @@ def guard_row(i, x, v, w, radius, gid, lo, hi, wall_point, wall_normal, offsets,
 
 
 ROW_FUNCTIONS = (cell_of, neighbours_of, sort_row, mirrors_of, remap_row, overlapping, pair,
-                 pair_pass_row, gather_pass_row, gather_contacts_row, wall_row, guard_row)
+                 clear_entry, pair_at_entry, pair_pass_row, gather_pass_row, gather_contacts_row,
+                 wall_row, guard_row)
