@@ -156,17 +156,23 @@ def test_keep_mask_is_deterministic_and_near_the_budget():
     assert keep_mask(gid, gid.size, gid.size).all()
 
 
-def test_a_scene_without_rerun_never_imports_it(tmp_path):
-    d = json.loads(json.dumps(SCENE))
-    d["output"] = {"snapshots": {"every": 100}}
-    path = write_scene(tmp_path / "scene.yaml", d)
+def run_and_report_rerun_import(scene, out):
+    """Run a scene in a fresh interpreter; ("True"|"False": was rerun imported, its stderr)."""
     code = ("import sys; from demflow.cli import cli\n"
-            f"try:\n    cli(['run', {str(path)!r}, '--out', {str(tmp_path / 'o')!r}, '--quiet'])\n"
+            f"try:\n    cli(['run', {str(scene)!r}, '--out', {str(out)!r}, '--quiet'])\n"
             "except SystemExit:\n    pass\n"
             "print('rerun' in sys.modules)")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=300)
-    assert res.stdout.strip().splitlines()[-1] == "False", res.stderr[-2000:]
+    return res.stdout.strip().splitlines()[-1], res.stderr[-2000:]
+
+
+def test_a_scene_without_rerun_never_imports_it(tmp_path):
+    d = json.loads(json.dumps(SCENE))
+    d["output"] = {"snapshots": {"every": 100}}
+    path = write_scene(tmp_path / "scene.yaml", d)
+    imported, log = run_and_report_rerun_import(path, tmp_path / "o")
+    assert imported == "False", log
 
 
 def test_timings_without_a_recording_need_no_rerun(tmp_path):
@@ -175,13 +181,8 @@ def test_timings_without_a_recording_need_no_rerun(tmp_path):
     d["output"]["rerun"]["recording"] = False
     path = write_scene(tmp_path / "scene.yaml", d)
     out = tmp_path / "o"
-    code = ("import sys; from demflow.cli import cli\n"
-            f"try:\n    cli(['run', {str(path)!r}, '--out', {str(out)!r}, '--quiet'])\n"
-            "except SystemExit:\n    pass\n"
-            "print('rerun' in sys.modules)")
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=300)
-    assert res.stdout.strip().splitlines()[-1] == "False", res.stderr[-2000:]
+    imported, log = run_and_report_rerun_import(path, out)
+    assert imported == "False", log
     assert not (out / "run.rrd").exists()
     import h5py
 

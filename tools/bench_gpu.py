@@ -144,6 +144,10 @@ def part_hetero(work, args):
     return out
 
 
+def throughput(r) -> str:
+    return f"{r['steps']:,} steps in {r['seconds']:.2f} s: {r['rate']:.3e} particle-steps/s"
+
+
 def report(res, args) -> str:
     lines = [header(command_line()), "", f"GPU: {res.get('gpu', 'unknown')}", ""]
     if "single" in res:
@@ -158,15 +162,13 @@ def report(res, args) -> str:
     if "big" in res:
         r = res["big"]
         lines += ["## One GPU, configs/packing4m.yaml", "",
-                  f"{r['steps']:,} steps in {r['seconds']:.2f} s: {r['rate']:.3e} "
-                  f"particle-steps/s; the state holds {r.get('state_bytes_per_particle')} "
+                  f"{throughput(r)}; the state holds {r.get('state_bytes_per_particle')} "
                   f"B/particle on the device; {r.get('device_used_mib')} of "
                   f"{r.get('device_total_mib')} MiB in use.", ""]
     if "cpu" in res:
         r = res["cpu"]
         lines += [f"## One CPU rank, {args.cpu_threads} threads, configs/packing1m.yaml", "",
-                  f"{r['steps']:,} steps in {r['seconds']:.2f} s: {r['rate']:.3e} "
-                  f"particle-steps/s."]
+                  f"{throughput(r)}."]
         if "single" in res:
             lines.append(f"GPU (float64) / CPU rank: "
                          f"{res['single']['float64']['rate'] / r['rate']:.1f}x.")
