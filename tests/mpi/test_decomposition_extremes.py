@@ -91,7 +91,8 @@ def test_more_ranks_than_particles(pair, n):
     assert len(snap["id"]) == 2 and attrs["step"] == 150
     counts = [int(c) for c in
               re.search(r"owned particles \[([\d, ]+)\]", log).group(1).split(",")]
-    assert sum(counts) == 2 and counts.count(0) == n - 2
+    # at least n - 2 ranks own nothing; the measured-load weights may put both on one rank
+    assert sum(counts) == 2 and counts.count(0) >= n - 2
     assert_same_bits(pair[1][0][0], snap, n)
     # the oblique impact happened: the spheres spin after it
     assert np.abs(snap["omega"]).max() > 0
