@@ -9,9 +9,11 @@ time (kernel launches are asynchronous) and the load the balancer measures is re
 from __future__ import annotations
 
 import numpy as np
+from numba import cuda
 
 from ..errors import PhysicsError
 from ..kernels import cpu
+from ..kernels import cuda as k
 from .forces import ContactForces
 from .guards import Guards
 from .integrate import IntegrateFinal, IntegrateFirst
@@ -19,18 +21,11 @@ from .neighbours import ContactSearch, HistoryRemap, RebuildCheck
 from .walls import Gravity, Walls
 
 
-def _k():
-    from ..kernels import cuda as k
-
-    return k
-
-
 class _OnDevice:
     on_device = True
 
     def upload_parameters(self):
         """Device copies of the contact parameters the CPU stage's setup prepared."""
-        cuda = state_cuda()
         self.d_prm = cuda.to_device(self.prm)
         self.d_opt = cuda.to_device(self.opt)
         self.d_opt_setup = cuda.to_device(self.opt_setup)
@@ -38,7 +33,7 @@ class _OnDevice:
 
 class CudaIntegrateFirst(_OnDevice, IntegrateFirst):
     def run(self, state, ctx):
-        k, d = _k(), state.device
+        d = state.device
         a = d.arrays
         n = d.n_owned
         d.moved.copy_to_device(d.zeros[:1])
@@ -68,7 +63,6 @@ class CudaContactSearch(_OnDevice, ContactSearch):
         self.two_pass = ctx.scene.neighbour.kernel == "two_pass"
 
     def _bin(self, n, x, lo, inv_h, dims, n_cells):
-        k, cuda = _k(), state_cuda()
         cell = cuda.device_array(max(n, 1), dtype=np.int64)
         counts = cuda.to_device(np.zeros(n_cells, dtype=np.int64))
         if n:
@@ -85,7 +79,6 @@ class CudaContactSearch(_OnDevice, ContactSearch):
         """The grid rule of :func:`demflow.kernels.cells.grid_for_bounds` on device bounds."""
         from ..kernels.cells import grid_for_bounds
 
-        k, cuda = _k(), state_cuda()
         box = cuda.to_device(np.array([np.inf] * 3 + [-np.inf] * 3))
         if n_total:
             k.bounds[k.blocks(n_total), k.THREADS](n_total, d.arrays["x"], box)
@@ -93,7 +86,6 @@ class CudaContactSearch(_OnDevice, ContactSearch):
         return grid_for_bounds(b[:3], b[3:], n_total, self.cell_size)
 
     def _permute(self, d, perm, n):
-        k, cuda = _k(), state_cuda()
         for name, arr in list(d.arrays.items()):
             if arr.shape[0] == 0 or n == 0:
                 continue
@@ -112,7 +104,7 @@ class CudaContactSearch(_OnDevice, ContactSearch):
     def run(self, state, ctx):
         from ..device import DeviceNeighbours
 
-        k, cuda, d = _k(), state_cuda(), state.device
+        d = state.device
         n, n_total = d.n_owned, d.n_owned + d.n_ghost
         lo, inv_h, dims = self._grid(d, n_total)
         n_cells = int(np.prod(dims))
@@ -156,14 +148,14 @@ class CudaContactSearch(_OnDevice, ContactSearch):
 
 class CudaHistoryRemap(_OnDevice, HistoryRemap):
     def run(self, state, ctx):
-        k, d = _k(), state.device
+        d = state.device
         old, new = d.previous_neighbours, d.neighbours
         n = new.n_rows
         if n and new.n_entries:
             if old is None or old.n_entries == 0:
-                old_spring = state_cuda().to_device(np.zeros((1, 3), dtype=d.real))
-                old_offsets = state_cuda().to_device(np.zeros(n + 1, dtype=np.int64))
-                old_gid = state_cuda().to_device(np.zeros(1, dtype=np.int64))
+                old_spring = cuda.to_device(np.zeros((1, 3), dtype=d.real))
+                old_offsets = cuda.to_device(np.zeros(n + 1, dtype=np.int64))
+                old_gid = cuda.to_device(np.zeros(1, dtype=np.int64))
             else:
                 old_spring, old_offsets, old_gid = old.spring, old.offsets, old.nbr_gid
             k.remap_history[k.blocks(n), k.THREADS](n, d.previous_order, old_offsets, old_gid,
@@ -179,7 +171,7 @@ class CudaContactForces(_OnDevice, ContactForces):
         self.upload_parameters()
 
     def run(self, state, ctx):
-        k, d = _k(), state.device
+        d = state.device
         a, nl = d.arrays, d.neighbours
         n = nl.n_rows
         opt = self.d_opt_setup if ctx.priming else self.d_opt
@@ -212,7 +204,7 @@ class CudaWalls(_OnDevice, Walls):
         self.upload_parameters()
 
     def run(self, state, ctx):
-        k, d = _k(), state.device
+        d = state.device
         a = d.arrays
         n = d.n_owned
         if n:
@@ -226,7 +218,7 @@ class CudaWalls(_OnDevice, Walls):
 
 class CudaGravity(_OnDevice, Gravity):
     def run(self, state, ctx):
-        k, d = _k(), state.device
+        d = state.device
         n = d.n_owned
         if n:
             k.body_force[k.blocks(n), k.THREADS](n, d.arrays["mass"], d.gravity,
@@ -236,7 +228,7 @@ class CudaGravity(_OnDevice, Gravity):
 
 class CudaIntegrateFinal(_OnDevice, IntegrateFinal):
     def run(self, state, ctx):
-        k, d = _k(), state.device
+        d = state.device
         a = d.arrays
         n = d.n_owned
         if n:
@@ -251,15 +243,14 @@ class CudaGuards(_OnDevice, Guards):
     host guard can name the particle."""
 
     def run(self, state, ctx):
-        k, d = _k(), state.device
+        d = state.device
         a, nl = d.arrays, d.neighbours
         n = d.n_owned
         if n == 0:
             return
         d.guard_out.copy_to_device(d.zeros)
         if not hasattr(self, "d_lo"):
-            cuda = state_cuda()
-            self.d_lo, self.d_hi = cuda.to_device(self.lo), cuda.to_device(self.hi)
+                self.d_lo, self.d_hi = cuda.to_device(self.lo), cuda.to_device(self.hi)
         k.guard_scan[k.blocks(n), k.THREADS](n, a["x"], a["v"], a["omega"], a["radius"],
                                              a["gid"], self.d_lo, self.d_hi, d.wall_points,
                                              d.wall_normals, nl.offsets, nl.nbr, nl.nbr_gid,
@@ -268,12 +259,6 @@ class CudaGuards(_OnDevice, Guards):
         if code > 0 or not ratio <= self.limit:
             d.download(state)
             Guards.run(self, state, ctx)
-
-
-def state_cuda():
-    from numba import cuda
-
-    return cuda
 
 
 CUDA_STAGES = {cls.key: cls for cls in (
