@@ -63,7 +63,9 @@ def parse(log: str) -> dict:
 def demflow(args, env=None, ranks=None):
     cmd = [sys.executable, "-m", "demflow", *map(str, args)]
     if ranks:
-        mpi = os.environ.get("DEMFLOW_MPIEXEC") or shutil.which("mpiexec")
+        mpi = (os.environ.get("DEMFLOW_MPIEXEC")          # the environment's own first
+               or shutil.which("mpiexec", path=str(Path(sys.executable).parent))
+               or shutil.which("mpiexec"))
         cmd = [mpi, *os.environ.get("DEMFLOW_MPIEXEC_ARGS", "").split(), "-n", str(ranks)] + cmd
     res = subprocess.run(cmd, env=dict(os.environ, **(env or {})), capture_output=True,
                          text=True, cwd=ROOT)
