@@ -2,12 +2,16 @@
 
 Layout of ``snapshots.h5`` (SI units; rows ordered by global id):
 
-    /                      attrs: demflow_version, units, scene (YAML text)
+    /                      attrs: demflow_version, units, scene (YAML text), writer (the
+                           back end: mpio or gather)
     /snapshots/<step>      datasets id (N,), x, v, omega (N, 3), radius (N,)
                            attrs step, time, ke_trans, ke_rot, pe_grav, pe_elastic, contacts
     /totals/<name>         one row per snapshot: step, time and every total above
 
 The file is flushed after every snapshot, so a crash loses at most the snapshot in progress.
+Two back ends, one layout, as for checkpoints (``slabs.backend``): with several ranks and an
+h5py built with MPI, every rank holds the file open and writes its slab of each snapshot
+collectively (``mpio``); otherwise the rows are gathered to rank 0, which writes alone.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import h5py
 import numpy as np
 
 from .. import __version__
+from .slabs import id_slab
 
 TOTAL_KEYS = ("step", "time", "ke_trans", "ke_rot", "pe_grav", "pe_elastic", "contacts",
               "wall_contacts")
@@ -25,19 +30,38 @@ TOTAL_KEYS = ("step", "time", "ke_trans", "ke_rot", "pe_grav", "pe_elastic", "co
 
 class SnapshotWriter:
     """Writes snapshots; with ``from_step`` (a resumed run) an existing file is continued:
-    snapshots from that step on, left by the run that stopped, are replaced."""
+    snapshots from that step on, left by the run that stopped, are replaced.
 
-    def __init__(self, path: Path, scene_text: str, from_step: int | None = None):
+    With ``comm`` (the mpio back end) every rank of ``comm`` constructs the writer and calls
+    each method with the same arguments apart from its own rows: every call is collective.
+    """
+
+    def __init__(self, path: Path, scene_text: str, from_step: int | None = None, comm=None):
         self.path = Path(path)
         self.xdmf = self.path.with_suffix(".xdmf")
+        self.comm = comm
         self.entries: list[tuple[str, float, int]] = []
-        if from_step is not None and self.path.exists():
-            self._continue(from_step)
+        exists = self.path.exists()
+        if comm is not None:      # every rank must take the same branch
+            exists = comm.bcast(exists, root=0)
+        if from_step is not None and exists:
+            # the file is trimmed by one process first: parallel HDF5 has hung in a later
+            # collective flush when space freed by deletions in the same session was reused
+            if comm is None or comm.rank == 0:
+                with h5py.File(self.path, "a") as f:
+                    _trim(f, from_step)
+            if comm is not None:
+                comm.Barrier()
+            self.file = self._open("a")
+            snaps = self.file["snapshots"]
+            self.entries = [(name, float(snaps[name].attrs["time"]),
+                             int(snaps[name]["id"].shape[0])) for name in sorted(snaps)]
             return
-        self.file = h5py.File(self.path, "w")
+        self.file = self._open("w")
         self.file.attrs["demflow_version"] = __version__
         self.file.attrs["units"] = "SI: m, kg, s, N, J"
         self.file.attrs["scene"] = scene_text
+        self.file.attrs["writer"] = "gather" if comm is None else "mpio"
         self.file.create_group("snapshots")
         g = self.file.create_group("totals")
         for k in TOTAL_KEYS:
@@ -45,28 +69,33 @@ class SnapshotWriter:
                              dtype=np.int64 if k in ("step", "contacts", "wall_contacts")
                              else np.float64)
 
-    def _continue(self, from_step: int) -> None:
-        self.file = h5py.File(self.path, "a")
-        snaps = self.file["snapshots"]
-        for name in sorted(snaps):
-            if int(name) >= from_step:
-                del snaps[name]
-            else:
-                self.entries.append((name, float(snaps[name].attrs["time"]),
-                                     int(snaps[name]["id"].shape[0])))
-        keep = int(np.sum(self.file["totals/step"][:] < from_step))
-        for k in TOTAL_KEYS:
-            self.file["totals"][k].resize((keep,))
+    def _open(self, mode: str):
+        if self.comm is None:
+            return h5py.File(self.path, mode)
+        return h5py.File(self.path, mode, driver="mpio", comm=self.comm)
+
+    @property
+    def writes_sidecar(self) -> bool:
+        return self.comm is None or self.comm.rank == 0
 
     def write(self, step: int, time: float, gid, x, v, omega, radius, totals: dict) -> None:
-        order = np.argsort(gid, kind="stable")
+        """One snapshot: this process's rows (all of them, gathered, or with ``comm`` this
+        rank's own) and the global totals."""
         name = f"{step:010d}"
         g = self.file["snapshots"].create_group(name)
-        g.create_dataset("id", data=gid[order])
-        g.create_dataset("x", data=x[order])
-        g.create_dataset("v", data=v[order])
-        g.create_dataset("omega", data=omega[order])
-        g.create_dataset("radius", data=radius[order])
+        columns = {"id": gid, "x": x, "v": v, "omega": omega, "radius": radius}
+        if self.comm is None:
+            order = np.argsort(gid, kind="stable")
+            for k, arr in columns.items():
+                g.create_dataset(k, data=arr[order])
+            n_total = int(gid.shape[0])
+        else:
+            mine, start, n_total = id_slab(self.comm, columns)
+            n_local = mine["id"].shape[0]
+            for k, arr in mine.items():
+                ds = g.create_dataset(k, shape=(n_total,) + arr.shape[1:], dtype=arr.dtype)
+                with ds.collective:
+                    ds[start:start + n_local] = arr
         g.attrs["step"] = step
         g.attrs["time"] = time
         row = dict(totals, step=step, time=time)
@@ -74,10 +103,12 @@ class SnapshotWriter:
             g.attrs[k] = row[k]
             ds = self.file["totals"][k]
             ds.resize((ds.shape[0] + 1,))
-            ds[-1] = row[k]
+            if self.writes_sidecar:       # one writer for the one new element
+                ds[-1] = row[k]
         self.file.flush()
-        self.entries.append((name, time, int(gid.shape[0])))
-        self._write_xdmf(x.dtype.itemsize)
+        self.entries.append((name, time, n_total))
+        if self.writes_sidecar:
+            self._write_xdmf(x.dtype.itemsize)
 
     def _write_xdmf(self, precision: int) -> None:
         h5 = self.path.name
@@ -114,3 +145,14 @@ class SnapshotWriter:
         if self.file:
             self.file.close()
             self.file = None
+
+
+def _trim(f, from_step: int) -> None:
+    """Remove the snapshots and totals rows from ``from_step`` on: a resumed run rewrites them."""
+    snaps = f["snapshots"]
+    for name in sorted(snaps):
+        if int(name) >= from_step:
+            del snaps[name]
+    keep = int(np.sum(f["totals/step"][:] < from_step))
+    for k in TOTAL_KEYS:
+        f["totals"][k].resize((keep,))

@@ -133,7 +133,33 @@ def test_back_ends_write_the_same_file(reference, tmp_path):
         res = mpiexec(3, "run", scene, "--out", out, "--steps", 100, "--quiet", **extra)
         assert res.returncode == 0, res.stderr[-2000:]
         files[backend] = out / "ckpt" / "step_0000000100.h5"
+    _same_datasets(files["gather"], files["auto"])
     with h5py.File(files["gather"]) as a, h5py.File(files["auto"]) as b:
+        # the rank weights follow measured times, which differ between two runs
+        attrs = [{k: str(v) for k, v in f.attrs.items() if k != "weights"} for f in (a, b)]
+        assert attrs[0] == attrs[1]
+        assert a.attrs["weights"].shape == b.attrs["weights"].shape == (3,)
+    assert read_checkpoint(files["auto"]).step == 100
+    # the snapshots go through the same two back ends
+    snaps = {k: f.parent.parent / "snapshots.h5" for k, f in files.items()}
+    # the totals are sums over ranks, whose partitions follow measured times: their order of
+    # summation, so their last bits, may differ between two runs (1e-12 relative allows it)
+    _same_datasets(snaps["gather"], snaps["auto"], close="totals/")
+    with h5py.File(snaps["gather"]) as a, h5py.File(snaps["auto"]) as b:
+        assert a.attrs["writer"] == "gather"
+        assert b.attrs["writer"] == ("mpio" if h5py.get_config().mpi else "gather")
+        assert len(a["snapshots"]) >= 2
+    # say which back end "auto" was, so the log shows that both were exercised
+    print("parallel h5py:", h5py.get_config().mpi)
+
+
+def _same_datasets(path_a, path_b, close=None):
+    """Every dataset of one file has the same name, dtype, shape and bytes in the other
+    (those whose names start with ``close``: the same values to 1e-12 relative)."""
+    import h5py
+    import numpy as np
+
+    with h5py.File(path_a) as a, h5py.File(path_b) as b:
         names = []
         a.visit(names.append)
         other = []
@@ -142,11 +168,7 @@ def test_back_ends_write_the_same_file(reference, tmp_path):
         for name in names:
             if isinstance(a[name], h5py.Dataset):
                 assert a[name].dtype == b[name].dtype and a[name].shape == b[name].shape
-                assert a[name][()].tobytes() == b[name][()].tobytes(), name
-        # the rank weights follow measured times, which differ between two runs
-        attrs = [{k: str(v) for k, v in f.attrs.items() if k != "weights"} for f in (a, b)]
-        assert attrs[0] == attrs[1]
-        assert a.attrs["weights"].shape == b.attrs["weights"].shape == (3,)
-    assert read_checkpoint(files["auto"]).step == 100
-    # say which back end "auto" was, so the log shows that both were exercised
-    print("parallel h5py:", h5py.get_config().mpi)
+                if close and name.startswith(close):
+                    assert np.allclose(a[name][()], b[name][()], rtol=1e-12, atol=0), name
+                else:
+                    assert a[name][()].tobytes() == b[name][()].tobytes(), name
