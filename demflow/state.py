@@ -116,6 +116,15 @@ class Particles:
             setattr(self, name, new)
         self.n_owned, self.n_ghost = n_owned, n_ghost
 
+    def compact(self, keep: np.ndarray, n_owned: int) -> None:
+        """Reallocate for ``n_owned`` owned rows (no ghosts) whose first ``len(keep)`` are the
+        old rows ``keep``, in that order; the others are zero."""
+        for name, arr in self.per_particle_arrays().items():
+            new = np.zeros((n_owned,) + arr.shape[1:], dtype=arr.dtype)
+            new[:len(keep)] = arr[keep]
+            setattr(self, name, new)
+        self.n_owned, self.n_ghost = n_owned, 0
+
     def set_mass_properties(self, density_of_material: np.ndarray) -> None:
         """m = rho 4/3 pi R^3, I = 2/5 m R^2 (solid sphere)."""
         r = self.radius.astype(np.float64)

@@ -116,3 +116,25 @@ def brute_force_neighbours(x, radius, skin, gid, n_rows=None):
         hit = hit[hit != i]
         rows.append(sorted(int(gid[j]) for j in hit))
     return rows
+
+
+@jit
+def halo_mask(x, bounds, rank, halo):
+    """mask[i, q] = 1 where point i lies within ``halo`` (m) of box q (q != rank, finite box):
+    the Euclidean distance from the point to the box, max(lo - x, x - hi, 0) per axis."""
+    n = x.shape[0]
+    n_boxes = bounds.shape[0]
+    mask = np.zeros((n, n_boxes), dtype=np.int8)
+    h2 = halo * halo
+    for q in range(n_boxes):
+        if q == rank or not np.all(np.isfinite(bounds[q])):
+            continue
+        for i in range(n):
+            d2 = 0.0
+            for a in range(3):
+                d = max(bounds[q, 0, a] - x[i, a], x[i, a] - bounds[q, 1, a], 0.0)
+                d2 += d * d
+            if d2 <= h2:
+                mask[i, q] = 1
+    return mask
+

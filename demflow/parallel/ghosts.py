@@ -27,15 +27,11 @@ def owned_bounds(p: Particles) -> np.ndarray:
 
 def select_ghosts(x: np.ndarray, bounds: np.ndarray, rank: int, halo: float):
     """For every rank q != rank, the indices of points within ``halo`` of q's box."""
-    lists = []
-    for q in range(bounds.shape[0]):
-        if q == rank or not np.all(np.isfinite(bounds[q])):
-            lists.append(np.zeros(0, dtype=np.int64))
-            continue
-        lo, hi = bounds[q]
-        d = np.maximum(np.maximum(lo - x, x - hi), 0.0)
-        lists.append(np.nonzero(np.einsum("ij,ij->i", d, d) <= halo * halo)[0])
-    return lists
+    from ..kernels.cells import halo_mask
+
+    mask = halo_mask(np.ascontiguousarray(x, dtype=np.float64),
+                     np.ascontiguousarray(bounds, dtype=np.float64), rank, float(halo))
+    return [np.flatnonzero(mask[:, q]).astype(np.int64) for q in range(bounds.shape[0])]
 
 
 class GhostExchanger:

@@ -1,7 +1,7 @@
 """Migration of particles and their contact history at repartitioning.
 
 One ``Alltoallv`` carries, for each destination, the packed rows of the leaving particles
-followed by their history entries (owner id, partner id, tangential spring). Afterwards the
+followed by their history entries; the particles that stay are only compacted in place (owner id, partner id, tangential spring). Afterwards the
 received history is laid out as the "previous" neighbour list of the new owned set, so that
 the rebuild that follows remaps it by partner id exactly as on a single rank. The global
 count and the id checksum are verified; a mismatch stops the run.
@@ -29,25 +29,31 @@ def _history_rows(p: Particles, nl: NeighbourList | None):
 
 def migrate(comm, p: Particles, nl: NeighbourList | None, dest: np.ndarray, history: bool,
             step: int) -> NeighbourList:
-    """Send every owned particle to ``dest[i]``; return the history of the new owned rows as a
-    NeighbourList whose rows follow the new order (its nbr and mirror are not used)."""
-    size = comm.size
+    """Send every owned particle i with ``dest[i]`` != this rank there; the others stay where
+    they are. Return the history of the new owned rows (the staying rows, in their order, then
+    the arrivals by source rank) as a NeighbourList whose nbr and mirror are not used."""
+    size, rank = comm.size, comm.rank
     n = p.n_owned
+    dest = np.asarray(dest, dtype=np.int64)
     before = id_checksum(comm, p.gid[:n])
     names = Particles.MIGRATING
     width = p.row_width(names)
+    stays = dest == rank
+    leave = np.nonzero(~stays)[0]
+    order = leave[np.argsort(dest[leave], kind="stable")]
+    counts = np.bincount(dest[leave], minlength=size)
     owner, entries = _history_rows(p, nl) if history else (np.zeros(0, np.int64),) * 2
-    order = np.argsort(dest, kind="stable")
-    counts = np.bincount(dest, minlength=size)
-    h_dest = dest[owner]
-    h_order = np.argsort(h_dest, kind="stable")
-    h_counts = np.bincount(h_dest, minlength=size)
-    rows = p.pack(order, names)
     hist = np.zeros((len(entries), HISTORY_WIDTH))
     if len(entries):
         hist[:, 0] = p.gid[owner]
         hist[:, 1] = nl.nbr_gid[entries]
         hist[:, 2:] = nl.spring[entries]
+    h_dest = dest[owner]
+    h_leave = np.nonzero(h_dest != rank)[0]
+    h_order = h_leave[np.argsort(h_dest[h_leave], kind="stable")]
+    h_counts = np.bincount(h_dest[h_leave], minlength=size)
+    hist_stay = hist[h_dest == rank]
+    rows = p.pack(order, names)
     hist = hist[h_order]
     # one buffer: per destination its rows, then its history entries
     send_sizes = counts * width + h_counts * HISTORY_WIDTH
@@ -66,7 +72,7 @@ def migrate(comm, p: Particles, nl: NeighbourList | None, dest: np.ndarray, hist
     recvbuf = np.empty(int(recv_sizes.sum()))
     comm.Alltoallv([sendbuf, (send_sizes, _displ(send_sizes)), MPI.DOUBLE],
                    [recvbuf, (recv_sizes, _displ(recv_sizes)), MPI.DOUBLE])
-    new_rows, new_hist = [], []
+    new_rows, new_hist = [], [hist_stay]
     pos = 0
     for q in range(size):
         k, h = recv_meta[q]
@@ -75,10 +81,11 @@ def migrate(comm, p: Particles, nl: NeighbourList | None, dest: np.ndarray, hist
         new_hist.append(recvbuf[pos:pos + h * HISTORY_WIDTH].reshape(h, HISTORY_WIDTH))
         pos += h * HISTORY_WIDTH
     rows_in = np.concatenate(new_rows) if new_rows else np.zeros((0, width))
-    hist_in = np.concatenate(new_hist) if new_hist else np.zeros((0, HISTORY_WIDTH))
-    n_new = rows_in.shape[0]
-    p.resize(n_new, 0, keep_owned=0)
-    p.unpack_into(rows_in, 0, names)
+    hist_in = np.concatenate(new_hist)
+    keep = np.nonzero(stays)[0]
+    n_new = len(keep) + rows_in.shape[0]
+    p.compact(keep, n_new)
+    p.unpack_into(rows_in, len(keep), names)
     verify_checksum(comm, p.gid[:n_new], before, "migration", step)
     return _history_as_list(p, hist_in, history, nl.skin if nl is not None else 0.0)
 
