@@ -123,7 +123,13 @@ def main():
     ideal = 1.0 - (n / sum(SPEEDS)) / (n / p / min(SPEEDS))
     gain = 1.0 - statistics.median(tw) / statistics.median(tu)
     png = dest / "balance.png"
-    plot(logs, png)
+    dest.mkdir(parents=True, exist_ok=True)
+    (dest / "balance_runs.json").write_text(json.dumps(
+        {"one": one, "two": two, "weighted_s": tw, "unweighted_s": tu, "logs": logs}, indent=1))
+    try:
+        plot(logs, png)
+    except ImportError:     # a machine without matplotlib: plot balance_runs.json elsewhere
+        print("matplotlib is not installed: no balance.png", file=sys.stderr)
     speedups = [b / a for a, b in zip(one, two)]
     lines = ["# Parallel speed and resource-aware balancing on this machine", "",
              header(command_line()), "",
