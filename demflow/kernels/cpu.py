@@ -28,14 +28,76 @@ from .rows import (O_CAP_TOTAL, O_CLIP, O_DAMP, O_HISTORY, O_LAW, O_UPDATE,  # n
                    P_BETA, P_DT, P_KN, P_KT, P_MU, P_MUR, STATUS_COINCIDENT, STATUS_OK)
 
 
+# The contact and wall kernels keep their row bodies in their loops (the CUDA backend runs the
+# same bodies from rows.py): on the CPU, numba compiles a call of the law from inside a
+# registered row function ~7x slower than the same call written in the loop (measured on the
+# wall kernel: 5.6 ms against 0.6 ms for 32,000 particles). tests/gpu holds the two backends
+# to the same results (1e-14 relative, float64).
+
+_pair = jit(rows.pair, inline=True)
+_overlapping = jit(rows.overlapping, inline=True)
+
+
 @parallel_kernel
 def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, e_tab, g_tab,
               prm, opt, spring, pair_f, pair_ta, pair_tb, touching, status):
-    """Pass 1 of ``two_pass``: every pair once, stored at its computing entry."""
+    """Pass 1 of ``two_pass``: every pair once, stored at its computing entry (the lower-id
+    particle's, or the owned side of a pair with a ghost); see rows.pair_pass_row."""
+    history = opt[O_HISTORY] != 0
     for i in prange(n_rows):
-        rows.pair_pass_row(np.int64(i), n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr,
-                           nbr_gid, e_tab, g_tab, prm, opt, spring, pair_f, pair_ta, pair_tb,
-                           touching, status)
+        gi = gid[i]
+        for k in range(offsets[i], offsets[i + 1]):
+            j = nbr[k]
+            gj = nbr_gid[k]
+            if gi > gj and j < n_rows:
+                continue  # computed by j
+            # int64 on both sides: the prange index may be unsigned, and int64/uint64 unify
+            # to float
+            if gi < gj:
+                a = np.int64(i)
+                b = np.int64(j)
+            else:
+                a = np.int64(j)
+                b = np.int64(i)
+            if not _overlapping(a, b, x, radius):
+                touching[k] = 0
+                if history:
+                    spring[k, 0] = 0.0
+                    spring[k, 1] = 0.0
+                    spring[k, 2] = 0.0
+                continue
+            sx = 0.0
+            sy = 0.0
+            sz = 0.0
+            if history:
+                sx = spring[k, 0]
+                sy = spring[k, 1]
+                sz = spring[k, 2]
+            res = _pair(a, b, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, sx, sy, sz)
+            if res[13]:
+                status[0] = STATUS_COINCIDENT
+                status[1] = min(gi, gj)
+            if not res[0]:
+                touching[k] = 0
+                if history:
+                    spring[k, 0] = 0.0
+                    spring[k, 1] = 0.0
+                    spring[k, 2] = 0.0
+                continue
+            touching[k] = 1
+            if history:
+                spring[k, 0] = res[10]
+                spring[k, 1] = res[11]
+                spring[k, 2] = res[12]
+            pair_f[k, 0] = res[1]
+            pair_f[k, 1] = res[2]
+            pair_f[k, 2] = res[3]
+            pair_ta[k, 0] = res[4]
+            pair_ta[k, 1] = res[5]
+            pair_ta[k, 2] = res[6]
+            pair_tb[k, 0] = res[7]
+            pair_tb[k, 1] = res[8]
+            pair_tb[k, 2] = res[9]
 
 
 @parallel_kernel
@@ -50,21 +112,149 @@ def gather_pass(n_rows, gid, offsets, nbr, nbr_gid, mirror, touching, pair_f, pa
 @parallel_kernel
 def gather_contacts(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, e_tab, g_tab,
                     prm, opt, spring, touching, force, torque, status):
-    """The ``gather`` kernel: each particle evaluates all of its pairs itself."""
+    """The ``gather`` kernel: each particle evaluates all of its pairs itself (both sides
+    evaluate the canonical pair from identical inputs); see rows.gather_contacts_row."""
+    history = opt[O_HISTORY] != 0
     for i in prange(n_rows):
-        rows.gather_contacts_row(np.int64(i), gid, x, v, w, radius, mass, mat, offsets, nbr,
-                                 nbr_gid, e_tab, g_tab, prm, opt, spring, touching, force,
-                                 torque, status)
+        gi = gid[i]
+        fx = 0.0
+        fy = 0.0
+        fz = 0.0
+        tx = 0.0
+        ty = 0.0
+        tz = 0.0
+        for k in range(offsets[i], offsets[i + 1]):
+            j = nbr[k]
+            gj = nbr_gid[k]
+            lower = gi < gj
+            if lower:
+                a = np.int64(i)
+                b = np.int64(j)
+            else:
+                a = np.int64(j)
+                b = np.int64(i)
+            sx = 0.0
+            sy = 0.0
+            sz = 0.0
+            if history:
+                sx = spring[k, 0]
+                sy = spring[k, 1]
+                sz = spring[k, 2]
+            res = _pair(a, b, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, sx, sy, sz)
+            if res[13]:
+                status[0] = STATUS_COINCIDENT
+                status[1] = min(gi, gj)
+            if not res[0]:
+                touching[k] = 0
+                if history:
+                    spring[k, 0] = 0.0
+                    spring[k, 1] = 0.0
+                    spring[k, 2] = 0.0
+                continue
+            touching[k] = 1
+            if history:
+                spring[k, 0] = res[10]
+                spring[k, 1] = res[11]
+                spring[k, 2] = res[12]
+            if lower:
+                fx += res[1]
+                fy += res[2]
+                fz += res[3]
+                tx += res[4]
+                ty += res[5]
+                tz += res[6]
+            else:
+                fx -= res[1]
+                fy -= res[2]
+                fz -= res[3]
+                tx += res[7]
+                ty += res[8]
+                tz += res[9]
+        force[i, 0] = fx
+        force[i, 1] = fy
+        force[i, 2] = fz
+        torque[i, 0] = tx
+        torque[i, 1] = ty
+        torque[i, 2] = tz
 
 
 @parallel_kernel
 def wall_forces(n, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, g_wall, prm, opt,
                 wall_spring, wall_touch, g, gravity, force, torque, assign):
-    """Planar walls and (with ``gravity``) m g: kernel 4 in one pass over the forces."""
+    """Planar walls and (with ``gravity``) m g: kernel 4 in one pass over the forces; see
+    rows.wall_row for the geometry."""
+    n_walls = wall_point.shape[0]
+    history = opt[O_HISTORY] != 0
     for i in prange(n):
-        rows.wall_row(np.int64(i), x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall,
-                      g_wall, prm, opt, wall_spring, wall_touch, g, gravity, force, torque,
-                      assign)
+        fx = 0.0
+        fy = 0.0
+        fz = 0.0
+        tx = 0.0
+        ty = 0.0
+        tz = 0.0
+        ri = radius[i]
+        mi = mat[i]
+        touched = wall_touch[i]
+        for q in range(n_walls):
+            px = wall_normal[q, 0]
+            py = wall_normal[q, 1]
+            pz = wall_normal[q, 2]
+            d = ((x[i, 0] - wall_point[q, 0]) * px + (x[i, 1] - wall_point[q, 1]) * py
+                 + (x[i, 2] - wall_point[q, 2]) * pz)
+            delta = ri - d
+            bit = np.int64(1) << q
+            if delta <= 0.0:
+                if touched & bit:
+                    touched &= ~bit
+                    if history:
+                        wall_spring[i, q, 0] = 0.0
+                        wall_spring[i, q, 1] = 0.0
+                        wall_spring[i, q, 2] = 0.0
+                continue
+            touched |= bit
+            sx = 0.0
+            sy = 0.0
+            sz = 0.0
+            if history:
+                sx = wall_spring[i, q, 0]
+                sy = wall_spring[i, q, 1]
+                sz = wall_spring[i, q, 2]
+            res = laws.contact(
+                opt[O_LAW], e_wall[mi], g_wall[mi], ri, mass[i], prm[P_KN], prm[P_KT],
+                prm[P_BETA], prm[P_MU], prm[P_MUR], opt[O_CLIP] != 0, opt[O_DAMP] != 0,
+                history, opt[O_UPDATE] != 0, opt[O_CAP_TOTAL] != 0, prm[P_DT],
+                -px, -py, -pz, delta, ri - 0.5 * delta, 0.0,
+                v[i, 0], v[i, 1], v[i, 2], w[i, 0], w[i, 1], w[i, 2], 0.0, 0.0, 0.0, sx, sy, sz)
+            fx += res[0]
+            fy += res[1]
+            fz += res[2]
+            tx += res[3]
+            ty += res[4]
+            tz += res[5]
+            if history:
+                wall_spring[i, q, 0] = res[9]
+                wall_spring[i, q, 1] = res[10]
+                wall_spring[i, q, 2] = res[11]
+        wall_touch[i] = touched
+        if assign:
+            force[i, 0] = fx
+            force[i, 1] = fy
+            force[i, 2] = fz
+            torque[i, 0] = tx
+            torque[i, 1] = ty
+            torque[i, 2] = tz
+        else:
+            force[i, 0] += fx
+            force[i, 1] += fy
+            force[i, 2] += fz
+            torque[i, 0] += tx
+            torque[i, 1] += ty
+            torque[i, 2] += tz
+        if gravity:
+            m = mass[i]
+            force[i, 0] += m * g[0]
+            force[i, 1] += m * g[1]
+            force[i, 2] += m * g[2]
 
 
 # The streaming kernels keep their few lines here (and in cuda.py): called per row, even
