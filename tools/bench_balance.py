@@ -48,7 +48,7 @@ def scene(steps, weighted=True, slow=None, period=0):
         "checks": {"max_initial_overlap": 0.2},
         "particles": [{"file": {"path": str(bed), "material": "p"}}],
         "parallel": {"repartition": {"weighted": weighted, "period": period, "check_every": 20,
-                                     "imbalance_threshold": 0.1, "hysteresis": 0.07},
+                                     "imbalance_threshold": 0.1, "hysteresis": 0.05},
                      "slow": slow or {}, "load_clock": "cpu"},
     }
 
