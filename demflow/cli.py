@@ -305,6 +305,7 @@ def _report_balance(sim, comm, say):
             "ranks": comm.size, "owned": counts, "devices": devices,
             "seconds_per_stage": timers,
             "weights": [float(w) for w in sim.ctx.weights],
+            "last_repartition_cost_s": float(getattr(sim.ctx, "repartition_cost", 0.0)),
             "checks": [{"step": s, "lambda": lam} for s, lam in sim.ctx.lambda_log],
             "repartitions": [{"step": s, "lambda": lam, "loads": ld, "weights": w}
                              for s, lam, ld, w in sim.ctx.history_log]}, indent=1))

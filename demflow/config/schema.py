@@ -277,6 +277,10 @@ class Repartition(Strict):
                                                         "used up")
     alpha: Annotated[float, Field(gt=0.0, le=1.0)] = Field(default=1.0,
                                                            description="damping exponent")
+    cost_aware: bool = Field(
+        default=True, description="a repartition for lambda also waits until the time lost to "
+                                  "imbalance since the last one, L_max - L_avg (s), exceeds "
+                                  "what the last repartition cost (Nicol and Saltz 1988)")
 
 
 class Parallel(Strict):

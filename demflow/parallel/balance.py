@@ -8,6 +8,11 @@ the imbalance is lambda = (L_max - L_avg) / L_max; new weights follow
 with alpha in (0, 1] a damping exponent (alpha = 1 moves straight to the weights under which
 the measured speeds would balance). A rank's factor is limited to [1/4, 4] per update so that
 a rank with almost no load (an empty rank) cannot take the whole domain at once.
+
+A repartition for imbalance is worth its cost only once the imbalance has cost more: since
+the last repartition each rank has waited L_max - L_avg seconds on average for the slowest,
+and repartitioning again pays off when that exceeds the time the last repartition took
+(D. M. Nicol and J. H. Saltz, IEEE Trans. Comput. 37 (1988) 1073).
 """
 
 from __future__ import annotations
@@ -35,3 +40,12 @@ def new_weights(weights: np.ndarray, loads: np.ndarray, alpha: float) -> np.ndar
     factor = np.clip(factor, 1.0 / FACTOR_LIMIT, FACTOR_LIMIT)
     w = weights * factor
     return w / w.sum()
+
+
+def imbalance_due(loads: np.ndarray, level: float, last_cost: float, cost_aware: bool) -> bool:
+    """Repartition for imbalance: lambda > ``level``, and (``cost_aware``) the time lost to
+    imbalance since the last repartition, L_max - L_avg (s), at least ``last_cost`` (s)."""
+    loads = np.asarray(loads, dtype=np.float64)
+    if imbalance(loads) <= level:
+        return False
+    return not cost_aware or float(loads.max() - loads.mean()) >= last_cost

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from ..parallel.balance import imbalance, new_weights
+from ..parallel.balance import imbalance, imbalance_due, new_weights
 from ..pipeline import Stage, Trigger
 
 # the timer buckets of the compute kernels: the load that the balancer equalises
@@ -68,9 +68,20 @@ class MeasureLoad(Stage):
         ctx.load = now - ctx.load_base
 
 
+# the stages whose extra work at a repartition step is the cost of repartitioning
+REPARTITION_KEYS = ("rcb_migrate", "ghost_exchange", "contact_search", "history_remap")
+
+
 class DecideRepartition(Stage):
     """Repartition when lambda exceeds the threshold (with hysteresis), at a fixed period, or
-    (option) whenever the skin is used up; update the weights from the measured loads."""
+    (option) whenever the skin is used up; update the weights from the measured loads.
+
+    With ``cost_aware`` a repartition for lambda also waits until the imbalance has cost more
+    than the last repartition did: until L_max - L_avg, the time each rank waited on average
+    for the slowest since the last repartition, exceeds the wall time of the last
+    repartition step's migration, ghost rebuild and contact search (slowest rank) -- the
+    rule of D. M. Nicol and J. H. Saltz, IEEE Trans. Comput. 37 (1988) 1073.
+    """
 
     key = "decide_repartition"
     reads = ("load", "rebuild")
@@ -87,23 +98,36 @@ class DecideRepartition(Stage):
         # hysteresis since the last repartition) the lower level triggers; once balanced,
         # only lambda > threshold does, so noise near one level cannot make it oscillate
         self.balanced = False
+        self.cost = 0.0             # wall time of the last repartition step (s), all ranks
+        self.local_cost = 0.0       # this rank's, measured the step after
+        self.cost_mark = None
         state.repartition = False
+
+    def _cost_clock(self, ctx) -> float:
+        return sum(ctx.timers.seconds.get(k, 0.0) for k in REPARTITION_KEYS)
 
     def run(self, state, ctx):
         cfg, step = self.cfg, state.step
+        if self.cost_mark is not None:      # the repartition step has run since the mark
+            self.local_cost = self._cost_clock(ctx) - self.cost_mark
+            self.cost_mark = None
         due_period = cfg.period > 0 and step % cfg.period == 0
         due_rebuild = cfg.on_rebuild and state.rebuild
         state.repartition = False
         if not (due_period or due_rebuild or step % cfg.check_every == 0):
             return
-        loads = np.array(ctx.comm.allgather(ctx.load))
+        gathered = np.array(ctx.comm.allgather((ctx.load, self.local_cost)))
+        loads = gathered[:, 0]
+        self.cost = float(gathered[:, 1].max())      # the last repartition's, slowest rank
         lam = imbalance(loads)
         ctx.lam, ctx.loads = lam, loads
         ctx.lambda_log.append((step, lam))
         low = cfg.imbalance_threshold - cfg.hysteresis
         # unweighted shares are equal whatever the loads: a repartition for lambda could not
         # change them, only migrate particles for nothing
-        due_lambda = cfg.weighted and lam > (cfg.imbalance_threshold if self.balanced else low)
+        due_lambda = cfg.weighted and imbalance_due(
+            loads, cfg.imbalance_threshold if self.balanced else low, self.cost, cfg.cost_aware)
+        ctx.repartition_cost = self.cost
         if lam < low:
             self.balanced = True
         if not (due_period or due_rebuild or due_lambda):
@@ -115,6 +139,7 @@ class DecideRepartition(Stage):
         ctx.history_log.append((step, lam, loads.tolist(), ctx.weights.tolist()))
         ctx.load_base = kernel_seconds(ctx.timers, self.clock)
         ctx.load = 0.0
+        self.cost_mark = self._cost_clock(ctx)
         state.repartition = True
         state.rebuild = True
 

@@ -25,8 +25,11 @@ def steady(weighted, slow=None, steps=480):
         "particles": [{"lattice": {"region": {"lo": [0, 0, 0], "hi": [0.2, 0.2, 0.1]},
                                    "cells": [40, 40, 20], "diameter_fraction": 1.0,
                                    "material": "m"}}],
+        # the lambda rule alone (cost_aware off): the rule that waits for the imbalance to
+        # outweigh the repartition cost is tested in tests/unit/test_balance_rules.py
         "parallel": {"repartition": {"weighted": weighted, "period": 0, "check_every": 40,
-                                     "imbalance_threshold": 0.1, "hysteresis": 0.07},
+                                     "imbalance_threshold": 0.1, "hysteresis": 0.07,
+                                     "cost_aware": False},
                      # 4 ranks share 2 cores here: wall time would measure the contention
                      "slow": slow or {}, "load_clock": "cpu"},
     }
