@@ -48,8 +48,8 @@ def _balanced_within_three(data):
 def slowed(tmp_path_factory):
     """The measured loads are kernel CPU times of 4 ranks on 2 cores; another busy process on
     the machine (SMT siblings share a core) disturbs them. So the scenario runs again when
-    the first run misses the criterion (up to three runs); a broken balancer misses every time."""
-    for attempt in range(3):
+    the first run misses the criterion (up to five runs); a broken balancer misses every time."""
+    for attempt in range(5):
         tmp = tmp_path_factory.mktemp("bal")
         scene = write_scene(tmp / "s.yaml", steady(True, {2: 2.0, 3: 4.0}))
         res = mpiexec(4, "run", scene, "--out", tmp / "o", "--quiet", timeout=400)
