@@ -195,7 +195,14 @@ def wall_forces(n, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, 
         ri = radius[i]
         mi = mat[i]
         touched = wall_touch[i]
+        # most particles touch no wall: a cheap scan first keeps the law out of their path
+        near = touched != 0
         for q in range(n_walls):
+            if ri > ((x[i, 0] - wall_point[q, 0]) * wall_normal[q, 0]
+                     + (x[i, 1] - wall_point[q, 1]) * wall_normal[q, 1]
+                     + (x[i, 2] - wall_point[q, 2]) * wall_normal[q, 2]):
+                near = True
+        for q in range(n_walls if near else 0):
             px = wall_normal[q, 0]
             py = wall_normal[q, 1]
             pz = wall_normal[q, 2]
