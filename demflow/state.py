@@ -146,6 +146,10 @@ class NeighbourList:
     spring: np.ndarray  # (entries, 3) or (0, 3) without history
     n_rows: int
     skin: float
+    # the CPU two-pass kernel's pair-buffer row of each entry (one row per pair), and the
+    # number of pairs; None where no two-pass kernel runs on the list
+    slot: np.ndarray | None = None
+    n_pairs: int = 0
 
     @property
     def n_entries(self) -> int:
@@ -162,7 +166,8 @@ class NeighbourList:
 
 @dataclass
 class PairBuffer:
-    """Per-entry pair results of the two-pass contact kernel; grown, never per step."""
+    """Pair results of the two-pass contact kernel, one row per pair (CPU) or per entry
+    (GPU); grown, never per step."""
 
     force: np.ndarray
     torque_a: np.ndarray

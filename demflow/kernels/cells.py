@@ -97,6 +97,27 @@ def find_mirrors(n_rows, gid, offsets, nbr, nbr_gid, mirror):
         rows.mirrors_of(np.int64(i), n_rows, gid, offsets, nbr, nbr_gid, mirror)
 
 
+@jit
+def pair_slots(n_rows, gid, offsets, nbr, nbr_gid, mirror, slot):
+    """slot[k]: the row of the pair buffer that holds entry k's pair. Each pair has one row,
+    numbered in list order at its computing entry (the lower id's, or the owned side of a
+    pair with a ghost); the other entry of the pair shares it through its mirror. Returns the
+    number of pairs."""
+    count = 0
+    for i in range(n_rows):
+        gi = gid[i]
+        for k in range(offsets[i], offsets[i + 1]):
+            if gi < nbr_gid[k] or nbr[k] >= n_rows:
+                slot[k] = count
+                count += 1
+    for i in range(n_rows):
+        gi = gid[i]
+        for k in range(offsets[i], offsets[i + 1]):
+            if not (gi < nbr_gid[k] or nbr[k] >= n_rows):
+                slot[k] = slot[mirror[k]]
+    return count
+
+
 @parallel_kernel
 def remap_history(n_rows, perm, old_offsets, old_nbr_gid, old_spring, offsets, nbr_gid, spring):
     """Carry each contact's tangential spring to the new list by partner global id. Row i of

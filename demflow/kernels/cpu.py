@@ -39,10 +39,11 @@ _overlapping = jit(rows.overlapping, inline=True)
 
 
 @parallel_kernel
-def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, e_tab, g_tab,
-              prm, opt, spring, pair_f, pair_ta, pair_tb, touching, status):
-    """Pass 1 of ``two_pass``: every pair once, stored at its computing entry (the lower-id
-    particle's, or the owned side of a pair with a ghost); see rows.pair_pass_row."""
+def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, slot, e_tab,
+              g_tab, prm, opt, spring, pair_f, pair_ta, pair_tb, touching, status):
+    """Pass 1 of ``two_pass``: every pair once, at its computing entry k (the lower-id
+    particle's, or the owned side of a pair with a ghost), stored in buffer row slot[k]; see
+    rows.pair_pass_row."""
     history = opt[O_HISTORY] != 0
     for i in prange(n_rows):
         gi = gid[i]
@@ -89,24 +90,68 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, e_
                 spring[k, 0] = res[10]
                 spring[k, 1] = res[11]
                 spring[k, 2] = res[12]
-            pair_f[k, 0] = res[1]
-            pair_f[k, 1] = res[2]
-            pair_f[k, 2] = res[3]
-            pair_ta[k, 0] = res[4]
-            pair_ta[k, 1] = res[5]
-            pair_ta[k, 2] = res[6]
-            pair_tb[k, 0] = res[7]
-            pair_tb[k, 1] = res[8]
-            pair_tb[k, 2] = res[9]
+            s = slot[k]
+            pair_f[s, 0] = res[1]
+            pair_f[s, 1] = res[2]
+            pair_f[s, 2] = res[3]
+            pair_ta[s, 0] = res[4]
+            pair_ta[s, 1] = res[5]
+            pair_ta[s, 2] = res[6]
+            pair_tb[s, 0] = res[7]
+            pair_tb[s, 1] = res[8]
+            pair_tb[s, 2] = res[9]
 
 
 @parallel_kernel
-def gather_pass(n_rows, gid, offsets, nbr, nbr_gid, mirror, touching, pair_f, pair_ta, pair_tb,
-                history, spring, force, torque):
-    """Pass 2 of ``two_pass``: each particle sums its contacts in ascending partner id."""
+def gather_pass(n_rows, gid, offsets, nbr, nbr_gid, mirror, slot, touching, pair_f, pair_ta,
+                pair_tb, history, spring, force, torque):
+    """Pass 2 of ``two_pass``: each particle sums its contacts in ascending partner id into
+    force and torque (overwritten: contacts are the first force stage), and copies the
+    canonical spring into its own entries; see rows.gather_pass_row (the same with one
+    buffer row per entry)."""
     for i in prange(n_rows):
-        rows.gather_pass_row(np.int64(i), n_rows, gid, offsets, nbr, nbr_gid, mirror, touching,
-                             pair_f, pair_ta, pair_tb, history, spring, force, torque)
+        gi = gid[i]
+        fx = 0.0
+        fy = 0.0
+        fz = 0.0
+        tx = 0.0
+        ty = 0.0
+        tz = 0.0
+        for k in range(offsets[i], offsets[i + 1]):
+            gj = nbr_gid[k]
+            own = gi < gj or nbr[k] >= n_rows
+            p = k if own else mirror[k]
+            if touching[p] == 0:
+                if history and not own:
+                    spring[k, 0] = 0.0
+                    spring[k, 1] = 0.0
+                    spring[k, 2] = 0.0
+                continue
+            s = slot[k]
+            if gi < gj:
+                fx += pair_f[s, 0]
+                fy += pair_f[s, 1]
+                fz += pair_f[s, 2]
+                tx += pair_ta[s, 0]
+                ty += pair_ta[s, 1]
+                tz += pair_ta[s, 2]
+            else:
+                fx -= pair_f[s, 0]
+                fy -= pair_f[s, 1]
+                fz -= pair_f[s, 2]
+                tx += pair_tb[s, 0]
+                ty += pair_tb[s, 1]
+                tz += pair_tb[s, 2]
+            if history and not own:
+                spring[k, 0] = spring[p, 0]
+                spring[k, 1] = spring[p, 1]
+                spring[k, 2] = spring[p, 2]
+        force[i, 0] = fx
+        force[i, 1] = fy
+        force[i, 2] = fz
+        torque[i, 0] = tx
+        torque[i, 1] = ty
+        torque[i, 2] = tz
 
 
 @parallel_kernel

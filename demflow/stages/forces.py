@@ -36,11 +36,12 @@ class ContactForces(Stage):
         if ctx.scene.neighbour.kernel == "two_pass":
             pb = state.pairs
             cpu.pair_pass(nl.n_rows, p.gid, p.x, p.v, p.omega, p.radius, p.mass, p.material,
-                          nl.offsets, nl.nbr, nl.nbr_gid, t.e_star, t.g_star, self.prm, opt,
-                          nl.spring, pb.force, pb.torque_a, pb.torque_b, nl.touching, state.status)
+                          nl.offsets, nl.nbr, nl.nbr_gid, nl.slot, t.e_star, t.g_star, self.prm,
+                          opt, nl.spring, pb.force, pb.torque_a, pb.torque_b, nl.touching,
+                          state.status)
             cpu.gather_pass(nl.n_rows, p.gid, nl.offsets, nl.nbr, nl.nbr_gid, nl.mirror,
-                            nl.touching, pb.force, pb.torque_a, pb.torque_b, ctx.history,
-                            nl.spring, p.force, p.torque)
+                            nl.slot, nl.touching, pb.force, pb.torque_a, pb.torque_b,
+                            ctx.history, nl.spring, p.force, p.torque)
         else:
             cpu.gather_contacts(nl.n_rows, p.gid, p.x, p.v, p.omega, p.radius, p.mass, p.material,
                                 nl.offsets, nl.nbr, nl.nbr_gid, t.e_star, t.g_star, self.prm, opt,

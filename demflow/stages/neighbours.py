@@ -77,7 +77,11 @@ class ContactSearch(Stage):
         state.previous_neighbours = old
         state.previous_order = perm
         if ctx.scene.neighbour.kernel == "two_pass":
-            state.pairs = state.pairs.ensure(m, p.real)
+            # one buffer row per pair, not per entry: half the entries compute no pair
+            nl = state.neighbours
+            nl.slot = np.empty(m, dtype=np.int32)
+            nl.n_pairs = int(cells.pair_slots(n, p.gid, offsets, nbr, nbr_gid, mirror, nl.slot))
+            state.pairs = state.pairs.ensure(nl.n_pairs, p.real)
         p.x_ref[:n] = p.x[:n]
         state.n_builds += 1
 
