@@ -110,20 +110,20 @@ class Particles:
         """Reallocate every array for n_owned + n_ghost rows, keeping the first
         ``keep_owned`` owned rows (default: as many as fit)."""
         keep = min(self.n_owned, n_owned) if keep_owned is None else keep_owned
-        for name, arr in self.per_particle_arrays().items():
-            new = np.zeros((n_owned + n_ghost,) + arr.shape[1:], dtype=arr.dtype)
-            new[:keep] = arr[:keep]
-            setattr(self, name, new)
-        self.n_owned, self.n_ghost = n_owned, n_ghost
+        self._reallocate(slice(0, keep), keep, n_owned, n_ghost)
 
     def compact(self, keep: np.ndarray, n_owned: int) -> None:
         """Reallocate for ``n_owned`` owned rows (no ghosts) whose first ``len(keep)`` are the
         old rows ``keep``, in that order; the others are zero."""
+        self._reallocate(keep, len(keep), n_owned, 0)
+
+    def _reallocate(self, rows, n_kept: int, n_owned: int, n_ghost: int) -> None:
+        """New zeroed arrays of n_owned + n_ghost rows; the first n_kept are the old ``rows``."""
         for name, arr in self.per_particle_arrays().items():
-            new = np.zeros((n_owned,) + arr.shape[1:], dtype=arr.dtype)
-            new[:len(keep)] = arr[keep]
+            new = np.zeros((n_owned + n_ghost,) + arr.shape[1:], dtype=arr.dtype)
+            new[:n_kept] = arr[rows]
             setattr(self, name, new)
-        self.n_owned, self.n_ghost = n_owned, 0
+        self.n_owned, self.n_ghost = n_owned, n_ghost
 
     def set_mass_properties(self, density_of_material: np.ndarray) -> None:
         """m = rho 4/3 pi R^3, I = 2/5 m R^2 (solid sphere)."""

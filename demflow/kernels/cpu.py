@@ -36,6 +36,7 @@ from .rows import (O_CAP_TOTAL, O_CLIP, O_DAMP, O_HISTORY, O_LAW, O_UPDATE,  # n
 
 _pair = jit(rows.pair, inline=True)
 _overlapping = jit(rows.overlapping, inline=True)
+_clear_entry = jit(rows.clear_entry, inline=True)
 
 
 @parallel_kernel
@@ -61,11 +62,7 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, sl
                 a = np.int64(j)
                 b = np.int64(i)
             if not _overlapping(a, b, x, radius):
-                touching[k] = 0
-                if history:
-                    spring[k, 0] = 0.0
-                    spring[k, 1] = 0.0
-                    spring[k, 2] = 0.0
+                _clear_entry(k, history, spring, touching)
                 continue
             sx = 0.0
             sy = 0.0
@@ -79,11 +76,7 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, sl
                 status[0] = STATUS_COINCIDENT
                 status[1] = min(gi, gj)
             if not res[0]:
-                touching[k] = 0
-                if history:
-                    spring[k, 0] = 0.0
-                    spring[k, 1] = 0.0
-                    spring[k, 2] = 0.0
+                _clear_entry(k, history, spring, touching)
                 continue
             touching[k] = 1
             if history:
@@ -190,11 +183,7 @@ def gather_contacts(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_g
                 status[0] = STATUS_COINCIDENT
                 status[1] = min(gi, gj)
             if not res[0]:
-                touching[k] = 0
-                if history:
-                    spring[k, 0] = 0.0
-                    spring[k, 1] = 0.0
-                    spring[k, 2] = 0.0
+                _clear_entry(k, history, spring, touching)
                 continue
             touching[k] = 1
             if history:

@@ -31,7 +31,8 @@ def select_ghosts(x: np.ndarray, bounds: np.ndarray, rank: int, halo: float):
 
     mask = halo_mask(np.ascontiguousarray(x, dtype=np.float64),
                      np.ascontiguousarray(bounds, dtype=np.float64), rank, float(halo))
-    return [np.flatnonzero(mask[:, q]).astype(np.int64) for q in range(bounds.shape[0])]
+    return [np.flatnonzero(mask[:, q]).astype(np.int64, copy=False)
+            for q in range(bounds.shape[0])]
 
 
 class GhostExchanger:

@@ -1,8 +1,8 @@
 """Migration of particles and their contact history at repartitioning.
 
 One ``Alltoallv`` carries, for each destination, the packed rows of the leaving particles
-followed by their history entries; the particles that stay are only compacted in place (owner id, partner id, tangential spring). Afterwards the
-received history is laid out as the "previous" neighbour list of the new owned set, so that
+followed by their history entries (owner id, partner id, tangential spring); the particles
+that stay are only compacted in place. Afterwards the received history is laid out as the "previous" neighbour list of the new owned set, so that
 the rebuild that follows remaps it by partner id exactly as on a single rank. The global
 count and the id checksum are verified; a mismatch stops the run.
 """
