@@ -77,15 +77,41 @@ class DeviceMirror:
                 self.arrays[k] = self.cuda.to_device(a)
             elif a.size:
                 d.copy_to_device(a)
-        nl = state.neighbours
-        if nl is not None:
-            m = int(nl.offsets[nl.n_rows]) if nl.offsets.shape[0] else 0
-            arrays = {k: self.cuda.to_device(np.ascontiguousarray(getattr(nl, k)))
-                      for k in LIST_ARRAYS}
-            self.neighbours = DeviceNeighbours(nl.n_rows, m, arrays)
+        if state.neighbours is not None:
+            self.set_neighbours(state.neighbours)
         self.n_owned, self.n_ghost = p.n_owned, p.n_ghost
         self.host_dirty = False
         self.uploads += 1
+
+    def set_neighbours(self, nl: NeighbourList) -> None:
+        """Host -> device: the neighbour list and its history only."""
+        m = int(nl.offsets[nl.n_rows]) if nl.offsets.shape[0] else 0
+        arrays = {k: self.cuda.to_device(np.ascontiguousarray(getattr(nl, k)))
+                  for k in LIST_ARRAYS}
+        self.neighbours = DeviceNeighbours(nl.n_rows, m, arrays)
+
+    def stored_springs(self):
+        """(owner row, partner id, spring) of every stored (non-zero) spring of the list, on
+        the host: the contact history that migrates, compacted on the device first so that
+        only it crosses."""
+        from .kernels import cuda as k
+
+        nl = self.neighbours
+        n = nl.n_rows if nl is not None else 0
+        if n == 0 or nl.n_entries == 0 or nl.spring.shape[0] == 0:
+            return (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3), self.real))
+        counts = self.cuda.device_array(n, dtype=np.int64)
+        k.count_stored[k.blocks(n), k.THREADS](n, nl.offsets, nl.spring, counts)
+        pos = k.exclusive_scan(counts, n)
+        total = int(pos[n:n + 1].copy_to_host()[0])
+        if total == 0:
+            return (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3), self.real))
+        owner = self.cuda.device_array(total, dtype=np.int64)
+        partner = self.cuda.device_array(total, dtype=np.int64)
+        spring = self.cuda.device_array((total, 3), dtype=self.real)
+        k.gather_stored[k.blocks(n), k.THREADS](n, nl.offsets, nl.nbr_gid, nl.spring, pos,
+                                                owner, partner, spring)
+        return owner.copy_to_host(), partner.copy_to_host(), spring.copy_to_host()
 
     def download(self, state) -> None:
         """Device -> host: every particle array and the neighbour list."""
@@ -140,6 +166,118 @@ class DeviceMirror:
         if self.pair_f is not None:
             total += 3 * self.pair_f.nbytes
         return total
+
+
+class DeviceRows:
+    """A GPU rank's particle rows worked on where they live: the row operations of
+    :class:`demflow.state.Particles` that migration and the ghost rebuild use (``owned``,
+    ``pack``, ``unpack_into``, ``resize``, ``compact``, ``row_width``) on the device copy.
+
+    Only the rows that travel cross to the host -- the leaving particles, the ghosts sent and
+    received -- and the owned positions and ids that the cuts and the checksum need; the
+    host arrays stay stale (the device is marked the current copy) until something reads
+    them. Packed rows are byte for byte those of ``Particles.pack``, so a GPU rank and a CPU
+    rank exchange the same buffers.
+    """
+
+    def __init__(self, mirror: DeviceMirror, particles):
+        self.d, self.p = mirror, particles
+        self.real = particles.real
+
+    @property
+    def n_owned(self) -> int:
+        return self.d.n_owned
+
+    def row_width(self, names) -> int:
+        return self.p.row_width(names)
+
+    def owned(self, name: str) -> np.ndarray:
+        """Host copy of the owned rows of one field."""
+        a = self.d.arrays[name]
+        n = self.d.n_owned
+        if n == 0 or a.size == 0:
+            return np.zeros((n,) + a.shape[1:], dtype=a.dtype)
+        return a[:n].copy_to_host()
+
+    @staticmethod
+    def _flat2(a):
+        """A (rows, width) view of a contiguous device array of any rank."""
+        width = int(np.prod(a.shape[1:], dtype=np.int64))
+        return a.reshape(a.shape[0], width) if a.ndim != 2 else a
+
+    def _gather(self, a, rows_dev, k_rows: int):
+        """Device array of rows ``rows_dev`` of ``a``, in that order."""
+        from .kernels import cuda as k
+
+        out = self.d.cuda.device_array((k_rows,) + a.shape[1:], dtype=a.dtype)
+        if k_rows == 0 or out.size == 0:
+            return out
+        if a.ndim == 1:
+            k.gather_rows_1d[k.blocks(k_rows), k.THREADS](k_rows, rows_dev, a, out)
+        else:
+            k.gather_rows_2d[k.blocks(k_rows), k.THREADS](k_rows, rows_dev, self._flat2(a),
+                                                          self._flat2(out))
+        return out
+
+    def pack(self, rows: np.ndarray, names) -> np.ndarray:
+        from .state import pack_columns
+
+        rows = np.ascontiguousarray(rows, dtype=np.int64)
+        n_rows = len(rows)
+        if n_rows == 0:
+            return np.zeros((0, self.row_width(names)))
+        rows_dev = self.d.cuda.to_device(rows)
+        columns = []
+        for name in names:
+            a = self.d.arrays[name]
+            g = self._gather(a, rows_dev, n_rows)
+            columns.append(g.copy_to_host() if g.size else np.zeros(g.shape, dtype=g.dtype))
+        return pack_columns(columns, n_rows)
+
+    def unpack_into(self, buf: np.ndarray, start: int, names) -> None:
+        from .state import unpack_columns
+
+        n_rows = buf.shape[0]
+        if n_rows == 0:
+            return
+        arrays = [self.d.arrays[k] for k in names]
+        for a, part in zip(arrays, unpack_columns(buf, arrays)):
+            if part.size:
+                a[start:start + n_rows].copy_to_device(np.ascontiguousarray(part))
+        self.d.device_dirty = True
+
+    def resize(self, n_owned: int, n_ghost: int) -> None:
+        """New arrays for n_owned + n_ghost rows keeping the first owned rows (as many as
+        fit); the others are zero."""
+        keep = min(self.d.n_owned, n_owned)
+        self._reallocate(None, keep, n_owned, n_ghost)
+
+    def compact(self, keep: np.ndarray, n_owned: int) -> None:
+        """New arrays for ``n_owned`` owned rows (no ghosts) whose first ``len(keep)`` are
+        the old rows ``keep``, in that order; the others are zero."""
+        keep = np.ascontiguousarray(keep, dtype=np.int64)
+        rows_dev = self.d.cuda.to_device(keep) if len(keep) else None
+        self._reallocate(rows_dev, len(keep), n_owned, 0)
+
+    def _reallocate(self, rows_dev, n_kept: int, n_owned: int, n_ghost: int) -> None:
+        from .kernels import cuda as k
+
+        total = n_owned + n_ghost
+        for name, a in list(self.d.arrays.items()):
+            if rows_dev is not None:
+                head = self._gather(a, rows_dev, n_kept)
+            new = self.d.cuda.device_array((total,) + a.shape[1:], dtype=a.dtype)
+            flat = new.reshape(new.size) if new.ndim > 1 else new
+            if new.size:
+                k.zero_flat[k.blocks(new.size), k.THREADS](new.size, flat)
+            if n_kept and new.size:
+                new[:n_kept].copy_to_device(head if rows_dev is not None else a[:n_kept])
+            self.d.arrays[name] = new
+        self.d.n_owned, self.d.n_ghost = n_owned, n_ghost
+        # the host copy is stale from here on: its sizes follow, its data come at download
+        self.p.n_owned, self.p.n_ghost = n_owned, n_ghost
+        self.d.device_dirty = True
+        self.d.host_dirty = False
 
 
 def choose_device(requested: str | None, scene, comm) -> str:

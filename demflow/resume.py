@@ -16,7 +16,7 @@ from .build import Simulation, build
 from .config import parse_scene
 from .errors import ConfigError
 from .io.checkpoint import read_checkpoint
-from .parallel.migrate import HISTORY_WIDTH, _history_as_list
+from .parallel.migrate import HISTORY_WIDTH, history_as_list
 from .scenes import InitialParticles
 
 
@@ -50,7 +50,8 @@ def resume(path, comm=None, out_dir=None, steps: int | None = None, device=None)
     keep = np.isin(owner, mine)
     hist = np.zeros((int(keep.sum()), HISTORY_WIDTH))
     hist[:, 0], hist[:, 1], hist[:, 2:] = owner[keep], partner[keep], spring[keep]
-    st.neighbours = _history_as_list(p, hist, sim.ctx.history, sim.ctx.skin)
+    st.neighbours = history_as_list(p.gid[:p.n_owned], p.real, hist, sim.ctx.history,
+                                    sim.ctx.skin)
     total = sim.steps
     sim.steps = max(total - ck.step, 0) if steps is None else steps
     sim.resumed = True

@@ -92,6 +92,10 @@ class Particles:
     GHOST_FULL = ("gid", "x", "v", "omega", "radius", "mass", "material")
     GHOST_STEP = ("x", "v", "omega")
 
+    def owned(self, name: str) -> np.ndarray:
+        """The owned rows of one field (a view)."""
+        return getattr(self, name)[:self.n_owned]
+
     def row_width(self, names) -> int:
         return sum(int(np.prod(getattr(self, k).shape[1:], dtype=np.int64)) for k in names)
 

@@ -36,6 +36,10 @@ def prepare(name):
         "contact": {"restitution": 0.2, "friction": 0.1},
         "walls": {"box": True, "material": "p"},
         "time": {"rayleigh_fraction": 0.15, "end_time": seconds},
+        # the large settling step lets the drop's first impacts overlap by up to ~25 % of a
+        # radius; the state that is kept is the settled one, checked by its contacts and
+        # kinetic energy below
+        "guards": {"max_overlap": 0.5},
         "particles": [{"lattice": {"region": {"lo": [0, 0, 0], "hi": [1, 1, 1]},
                                    "cells": list(cells), "diameter_fraction": 0.9,
                                    "speed": [0.0, 0.5], "seed": 7, "material": "p"}}],

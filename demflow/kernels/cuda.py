@@ -240,6 +240,47 @@ def gather_rows_2d(n, perm, src, dst):
 
 
 @cuda.jit(cache=True)
+def zero_flat(n, a):
+    i = cuda.grid(1)
+    if i < n:
+        a[i] = 0
+
+
+def _stored(spring, j):
+    return spring[j, 0] != 0.0 or spring[j, 1] != 0.0 or spring[j, 2] != 0.0
+
+
+_stored_dev = cuda.jit(device=True)(_stored)
+
+
+@cuda.jit(cache=True)
+def count_stored(n_rows, offsets, spring, counts):
+    """counts[i] = the stored (non-zero) springs of row i: the history that migrates."""
+    i = cuda.grid(1)
+    if i < n_rows:
+        c = 0
+        for j in range(offsets[i], offsets[i + 1]):
+            if _stored_dev(spring, j):
+                c += 1
+        counts[i] = c
+
+
+@cuda.jit(cache=True)
+def gather_stored(n_rows, offsets, nbr_gid, spring, pos, owner, partner, out):
+    """Row i's stored springs, in entry order, at pos[i]..: owner row, partner id, spring."""
+    i = cuda.grid(1)
+    if i < n_rows:
+        k = pos[i]
+        for j in range(offsets[i], offsets[i + 1]):
+            if _stored_dev(spring, j):
+                owner[k] = i
+                partner[k] = nbr_gid[j]
+                for d in range(3):
+                    out[k, d] = spring[j, d]
+                k += 1
+
+
+@cuda.jit(cache=True)
 def pack_ghost_rows(n, rows, x, v, w, out):
     """out[r] = (x, v, omega) of row rows[r]: the per-step ghost data to send."""
     r = cuda.grid(1)

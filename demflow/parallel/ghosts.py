@@ -18,10 +18,12 @@ from .migrate import _displ
 
 
 def owned_bounds(p: Particles) -> np.ndarray:
-    n = p.n_owned
-    if n == 0:
+    return _bounds_of(p.x[:p.n_owned].astype(np.float64))
+
+
+def _bounds_of(x: np.ndarray) -> np.ndarray:
+    if x.shape[0] == 0:
         return np.array([[np.inf] * 3, [-np.inf] * 3])
-    x = p.x[:n].astype(np.float64)
     return np.stack([x.min(axis=0), x.max(axis=0)])
 
 
@@ -45,11 +47,14 @@ class GhostExchanger:
         self.recv_counts = np.zeros(comm.size, dtype=np.int64)
         self.version = 0          # changes whenever the send lists do
 
-    def rebuild(self, p: Particles) -> None:
+    def rebuild(self, p) -> None:
+        """New ghost sets from the owned positions; full ghost rows exchanged. ``p``: a host
+        :class:`Particles` or a GPU rank's :class:`demflow.device.DeviceRows`."""
         comm = self.comm
-        bounds = np.array(comm.allgather(owned_bounds(p)))
         n = p.n_owned
-        self.send = select_ghosts(p.x[:n].astype(np.float64), bounds, comm.rank, self.halo)
+        x = p.owned("x").astype(np.float64)
+        bounds = np.array(comm.allgather(_bounds_of(x)))
+        self.send = select_ghosts(x, bounds, comm.rank, self.halo)
         send_counts = np.array([len(s) for s in self.send], dtype=np.int64)
         self.recv_counts = np.empty_like(send_counts)
         comm.Alltoall(send_counts, self.recv_counts)
@@ -65,7 +70,7 @@ class GhostExchanger:
     def send_rows(self) -> np.ndarray:
         return np.concatenate(self.send) if self.send else np.zeros(0, dtype=np.int64)
 
-    def _exchange(self, p: Particles, names, send_counts) -> None:
+    def _exchange(self, p, names, send_counts) -> None:
         width = p.row_width(names)
         recv = self.exchange_rows(p.pack(self.send_rows(), names), width)
         p.unpack_into(recv, p.n_owned, names)

@@ -2,7 +2,7 @@
 
 One ``Alltoallv`` carries, for each destination, the packed rows of the leaving particles
 followed by their history entries (owner id, partner id, tangential spring); the particles
-that stay are only compacted in place. Afterwards the received history is laid out as the "previous" neighbour list of the new owned set, so that
+that stay are only compacted where they live (host or device). Afterwards the received history is laid out as the "previous" neighbour list of the new owned set, so that
 the rebuild that follows remaps it by partner id exactly as on a single rank. The global
 count and the id checksum are verified; a mismatch stops the run.
 """
@@ -18,49 +18,52 @@ from .comm import id_checksum, verify_checksum
 HISTORY_WIDTH = 5   # owner gid, partner gid, spring (3)
 
 
-def _history_rows(p: Particles, nl: NeighbourList | None):
-    """(owner row, entry) of every stored spring that is not zero."""
+def stored_springs(nl: NeighbourList | None):
+    """(owner row, partner id, spring) of every stored (non-zero) spring of a host list."""
     if nl is None or nl.spring.shape[0] == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
     entries = np.nonzero(np.any(nl.spring != 0.0, axis=1))[0]
     owner = np.searchsorted(nl.offsets, entries, side="right") - 1
-    return owner, entries
+    return owner, nl.nbr_gid[entries], nl.spring[entries]
 
 
-def migrate(comm, p: Particles, nl: NeighbourList | None, dest: np.ndarray, history: bool,
-            step: int) -> NeighbourList:
+def migrate(comm, rows, springs, dest: np.ndarray, history: bool, step: int,
+            skin: float) -> NeighbourList:
     """Send every owned particle i with ``dest[i]`` != this rank there; the others stay where
-    they are. Return the history of the new owned rows (the staying rows, in their order, then
-    the arrivals by source rank) as a NeighbourList whose nbr and mirror are not used."""
+    they are. ``rows`` holds the particle rows (a host :class:`Particles`, or a GPU rank's
+    :class:`demflow.device.DeviceRows`); ``springs`` is the stored history as
+    (owner row, partner id, spring). Return the history of the new owned rows (the staying
+    rows, in their order, then the arrivals by source rank) as a NeighbourList whose nbr and
+    mirror are not used."""
     size, rank = comm.size, comm.rank
-    n = p.n_owned
     dest = np.asarray(dest, dtype=np.int64)
-    before = id_checksum(comm, p.gid[:n])
+    gid = rows.owned("gid")
+    before = id_checksum(comm, gid)
     names = Particles.MIGRATING
-    width = p.row_width(names)
+    width = rows.row_width(names)
     stays = dest == rank
     leave = np.nonzero(~stays)[0]
     order = leave[np.argsort(dest[leave], kind="stable")]
     counts = np.bincount(dest[leave], minlength=size)
-    owner, entries = _history_rows(p, nl) if history else (np.zeros(0, np.int64),) * 2
-    hist = np.zeros((len(entries), HISTORY_WIDTH))
-    if len(entries):
-        hist[:, 0] = p.gid[owner]
-        hist[:, 1] = nl.nbr_gid[entries]
-        hist[:, 2:] = nl.spring[entries]
+    owner, partner, spring = springs if history else (np.zeros(0, np.int64),) * 3
+    hist = np.zeros((len(owner), HISTORY_WIDTH))
+    if len(owner):
+        hist[:, 0] = gid[owner]
+        hist[:, 1] = partner
+        hist[:, 2:] = spring
     h_dest = dest[owner]
     h_leave = np.nonzero(h_dest != rank)[0]
     h_order = h_leave[np.argsort(h_dest[h_leave], kind="stable")]
     h_counts = np.bincount(h_dest[h_leave], minlength=size)
     hist_stay = hist[h_dest == rank]
-    rows = p.pack(order, names)
+    packed = rows.pack(order, names)
     hist = hist[h_order]
     # one buffer: per destination its rows, then its history entries
     send_sizes = counts * width + h_counts * HISTORY_WIDTH
     chunks = []
     r0 = h0 = 0
     for q in range(size):
-        chunks.append(rows[r0:r0 + counts[q]].ravel())
+        chunks.append(packed[r0:r0 + counts[q]].ravel())
         chunks.append(hist[h0:h0 + h_counts[q]].ravel())
         r0 += counts[q]
         h0 += h_counts[q]
@@ -84,10 +87,11 @@ def migrate(comm, p: Particles, nl: NeighbourList | None, dest: np.ndarray, hist
     hist_in = np.concatenate(new_hist)
     keep = np.nonzero(stays)[0]
     n_new = len(keep) + rows_in.shape[0]
-    p.compact(keep, n_new)
-    p.unpack_into(rows_in, len(keep), names)
-    verify_checksum(comm, p.gid[:n_new], before, "migration", step)
-    return _history_as_list(p, hist_in, history, nl.skin if nl is not None else 0.0)
+    rows.compact(keep, n_new)
+    rows.unpack_into(rows_in, len(keep), names)
+    gid = rows.owned("gid")
+    verify_checksum(comm, gid, before, "migration", step)
+    return history_as_list(gid, rows.real, hist_in, history, skin)
 
 
 def _displ(sizes):
@@ -96,18 +100,21 @@ def _displ(sizes):
     return d
 
 
-def _history_as_list(p: Particles, hist: np.ndarray, history: bool, skin: float) -> NeighbourList:
-    n = p.n_owned
+def history_as_list(gid: np.ndarray, real, hist: np.ndarray, history: bool,
+                    skin: float) -> NeighbourList:
+    """History rows (owner id, partner id, spring) as the list of the owned rows whose ids
+    are ``gid``: each row's entries sorted by partner id, as a rebuild's remap expects."""
+    n = len(gid)
     if not history or hist.shape[0] == 0:
-        return NeighbourList.empty(n, p.real, history, skin)
+        return NeighbourList.empty(n, real, history, skin)
     owner_gid = hist[:, 0].astype(np.int64)
     partner = hist[:, 1].astype(np.int64)
-    by_gid = np.argsort(p.gid[:n])
-    row = by_gid[np.searchsorted(p.gid[:n], owner_gid, sorter=by_gid)]
+    by_gid = np.argsort(gid)
+    row = by_gid[np.searchsorted(gid, owner_gid, sorter=by_gid)]
     order = np.lexsort((partner, row))
     row, partner, spring = row[order], partner[order], hist[order, 2:]
     offsets = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(np.bincount(row, minlength=n), out=offsets[1:])
     m = len(row)
     return NeighbourList(offsets, np.zeros(m, np.int64), partner, np.zeros(m, np.int64),
-                         np.zeros(m, np.int8), spring.astype(p.real), n, skin)
+                         np.zeros(m, np.int8), spring.astype(real), n, skin)

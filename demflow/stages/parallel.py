@@ -159,22 +159,34 @@ class RcbMigrate(Stage):
     reads = ("x", "gid", "weights", "neighbours")
     writes = ("particles", "neighbours", "boxes")
     trigger = OnRepartition()
+    device_aware = True     # a GPU rank moves only the leaving rows through the host
 
     @classmethod
     def needed(cls, scene, ctx):
         return _parallel_only(ctx)
 
     def run(self, state, ctx):
-        from ..parallel.migrate import migrate
+        from ..parallel.migrate import migrate, stored_springs
         from ..parallel.rcb import weighted_rcb
 
-        p = state.particles
-        n = p.n_owned
-        part = weighted_rcb(ctx.comm, p.x[:n], np.ones(n), p.gid[:n], ctx.weights,
-                            ctx.scene.domain.lo, ctx.scene.domain.hi)
+        d = state.device
+        skin = state.neighbours.skin if state.neighbours is not None else ctx.skin
+        if d is None:
+            rows, springs = state.particles, stored_springs(state.neighbours)
+        else:
+            from ..device import DeviceRows
+
+            if d.host_dirty:
+                d.upload(state)
+            rows, springs = DeviceRows(d, state.particles), d.stored_springs()
+        n = rows.n_owned
+        part = weighted_rcb(ctx.comm, rows.owned("x"), np.ones(n), rows.owned("gid"),
+                            ctx.weights, ctx.scene.domain.lo, ctx.scene.domain.hi)
         ctx.boxes = part.boxes
-        state.neighbours = migrate(ctx.comm, p, state.neighbours, part.dest, ctx.history,
-                                   state.step)
+        state.neighbours = migrate(ctx.comm, rows, springs, part.dest, ctx.history, state.step,
+                                   skin)
+        if d is not None:
+            d.set_neighbours(state.neighbours)
 
 
 class GhostExchange(Stage):
@@ -202,11 +214,13 @@ class GhostExchange(Stage):
                 self.exchanger.rebuild(state.particles)
             else:
                 self.exchanger.refresh(state.particles)
-        elif state.rebuild:        # new ghost sets and array sizes: through the host
-            if d.device_dirty:
-                d.download(state)
-            self.exchanger.rebuild(state.particles)
-            d.host_dirty = True
+        elif state.rebuild:        # new ghost sets and sizes: only the sent rows cross
+            from ..device import DeviceRows
+
+            if d.host_dirty:
+                d.upload(state)
+            self.exchanger.rebuild(DeviceRows(d, state.particles))
+            d.synchronize()
         else:
             self._refresh_on_device(state, d)
 

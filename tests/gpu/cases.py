@@ -2,7 +2,7 @@
 simulator, ``NUMBA_ENABLE_CUDASIM=1``, which numba reads at import) is chosen before numba
 loads. Each case prints one JSON object; ``test_cuda_backend.py`` asserts on it.
 
-    python tests/gpu/cases.py compare|scan|neighbours
+    python tests/gpu/cases.py compare|scan|neighbours|rows
 """
 
 from __future__ import annotations
@@ -97,6 +97,48 @@ def case_neighbours():
                      for k in range(nl.offsets[i], nl.offsets[i + 1]))
     return {"equal": rows == ref, "entries": int(nl.offsets[-1]), "mirrors": bool(mirrors_ok),
             "sorted_rows": all(r == sorted(r) for r in rows)}
+
+
+def case_rows():
+    """The row operations of a GPU rank (``DeviceRows``) against those of the host
+    ``Particles`` on the same state: packed bytes, stored springs, compaction with arrivals,
+    and a resize for ghosts with their rows unpacked."""
+    import copy
+
+    from demflow.device import DeviceRows
+    from demflow.parallel.migrate import stored_springs
+    from demflow.state import Particles
+
+    sim = make_sim(scene(), device="cuda")
+    sim.run(STEPS)                   # contacts, hence stored springs, and a rebuilt list
+    state, d = sim.state, sim.state.device
+    d.download(state)
+    host = copy.deepcopy(state.particles)
+    dev = DeviceRows(d, state.particles)
+    n = host.n_owned
+    rng = np.random.default_rng(5)
+    res = {}
+    rows = rng.permutation(n)[: n // 3]
+    res["pack"] = bool(np.array_equal(dev.pack(rows, Particles.MIGRATING).view(np.int64),
+                                      host.pack(rows, Particles.MIGRATING).view(np.int64)))
+    want, got = stored_springs(state.neighbours), d.stored_springs()
+    res["springs"] = len(want[0])
+    res["springs_equal"] = all(bool(np.array_equal(a, b)) for a, b in zip(want, got))
+    arrivals = host.pack(rng.permutation(n)[:7], Particles.MIGRATING)
+    keep = np.sort(rng.permutation(n)[: n // 2])
+    for r in (host, dev):
+        r.compact(keep, len(keep) + 7)
+        r.unpack_into(arrivals, len(keep), Particles.MIGRATING)
+    ghosts = host.pack(rng.permutation(host.n_owned)[:5], Particles.GHOST_FULL)
+    for r in (host, dev):
+        r.resize(r.n_owned, 5)
+        r.unpack_into(ghosts, r.n_owned, Particles.GHOST_FULL)
+    d.download(state)
+    p = state.particles
+    res["sizes"] = [p.n_owned, p.n_ghost, host.n_owned, host.n_ghost]
+    res["arrays_equal"] = {k: bool(np.array_equal(getattr(p, k), getattr(host, k)))
+                           for k in host.per_particle_arrays()}
+    return res
 
 
 if __name__ == "__main__":

@@ -119,3 +119,13 @@ def test_checkpoint_and_resume_on_the_gpu_are_exact(tmp_path):
     assert sa["step"] == sb["step"] == 30
     for k in ("id", "x", "v", "omega"):
         assert a[k].tobytes() == b[k].tobytes(), k
+
+
+def test_device_rows_match_the_host_rows():
+    """Migration and the ghost rebuild work on a GPU rank's rows where they live; each
+    operation must leave exactly (bit for bit) what the host operation leaves."""
+    res = case("rows")
+    assert res["pack"]
+    assert res["springs"] > 0 and res["springs_equal"]
+    assert res["sizes"][:2] == res["sizes"][2:]
+    assert all(res["arrays_equal"].values()), res["arrays_equal"]

@@ -51,6 +51,10 @@ def test_mixed_run_reports_its_devices_and_repartitions(runs):
     log = runs[2]
     assert "rank 1 cuda:0" in log and "rank 0 cpu" in log
     assert int(re.search(r"(\d+) repartitions", log).group(1)) >= 3
+    # migration and ghost rebuilds stay on the device: the whole state crosses only for
+    # output (the snapshot at step 40 and the final host copy), never at a repartition
+    ups, downs = map(int, re.search(r"(\d+) uploads, (\d+) downloads", log).groups())
+    assert ups == 1 and downs <= 2, (ups, downs)
 
 
 def test_mixed_run_agrees_with_one_cpu_rank(runs):

@@ -8,7 +8,7 @@ from mpi4py import MPI
 
 from demflow.parallel.comm import id_checksum
 from demflow.parallel.ghosts import GhostExchanger, owned_bounds
-from demflow.parallel.migrate import migrate
+from demflow.parallel.migrate import migrate, stored_springs
 from demflow.parallel.rcb import weighted_rcb
 from demflow.state import NeighbourList, Particles
 
@@ -54,7 +54,7 @@ nl = NeighbourList(offsets, np.zeros(len(partner), np.int64), partner, np.zeros(
 before = id_checksum(comm, p.gid[:p.n_owned])
 part = weighted_rcb(comm, p.x[:p.n_owned], np.ones(p.n_owned), p.gid[:p.n_owned],
                     np.full(size, 1 / size), (0, 0, 0), (1, 1, 1))
-hist = migrate(comm, p, nl, part.dest, True, 0)
+hist = migrate(comm, p, stored_springs(nl), part.dest, True, 0, nl.skin)
 n = p.n_owned
 ok = bool(np.array_equal(p.x[:n], x_all[p.gid[:n]]) and np.array_equal(p.mass[:n], p.gid[:n] * 1.5))
 rows = np.repeat(p.gid[:n], np.diff(hist.offsets))
