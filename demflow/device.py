@@ -90,6 +90,14 @@ class DeviceMirror:
                   for k in LIST_ARRAYS}
         self.neighbours = DeviceNeighbours(nl.n_rows, m, arrays)
 
+    def owned_column(self, name: str) -> np.ndarray:
+        """Host copy of the owned rows of one particle array."""
+        a = self.arrays[name]
+        n = self.n_owned
+        if n == 0 or a.size == 0:
+            return np.zeros((n,) + a.shape[1:], dtype=a.dtype)
+        return a[:n].copy_to_host()
+
     def stored_springs(self):
         """(owner row, partner id, spring) of every stored (non-zero) spring of the list, on
         the host: the contact history that migrates, compacted on the device first so that
@@ -193,11 +201,7 @@ class DeviceRows:
 
     def owned(self, name: str) -> np.ndarray:
         """Host copy of the owned rows of one field."""
-        a = self.d.arrays[name]
-        n = self.d.n_owned
-        if n == 0 or a.size == 0:
-            return np.zeros((n,) + a.shape[1:], dtype=a.dtype)
-        return a[:n].copy_to_host()
+        return self.d.owned_column(name)
 
     @staticmethod
     def _flat2(a):

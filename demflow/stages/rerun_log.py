@@ -57,6 +57,9 @@ class RerunLog(Stage):
         cfg = ctx.scene.output.rerun
         self.cfg = cfg
         self.record = cfg.recording
+        if not self.record:
+            # the timings read no particle data: a GPU rank keeps its state on the device
+            self.reads = ()
         self.merge = cfg.ranks == "merge" and ctx.size > 1 and self.record
         rid = str(uuid.uuid4()) if ctx.rank == 0 else None
         if ctx.size > 1:
@@ -95,8 +98,9 @@ class RerunLog(Stage):
         self.last_step = state.step
         p = state.particles
         n = p.n_owned
-        ke = translational_energy(p)
-        contacts = pair_contacts(state)
+        # the energy and contact series belong to the recording; timings.h5 holds neither
+        ke = translational_energy(p) if self.record else 0.0
+        contacts = pair_contacts(state) if self.record else 0
         comm = sum(per.get(k, 0.0) for k in COMM_STAGES)
         wait = sum(per.get(k, 0.0) for k in WAIT_STAGES)
         return {"stages": per, "load": float(ctx.load), "owned": n, "ghosts": int(p.n_ghost),

@@ -25,7 +25,8 @@ SCENE = {
     "particles": [{"lattice": {"region": {"lo": [0, 0, 0], "hi": [0.04, 0.04, 0.03]},
                                "cells": [4, 4, 3], "diameter_fraction": 0.98,
                                "speed": [0.2, 0.5], "seed": 3, "material": "m"}}],
-    "output": {"snapshots": {"every": 40}},
+    # the timings series too: it must not move the GPU rank's state to the host
+    "output": {"snapshots": {"every": 40}, "rerun": {"every": 10, "recording": False}},
     "parallel": {"repartition": {"period": 10, "check_every": 5}},
 }
 
@@ -52,7 +53,8 @@ def test_mixed_run_reports_its_devices_and_repartitions(runs):
     assert "rank 1 cuda:0" in log and "rank 0 cpu" in log
     assert int(re.search(r"(\d+) repartitions", log).group(1)) >= 3
     # migration and ghost rebuilds stay on the device: the whole state crosses only for
-    # output (the snapshot at step 40 and the final host copy), never at a repartition
+    # particle output (the snapshot at step 40 and the final host copy), never at a
+    # repartition or for the timings series
     ups, downs = map(int, re.search(r"(\d+) uploads, (\d+) downloads", log).groups())
     assert ups == 1 and downs <= 2, (ups, downs)
 
