@@ -48,6 +48,14 @@ class ContactSearch(Stage):
         p = state.particles
         n = p.n_owned
         old = state.neighbours
+        if old is not None:
+            # the remap reads only the old rows' partner ids and springs: the rest of the old
+            # list is freed before the new one is allocated, which lowers the peak memory of
+            # a rebuild by ~21 B per list entry
+            none = np.zeros(0, dtype=np.int64)
+            old = NeighbourList(old.offsets, none, old.nbr_gid if ctx.history else none, none,
+                                np.zeros(0, dtype=np.int8), old.spring, old.n_rows, old.skin)
+            state.neighbours = None
         lo, inv_h, dims = cells.grid_for(p.x, p.n_total, self.cell_size)
         n_cells = int(np.prod(dims))
         # spatial order of the owned rows, for locality
@@ -65,11 +73,14 @@ class ContactSearch(Stage):
         offsets = np.zeros(n + 1, dtype=np.int64)
         np.cumsum(counts, out=offsets[1:])
         m = int(offsets[-1])
-        nbr = np.empty(m, dtype=np.int64)
+        # row indices in 32 bits where they fit: less memory and traffic per entry; global
+        # ids keep 64
+        index = np.int32 if p.n_total < 2 ** 31 else np.int64
+        nbr = np.empty(m, dtype=index)
         nbr_gid = np.empty(m, dtype=np.int64)
         cells.fill_neighbours(n, p.x, p.radius, self.skin, cell, start, order, dims, p.gid,
                               offsets, nbr, nbr_gid)
-        mirror = np.empty(m, dtype=np.int64)
+        mirror = np.empty(m, dtype=index)
         cells.find_mirrors(n, p.gid, offsets, nbr, nbr_gid, mirror)
         spring = np.zeros((m if ctx.history else 0, 3), dtype=p.real)
         state.neighbours = NeighbourList(offsets, nbr, nbr_gid, mirror,
