@@ -266,6 +266,9 @@ def _announce_ranks(scene, comm, say):
     if scene.parallel.slow:
         say("TEST AID ACTIVE: slowed ranks " + ", ".join(
             f"{r} x{f:g}" for r, f in sorted(scene.parallel.slow.items())))
+    if scene.parallel.load_clock == "work":
+        say("TEST AID ACTIVE: load_clock work (the load is rows and list entries visited, "
+            "not time)")
 
 
 def _report_device(sim, comm, say):

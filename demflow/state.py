@@ -154,6 +154,10 @@ class NeighbourList:
     # number of pairs; None where no two-pass kernel runs on the list
     slot: np.ndarray | None = None
     n_pairs: int = 0
+    # the CPU two-pass kernel updates each pair's spring at its computing entry only; the
+    # other entry's copy is brought up to date by cells.current_springs when something reads
+    # the whole history (rebuild, migration, checkpoint)
+    mirror_springs_stale: bool = False
 
     @property
     def n_entries(self) -> int:
@@ -266,6 +270,7 @@ class RunContext:
     weights: np.ndarray = None
     load: float = 0.0
     load_base: float = 0.0
+    work: float = 0.0           # the work clock's count (parallel.load_clock: work)
     lam: float = 0.0
     loads: np.ndarray = None
     boxes: np.ndarray = None

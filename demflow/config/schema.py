@@ -294,10 +294,12 @@ class Parallel(Strict):
                                   "takes GPU i when there is one, else the CPU")
     slow: dict[int, Annotated[float, Field(ge=1.0)]] = Field(
         default_factory=dict, description="test aid: rank -> factor by which it is slowed")
-    load_clock: Literal["wall", "cpu"] = Field(
+    load_clock: Literal["wall", "cpu", "work"] = Field(
         default="wall", description="wall: kernel wall time; cpu: kernel process CPU time "
                                     "(for more ranks than cores, where wall time includes "
-                                    "waiting for a core)")
+                                    "waiting for a core); work: owned rows plus list entries "
+                                    "per step, times the slow factor (a test aid: the "
+                                    "balancer without timing noise)")
 
 
 class Checks(Strict):

@@ -51,7 +51,9 @@ def local_rows(state, ctx):
             "force": p.force[:n], "torque": p.torque[:n], "radius": p.radius[:n],
             "material": p.material[:n], "wall_spring": p.wall_spring[:n],
             "wall_touch": p.wall_touch[:n]}
-    nl = state.neighbours
+    from ..kernels.cells import current_springs
+
+    nl = current_springs(state.neighbours, p.gid)
     if ctx.history and nl is not None and nl.spring.shape[0]:
         entries = np.nonzero(np.any(nl.spring != 0.0, axis=1))[0]
         owner = np.searchsorted(nl.offsets, entries, side="right") - 1

@@ -119,6 +119,32 @@ def pair_slots(n_rows, gid, offsets, nbr, nbr_gid, mirror, slot):
 
 
 @parallel_kernel
+def copy_mirror_springs(n_rows, gid, offsets, nbr, nbr_gid, mirror, spring):
+    """spring[k] = the spring of entry k's pair at its computing entry (mirror[k]), for every
+    entry that does not compute its pair: zero where the pair no longer touches, since the
+    computing entry is cleared then."""
+    for i in prange(n_rows):
+        gi = gid[i]
+        for k in range(offsets[i], offsets[i + 1]):
+            if gi < nbr_gid[k] or nbr[k] >= n_rows:
+                continue
+            p = mirror[k]
+            spring[k, 0] = spring[p, 0]
+            spring[k, 1] = spring[p, 1]
+            spring[k, 2] = spring[p, 2]
+
+
+def current_springs(nl, gid):
+    """Make every entry of a host list hold its pair's current spring (see
+    ``NeighbourList.mirror_springs_stale``); returns the list."""
+    if nl is not None and nl.mirror_springs_stale:
+        copy_mirror_springs(nl.n_rows, gid, nl.offsets, nl.nbr, nl.nbr_gid, nl.mirror,
+                            nl.spring)
+        nl.mirror_springs_stale = False
+    return nl
+
+
+@parallel_kernel
 def remap_history(n_rows, perm, old_offsets, old_nbr_gid, old_spring, offsets, nbr_gid, spring):
     """Carry each contact's tangential spring to the new list by partner global id. Row i of
     the new list belongs to the particle that was row perm[i] of the old one."""

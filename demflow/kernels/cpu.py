@@ -99,9 +99,11 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, sl
 def gather_pass(n_rows, gid, offsets, nbr, nbr_gid, mirror, slot, touching, pair_f, pair_ta,
                 pair_tb, history, spring, force, torque):
     """Pass 2 of ``two_pass``: each particle sums its contacts in ascending partner id into
-    force and torque (overwritten: contacts are the first force stage), and copies the
-    canonical spring into its own entries; see rows.gather_pass_row (the same with one
-    buffer row per entry)."""
+    force and torque (overwritten: contacts are the first force stage); see
+    rows.gather_pass_row (the same with one buffer row per entry). Unlike the GPU's, it leaves
+    the spring of a pair's other entry stale (``history`` is unused): copying it every step
+    was a third of this pass, and only a rebuild, a migration or a checkpoint reads it, each
+    after :func:`demflow.kernels.cells.current_springs`."""
     for i in prange(n_rows):
         gi = gid[i]
         fx = 0.0
@@ -115,10 +117,6 @@ def gather_pass(n_rows, gid, offsets, nbr, nbr_gid, mirror, slot, touching, pair
             own = gi < gj or nbr[k] >= n_rows
             p = k if own else mirror[k]
             if touching[p] == 0:
-                if history and not own:
-                    spring[k, 0] = 0.0
-                    spring[k, 1] = 0.0
-                    spring[k, 2] = 0.0
                 continue
             s = slot[k]
             if gi < gj:
@@ -135,10 +133,6 @@ def gather_pass(n_rows, gid, offsets, nbr, nbr_gid, mirror, slot, touching, pair
                 tx += pair_tb[s, 0]
                 ty += pair_tb[s, 1]
                 tz += pair_tb[s, 2]
-            if history and not own:
-                spring[k, 0] = spring[p, 0]
-                spring[k, 1] = spring[p, 1]
-                spring[k, 2] = spring[p, 2]
         force[i, 0] = fx
         force[i, 1] = fy
         force[i, 2] = fz

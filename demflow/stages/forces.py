@@ -42,6 +42,7 @@ class ContactForces(Stage):
             cpu.gather_pass(nl.n_rows, p.gid, nl.offsets, nl.nbr, nl.nbr_gid, nl.mirror,
                             nl.slot, nl.touching, pb.force, pb.torque_a, pb.torque_b,
                             ctx.history, nl.spring, p.force, p.torque)
+            nl.mirror_springs_stale = bool(ctx.history)
         else:
             cpu.gather_contacts(nl.n_rows, p.gid, p.x, p.v, p.omega, p.radius, p.mass, p.material,
                                 nl.offsets, nl.nbr, nl.nbr_gid, t.e_star, t.g_star, self.prm, opt,

@@ -47,7 +47,7 @@ class ContactSearch(Stage):
     def run(self, state, ctx):
         p = state.particles
         n = p.n_owned
-        old = state.neighbours
+        old = cells.current_springs(state.neighbours, p.gid)
         if old is not None:
             # the remap reads only the old rows' partner ids and springs: the rest of the old
             # list is freed before the new one is allocated, which lowers the peak memory of

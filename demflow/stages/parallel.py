@@ -19,10 +19,14 @@ KERNEL_KEYS = ("integrate_first", "contact_search", "history_remap", "contact_fo
                "gravity", "integrate_final", "emulated_slowdown")
 
 
-def kernel_seconds(timers, clock: str = "wall") -> float:
+def kernel_seconds(timers, clock: str = "wall", work: float = 0.0) -> float:
     """Seconds spent in the kernels: wall time, or process CPU time (``clock: cpu``, for
     oversubscribed machines where wall time also measures the contention for cores). The
-    emulated slowdown is a sleep and counts with its wall time on either clock."""
+    emulated slowdown is a sleep and counts with its wall time on either clock. With
+    ``clock: work`` the load is ``work``, the rows and list entries the kernels have visited
+    (see MeasureLoad)."""
+    if clock == "work":
+        return work
     if clock == "cpu":
         return (sum(timers.cpu_seconds.get(k, 0.0) for k in KERNEL_KEYS)
                 + timers.seconds.get("emulated_slowdown", 0.0))
@@ -40,6 +44,10 @@ class MeasureLoad(Stage):
 
     With ``parallel.slow`` (a test aid, printed at start) a rank sleeps (factor - 1) times its
     kernel time of the previous step, as a rank that much slower would; that time is load.
+
+    ``parallel.load_clock: work`` (a test aid) counts instead the owned rows plus list
+    entries of each step, times the slow factor, without sleeping: the balancer's response to
+    unequal ranks free of the timing noise of a shared machine.
     """
 
     key = "measure_load"
@@ -53,10 +61,17 @@ class MeasureLoad(Stage):
     def setup(self, state, ctx):
         self.factor = float(ctx.scene.parallel.slow.get(ctx.rank, 1.0))
         self.clock = ctx.scene.parallel.load_clock
-        self.last = kernel_seconds(ctx.timers, self.clock)
+        ctx.work = 0.0
+        self.last = kernel_seconds(ctx.timers, self.clock, ctx.work)
         ctx.load_base = self.last
 
     def run(self, state, ctx):
+        if self.clock == "work":
+            nl = state.neighbours
+            entries = nl.n_entries if nl is not None and nl.offsets.shape[0] else 0
+            ctx.work += self.factor * (state.particles.n_owned + entries)
+            ctx.load = ctx.work - ctx.load_base
+            return
         now = kernel_seconds(ctx.timers, self.clock)
         if self.factor > 1.0:
             wait = (self.factor - 1.0) * (now - self.last)
@@ -125,8 +140,10 @@ class DecideRepartition(Stage):
         low = cfg.imbalance_threshold - cfg.hysteresis
         # unweighted shares are equal whatever the loads: a repartition for lambda could not
         # change them, only migrate particles for nothing
+        # the work clock counts entries, not seconds: no repartition cost to weigh against
         due_lambda = cfg.weighted and imbalance_due(
-            loads, cfg.imbalance_threshold if self.balanced else low, self.cost, cfg.cost_aware)
+            loads, cfg.imbalance_threshold if self.balanced else low, self.cost,
+            cfg.cost_aware and self.clock != "work")
         ctx.repartition_cost = self.cost
         if lam < low:
             self.balanced = True
@@ -137,7 +154,7 @@ class DecideRepartition(Stage):
         if cfg.weighted:
             ctx.weights = new_weights(ctx.weights, loads, cfg.alpha)
         ctx.history_log.append((step, lam, loads.tolist(), ctx.weights.tolist()))
-        ctx.load_base = kernel_seconds(ctx.timers, self.clock)
+        ctx.load_base = kernel_seconds(ctx.timers, self.clock, ctx.work)
         ctx.load = 0.0
         self.cost_mark = self._cost_clock(ctx)
         state.repartition = True
@@ -172,7 +189,10 @@ class RcbMigrate(Stage):
         d = state.device
         skin = state.neighbours.skin if state.neighbours is not None else ctx.skin
         if d is None:
-            rows, springs = state.particles, stored_springs(state.neighbours)
+            from ..kernels.cells import current_springs
+
+            nl = current_springs(state.neighbours, state.particles.gid)
+            rows, springs = state.particles, stored_springs(nl)
         else:
             from ..device import DeviceRows
 

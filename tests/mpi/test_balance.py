@@ -12,7 +12,7 @@ from mpirun import mpi_python, mpiexec, write_scene
 SCRIPTS = Path(__file__).parent / "scripts"
 
 
-def steady(weighted, slow=None, steps=480):
+def steady(weighted, slow=None, steps=480, clock="cpu"):
     """Touching spheres at rest without gravity: the work per particle stays the same."""
     return {
         "name": "steady",
@@ -31,37 +31,26 @@ def steady(weighted, slow=None, steps=480):
                                      "imbalance_threshold": 0.1, "hysteresis": 0.07,
                                      "cost_aware": False},
                      # 4 ranks share 2 cores here: wall time would measure the contention
-                     "slow": slow or {}, "load_clock": "cpu"},
+                     "slow": slow or {}, "load_clock": clock},
     }
-
-
-def _balanced_within_three(data):
-    reps = data["repartitions"]
-    if not reps:
-        return False
-    third = reps[min(2, len(reps) - 1)]["step"]
-    after = [c["lambda"] for c in data["checks"] if c["step"] > third]
-    return bool(after) and min(after[:2]) < 0.05 and max(after) < 0.1
 
 
 @pytest.fixture(scope="module")
 def slowed(tmp_path_factory):
-    """The measured loads are kernel CPU times of 4 ranks on 2 cores; another busy process on
-    the machine (SMT siblings share a core) disturbs them. So the scenario runs again when
-    the first run misses the criterion (up to five runs); a broken balancer misses every time."""
-    for attempt in range(5):
-        tmp = tmp_path_factory.mktemp("bal")
-        scene = write_scene(tmp / "s.yaml", steady(True, {2: 2.0, 3: 4.0}))
-        res = mpiexec(4, "run", scene, "--out", tmp / "o", "--quiet", timeout=400)
-        assert res.returncode == 0, res.stderr[-3000:]
-        data = json.loads((tmp / "o" / "balance.json").read_text())
-        if _balanced_within_three(data):
-            break
-    return data, res.stderr
+    """Ranks slowed by (1, 1, 2, 4) under the work clock: the load is the rows and list
+    entries each rank visits, times its slow factor, so the balancer's response is exact and
+    the same on any machine (measured times on 4 ranks sharing 2 cores are not: see
+    test_measured_times_drive_the_weights)."""
+    tmp = tmp_path_factory.mktemp("bal")
+    scene = write_scene(tmp / "s.yaml", steady(True, {2: 2.0, 3: 4.0}, clock="work"))
+    res = mpiexec(4, "run", scene, "--out", tmp / "o", "--quiet", timeout=400)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return json.loads((tmp / "o" / "balance.json").read_text()), res.stderr
 
 
 def test_slowed_ranks_are_announced(slowed):
     assert "TEST AID ACTIVE: slowed ranks 2 x2, 3 x4" in slowed[1]
+    assert "TEST AID ACTIVE: load_clock work" in slowed[1]
 
 
 def test_lambda_falls_below_five_percent_within_three_repartitions(slowed):
@@ -74,9 +63,33 @@ def test_lambda_falls_below_five_percent_within_three_repartitions(slowed):
     assert min(after[:2]) < 0.05
     # steady scene: no check after that climbs back above the threshold
     assert max(after) < 0.1
-    # the weights follow the speeds (1, 1, 1/2, 1/4)
+    # the weights follow the speeds (1, 1, 1/2, 1/4): 4/11, 4/11, 2/11, 1/11 to within the
+    # 5 % imbalance the balancer is asked to reach
     w = np.array(data["weights"])
-    assert w[0] > 1.5 * w[2] > 1.5 * 1.5 * w[3]
+    assert np.allclose(w, np.array([4, 4, 2, 1]) / 11, rtol=0.05), w
+
+
+def _ordered(data):
+    w = data["weights"]
+    return w[3] < w[2] < min(w[0], w[1])
+
+
+def test_measured_times_drive_the_weights(tmp_path):
+    """The same ranks with the load measured as kernel CPU time: the slower a rank, the
+    smaller its weight. 4 ranks share 2 cores here, and a busy neighbour on the machine
+    disturbs the measured times, so the run is repeated (up to five times) when it misses;
+    a balancer that ignores the measured times misses every time."""
+    for attempt in range(5):
+        scene = write_scene(tmp_path / f"s{attempt}.yaml", steady(True, {2: 2.0, 3: 4.0},
+                                                                  steps=240))
+        res = mpiexec(4, "run", scene, "--out", tmp_path / f"o{attempt}", "--quiet",
+                      timeout=400)
+        assert res.returncode == 0, res.stderr[-3000:]
+        data = json.loads((tmp_path / f"o{attempt}" / "balance.json").read_text())
+        if _ordered(data):
+            break
+    assert data["repartitions"] and data["repartitions"][0]["lambda"] > 0.3
+    assert _ordered(data), data["weights"]
 
 
 def test_unweighted_mode_keeps_equal_counts(tmp_path):
