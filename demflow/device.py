@@ -104,16 +104,17 @@ class DeviceMirror:
         only it crosses."""
         from .kernels import cuda as k
 
+        none = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3), self.real))
         nl = self.neighbours
         n = nl.n_rows if nl is not None else 0
         if n == 0 or nl.n_entries == 0 or nl.spring.shape[0] == 0:
-            return (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3), self.real))
+            return none
         counts = self.cuda.device_array(n, dtype=np.int64)
         k.count_stored[k.blocks(n), k.THREADS](n, nl.offsets, nl.spring, counts)
         pos = k.exclusive_scan(counts, n)
         total = int(pos[n:n + 1].copy_to_host()[0])
         if total == 0:
-            return (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3), self.real))
+            return none
         owner = self.cuda.device_array(total, dtype=np.int64)
         partner = self.cuda.device_array(total, dtype=np.int64)
         spring = self.cuda.device_array((total, 3), dtype=self.real)
@@ -203,25 +204,10 @@ class DeviceRows:
         """Host copy of the owned rows of one field."""
         return self.d.owned_column(name)
 
-    @staticmethod
-    def _flat2(a):
-        """A (rows, width) view of a contiguous device array of any rank."""
-        width = int(np.prod(a.shape[1:], dtype=np.int64))
-        return a.reshape(a.shape[0], width) if a.ndim != 2 else a
-
     def _gather(self, a, rows_dev, k_rows: int):
         """Device array of rows ``rows_dev`` of ``a``, in that order."""
-        from .kernels import cuda as k
-
         out = self.d.cuda.device_array((k_rows,) + a.shape[1:], dtype=a.dtype)
-        if k_rows == 0 or out.size == 0:
-            return out
-        if a.ndim == 1:
-            k.gather_rows_1d[k.blocks(k_rows), k.THREADS](k_rows, rows_dev, a, out)
-        else:
-            k.gather_rows_2d[k.blocks(k_rows), k.THREADS](k_rows, rows_dev, self._flat2(a),
-                                                          self._flat2(out))
-        return out
+        return gather_rows(a, rows_dev, k_rows, out)
 
     def pack(self, rows: np.ndarray, names) -> np.ndarray:
         from .state import pack_columns
@@ -282,6 +268,26 @@ class DeviceRows:
         self.p.n_owned, self.p.n_ghost = n_owned, n_ghost
         self.d.device_dirty = True
         self.d.host_dirty = False
+
+
+def _flat2(a):
+    """A (rows, width) view of a contiguous device array of any rank."""
+    width = int(np.prod(a.shape[1:], dtype=np.int64))
+    return a.reshape(a.shape[0], width) if a.ndim != 2 else a
+
+
+def gather_rows(a, rows_dev, n_rows: int, out):
+    """out[:n_rows] = a[rows_dev[:n_rows]] on the device, for contiguous arrays of any rank;
+    returns out."""
+    from .kernels import cuda as k
+
+    if n_rows == 0 or out.size == 0:
+        return out
+    if a.ndim == 1:
+        k.gather_rows_1d[k.blocks(n_rows), k.THREADS](n_rows, rows_dev, a, out)
+    else:
+        k.gather_rows_2d[k.blocks(n_rows), k.THREADS](n_rows, rows_dev, _flat2(a), _flat2(out))
+    return out
 
 
 def choose_device(requested: str | None, scene, comm) -> str:

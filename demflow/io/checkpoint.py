@@ -52,12 +52,12 @@ def local_rows(state, ctx):
             "material": p.material[:n], "wall_spring": p.wall_spring[:n],
             "wall_touch": p.wall_touch[:n]}
     from ..kernels.cells import current_springs
+    from ..parallel.migrate import stored_springs
 
     nl = current_springs(state.neighbours, p.gid)
     if ctx.history and nl is not None and nl.spring.shape[0]:
-        entries = np.nonzero(np.any(nl.spring != 0.0, axis=1))[0]
-        owner = np.searchsorted(nl.offsets, entries, side="right") - 1
-        hist = (p.gid[owner], nl.nbr_gid[entries], nl.spring[entries])
+        owner, partner, spring = stored_springs(nl)
+        hist = (p.gid[owner], partner, spring)
     else:
         hist = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3), p.real))
     return cols, hist

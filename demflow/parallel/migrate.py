@@ -2,8 +2,9 @@
 
 One ``Alltoallv`` carries, for each destination, the packed rows of the leaving particles
 followed by their history entries (owner id, partner id, tangential spring); the particles
-that stay are only compacted where they live (host or device). Afterwards the received history is laid out as the "previous" neighbour list of the new owned set, so that
-the rebuild that follows remaps it by partner id exactly as on a single rank. The global
+that stay are only compacted where they live (host or device). Afterwards the received
+history is laid out as the "previous" neighbour list of the new owned set, so that the
+rebuild that follows remaps it by partner id exactly as on a single rank. The global
 count and the id checksum are verified; a mismatch stops the run.
 """
 

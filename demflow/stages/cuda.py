@@ -86,17 +86,12 @@ class CudaContactSearch(_OnDevice, ContactSearch):
         return grid_for_bounds(b[:3], b[3:], n_total, self.cell_size)
 
     def _permute(self, d, perm, n):
+        from ..device import gather_rows
+
         for name, arr in list(d.arrays.items()):
             if arr.shape[0] == 0 or n == 0:
                 continue
-            width = int(np.prod(arr.shape[1:]))
-            flat = arr.reshape(arr.shape[0], width) if arr.ndim > 2 else arr
-            out = cuda.device_array(arr.shape, dtype=arr.dtype)
-            oflat = out.reshape(arr.shape[0], width) if arr.ndim > 2 else out
-            if arr.ndim == 1:
-                k.gather_rows_1d[k.blocks(n), k.THREADS](n, perm, flat, oflat)
-            elif width:
-                k.gather_rows_2d[k.blocks(n), k.THREADS](n, perm, flat, oflat)
+            out = gather_rows(arr, perm, n, cuda.device_array(arr.shape, dtype=arr.dtype))
             if arr.shape[0] > n:       # ghost rows keep their place
                 out[n:].copy_to_device(arr[n:])
             d.arrays[name] = out
