@@ -158,6 +158,9 @@ class NeighbourList:
     # other entry's copy is brought up to date by cells.current_springs when something reads
     # the whole history (rebuild, migration, checkpoint)
     mirror_springs_stale: bool = False
+    # the rows that can reach a wall before the next build (kernels.cpu.near_walls); None
+    # without walls or before the CPU list build has listed them
+    wall_rows: np.ndarray | None = None
 
     @property
     def n_entries(self) -> int:
@@ -174,19 +177,18 @@ class NeighbourList:
 
 @dataclass
 class PairBuffer:
-    """Pair results of the two-pass contact kernel, one row per pair (CPU) or per entry
-    (GPU); grown, never per step."""
+    """Pair results of the CPU two-pass contact kernel, one row of 9 per pair: the force on
+    the lower-id particle (N), its torque and the partner's (N m), contiguous so that a
+    gather reads one 72-byte row per contact; grown, never per step."""
 
-    force: np.ndarray
-    torque_a: np.ndarray
-    torque_b: np.ndarray
+    rows: np.ndarray
 
     @staticmethod
     def sized(n: int, real) -> "PairBuffer":
-        return PairBuffer(*(np.zeros((n, 3), dtype=real) for _ in range(3)))
+        return PairBuffer(np.zeros((n, 9), dtype=real))
 
     def ensure(self, n: int, real) -> "PairBuffer":
-        if self.force.shape[0] >= n:
+        if self.rows.shape[0] >= n:
             return self
         return PairBuffer.sized(int(n * 1.25) + 16, real)
 

@@ -19,7 +19,8 @@ def commit() -> str:
                                cwd=ROOT, text=True, capture_output=True).stdout.strip()
         return rev + ("+uncommitted" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+        # a copy of the tree without .git (a remote machine): the commit it was made from
+        return os.environ.get("DEMFLOW_COMMIT", "unknown")
 
 
 def cpu_model() -> str:

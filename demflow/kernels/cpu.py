@@ -41,10 +41,12 @@ _clear_entry = jit(rows.clear_entry, inline=True)
 
 @parallel_kernel
 def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, slot, e_tab,
-              g_tab, prm, opt, spring, pair_f, pair_ta, pair_tb, touching, status):
+              g_tab, prm, opt, spring, pair_buf, touching, status):
     """Pass 1 of ``two_pass``: every pair once, at its computing entry k (the lower-id
-    particle's, or the owned side of a pair with a ghost), stored in buffer row slot[k]; see
-    rows.pair_pass_row."""
+    particle's, or the owned side of a pair with a ghost), stored in buffer row slot[k]:
+    force on the lower-id particle, its torque, the partner's torque (N, N m). A pair out of
+    contact stores zeros, so that the gather adds it without a test: x + 0.0 is x for every
+    partial sum (which starts at +0.0 and so is never -0.0). See rows.pair_pass_row."""
     history = opt[O_HISTORY] != 0
     for i in prange(n_rows):
         gi = gid[i]
@@ -53,6 +55,7 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, sl
             gj = nbr_gid[k]
             if gi > gj and j < n_rows:
                 continue  # computed by j
+            s = slot[k]
             # int64 on both sides: the prange index may be unsigned, and int64/uint64 unify
             # to float
             if gi < gj:
@@ -63,6 +66,8 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, sl
                 b = np.int64(i)
             if not _overlapping(a, b, x, radius):
                 _clear_entry(k, history, spring, touching)
+                for c in range(9):
+                    pair_buf[s, c] = 0.0
                 continue
             sx = 0.0
             sy = 0.0
@@ -77,33 +82,35 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, sl
                 status[1] = min(gi, gj)
             if not res[0]:
                 _clear_entry(k, history, spring, touching)
+                for c in range(9):
+                    pair_buf[s, c] = 0.0
                 continue
             touching[k] = 1
             if history:
                 spring[k, 0] = res[10]
                 spring[k, 1] = res[11]
                 spring[k, 2] = res[12]
-            s = slot[k]
-            pair_f[s, 0] = res[1]
-            pair_f[s, 1] = res[2]
-            pair_f[s, 2] = res[3]
-            pair_ta[s, 0] = res[4]
-            pair_ta[s, 1] = res[5]
-            pair_ta[s, 2] = res[6]
-            pair_tb[s, 0] = res[7]
-            pair_tb[s, 1] = res[8]
-            pair_tb[s, 2] = res[9]
+            pair_buf[s, 0] = res[1]
+            pair_buf[s, 1] = res[2]
+            pair_buf[s, 2] = res[3]
+            pair_buf[s, 3] = res[4]
+            pair_buf[s, 4] = res[5]
+            pair_buf[s, 5] = res[6]
+            pair_buf[s, 6] = res[7]
+            pair_buf[s, 7] = res[8]
+            pair_buf[s, 8] = res[9]
 
 
 @parallel_kernel
-def gather_pass(n_rows, gid, offsets, nbr, nbr_gid, mirror, slot, touching, pair_f, pair_ta,
-                pair_tb, history, spring, force, torque):
+def gather_pass(n_rows, gid, offsets, nbr_gid, slot, pair_buf, force, torque):
     """Pass 2 of ``two_pass``: each particle sums its contacts in ascending partner id into
     force and torque (overwritten: contacts are the first force stage); see
-    rows.gather_pass_row (the same with one buffer row per entry). Unlike the GPU's, it leaves
-    the spring of a pair's other entry stale (``history`` is unused): copying it every step
-    was a third of this pass, and only a rebuild, a migration or a checkpoint reads it, each
-    after :func:`demflow.kernels.cells.current_springs`."""
+    rows.gather_pass_row (the same with one buffer row per entry). Every entry adds its
+    pair's buffer row, zeros out of contact (see :func:`pair_pass`), so the pass reads only
+    the partner ids, the slots and one 72-byte row per entry. Unlike the GPU's, it leaves the
+    spring of a pair's other entry stale: copying it every step was a third of this pass, and
+    only a rebuild, a migration or a checkpoint reads it, each after
+    :func:`demflow.kernels.cells.current_springs`."""
     for i in prange(n_rows):
         gi = gid[i]
         fx = 0.0
@@ -113,26 +120,21 @@ def gather_pass(n_rows, gid, offsets, nbr, nbr_gid, mirror, slot, touching, pair
         ty = 0.0
         tz = 0.0
         for k in range(offsets[i], offsets[i + 1]):
-            gj = nbr_gid[k]
-            own = gi < gj or nbr[k] >= n_rows
-            p = k if own else mirror[k]
-            if touching[p] == 0:
-                continue
             s = slot[k]
-            if gi < gj:
-                fx += pair_f[s, 0]
-                fy += pair_f[s, 1]
-                fz += pair_f[s, 2]
-                tx += pair_ta[s, 0]
-                ty += pair_ta[s, 1]
-                tz += pair_ta[s, 2]
+            if gi < nbr_gid[k]:
+                fx += pair_buf[s, 0]
+                fy += pair_buf[s, 1]
+                fz += pair_buf[s, 2]
+                tx += pair_buf[s, 3]
+                ty += pair_buf[s, 4]
+                tz += pair_buf[s, 5]
             else:
-                fx -= pair_f[s, 0]
-                fy -= pair_f[s, 1]
-                fz -= pair_f[s, 2]
-                tx += pair_tb[s, 0]
-                ty += pair_tb[s, 1]
-                tz += pair_tb[s, 2]
+                fx -= pair_buf[s, 0]
+                fy -= pair_buf[s, 1]
+                fz -= pair_buf[s, 2]
+                tx += pair_buf[s, 6]
+                ty += pair_buf[s, 7]
+                tz += pair_buf[s, 8]
         force[i, 0] = fx
         force[i, 1] = fy
         force[i, 2] = fz
@@ -207,13 +209,17 @@ def gather_contacts(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_g
 
 
 @parallel_kernel
-def wall_forces(n, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, g_wall, prm, opt,
-                wall_spring, wall_touch, g, gravity, force, torque, assign):
-    """Planar walls and (with ``gravity``) m g: kernel 4 in one pass over the forces; see
-    rows.wall_row for the geometry."""
+def wall_forces(n_listed, rows, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall,
+                g_wall, prm, opt, wall_spring, wall_touch, force, torque):
+    """Planar walls (kernel 4) for the listed rows: force[i] += the sum over the walls in
+    their listed order, torque likewise. ``rows`` holds the rows that can reach a wall before
+    the next list build (:func:`near_walls`), or every row; see rows.wall_row for the
+    geometry. Gravity follows in :func:`body_force`, so each sum runs as on the GPU:
+    contacts, walls, then m g."""
     n_walls = wall_point.shape[0]
     history = opt[O_HISTORY] != 0
-    for i in prange(n):
+    for t in prange(n_listed):
+        i = rows[t]
         fx = 0.0
         fy = 0.0
         fz = 0.0
@@ -223,14 +229,16 @@ def wall_forces(n, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, 
         ri = radius[i]
         mi = mat[i]
         touched = wall_touch[i]
-        # most particles touch no wall: a cheap scan first keeps the law out of their path
+        # a cheap scan first keeps the law out of the path of rows that touch no wall
         near = touched != 0
         for q in range(n_walls):
             if ri > ((x[i, 0] - wall_point[q, 0]) * wall_normal[q, 0]
                      + (x[i, 1] - wall_point[q, 1]) * wall_normal[q, 1]
                      + (x[i, 2] - wall_point[q, 2]) * wall_normal[q, 2]):
                 near = True
-        for q in range(n_walls if near else 0):
+        if not near:
+            continue
+        for q in range(n_walls):
             px = wall_normal[q, 0]
             py = wall_normal[q, 1]
             pz = wall_normal[q, 2]
@@ -271,25 +279,39 @@ def wall_forces(n, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, 
                 wall_spring[i, q, 1] = res[10]
                 wall_spring[i, q, 2] = res[11]
         wall_touch[i] = touched
-        if assign:
-            force[i, 0] = fx
-            force[i, 1] = fy
-            force[i, 2] = fz
-            torque[i, 0] = tx
-            torque[i, 1] = ty
-            torque[i, 2] = tz
-        else:
-            force[i, 0] += fx
-            force[i, 1] += fy
-            force[i, 2] += fz
-            torque[i, 0] += tx
-            torque[i, 1] += ty
-            torque[i, 2] += tz
-        if gravity:
-            m = mass[i]
-            force[i, 0] += m * g[0]
-            force[i, 1] += m * g[1]
-            force[i, 2] += m * g[2]
+        force[i, 0] += fx
+        force[i, 1] += fy
+        force[i, 2] += fz
+        torque[i, 0] += tx
+        torque[i, 1] += ty
+        torque[i, 2] += tz
+
+
+@jit
+def near_walls(n, x, radius, reach, wall_point, wall_normal, wall_touch):
+    """The rows (int32, ascending) that touch a wall or lie closer to one than r_i +
+    ``reach`` (m).
+
+    With ``reach`` the list's skin, a row not flagged cannot touch a wall before the next
+    build: the build comes before any particle moves skin/2 (Verlet 1967), and the distance
+    to a plane changes by at most the displacement. Flagging costs the plane tests of one
+    step, once per build instead of every step.
+    """
+    n_walls = wall_point.shape[0]
+    near = np.empty(n, dtype=np.int32)
+    count = 0
+    for i in range(n):
+        r = radius[i] + reach
+        flag = wall_touch[i] != 0
+        for q in range(n_walls):
+            if r > ((x[i, 0] - wall_point[q, 0]) * wall_normal[q, 0]
+                    + (x[i, 1] - wall_point[q, 1]) * wall_normal[q, 1]
+                    + (x[i, 2] - wall_point[q, 2]) * wall_normal[q, 2]):
+                flag = True
+        if flag:
+            near[count] = i
+            count += 1
+    return near[:count].copy()
 
 
 # The streaming kernels keep their few lines here (and in cuda.py): called per row, even

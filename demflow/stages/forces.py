@@ -37,11 +37,9 @@ class ContactForces(Stage):
             pb = state.pairs
             cpu.pair_pass(nl.n_rows, p.gid, p.x, p.v, p.omega, p.radius, p.mass, p.material,
                           nl.offsets, nl.nbr, nl.nbr_gid, nl.slot, t.e_star, t.g_star, self.prm,
-                          opt, nl.spring, pb.force, pb.torque_a, pb.torque_b, nl.touching,
-                          state.status)
-            cpu.gather_pass(nl.n_rows, p.gid, nl.offsets, nl.nbr, nl.nbr_gid, nl.mirror,
-                            nl.slot, nl.touching, pb.force, pb.torque_a, pb.torque_b,
-                            ctx.history, nl.spring, p.force, p.torque)
+                          opt, nl.spring, pb.rows, nl.touching, state.status)
+            cpu.gather_pass(nl.n_rows, p.gid, nl.offsets, nl.nbr_gid, nl.slot, pb.rows,
+                            p.force, p.torque)
             nl.mirror_springs_stale = bool(ctx.history)
         else:
             cpu.gather_contacts(nl.n_rows, p.gid, p.x, p.v, p.omega, p.radius, p.mass, p.material,

@@ -93,6 +93,12 @@ class ContactSearch(Stage):
             nl.slot = np.empty(m, dtype=np.int32)
             nl.n_pairs = int(cells.pair_slots(n, p.gid, offsets, nbr, nbr_gid, mirror, nl.slot))
             state.pairs = state.pairs.ensure(nl.n_pairs, p.real)
+        if ctx.wall_points.shape[0]:
+            from ..kernels.cpu import near_walls
+
+            state.neighbours.wall_rows = near_walls(n, p.x, p.radius, self.skin,
+                                                    ctx.wall_points, ctx.wall_normals,
+                                                    p.wall_touch)
         p.x_ref[:n] = p.x[:n]
         state.n_builds += 1
 
