@@ -153,6 +153,8 @@ class NeighbourList:
     # the CPU two-pass kernel's pair-buffer row of each entry (one row per pair), and the
     # number of pairs; None where no two-pass kernel runs on the list
     slot: np.ndarray | None = None
+    # and of each row, its first entry with a higher-id partner (cells.row_splits)
+    split: np.ndarray | None = None
     n_pairs: int = 0
     # the CPU two-pass kernel updates each pair's spring at its computing entry only; the
     # other entry's copy is brought up to date by cells.current_springs when something reads

@@ -119,6 +119,21 @@ def pair_slots(n_rows, gid, offsets, nbr, nbr_gid, mirror, slot):
 
 
 @parallel_kernel
+def row_splits(n_rows, gid, offsets, nbr_gid):
+    """split[i]: the first entry of row i whose partner has a higher global id (rows are
+    sorted by partner id, so the entries below it are the lower-id partners)."""
+    split = np.empty(n_rows, dtype=np.int64)
+    for i in prange(n_rows):
+        gi = gid[i]
+        k = offsets[i]
+        end = offsets[i + 1]
+        while k < end and nbr_gid[k] < gi:
+            k += 1
+        split[i] = k
+    return split
+
+
+@parallel_kernel
 def copy_mirror_springs(n_rows, gid, offsets, nbr, nbr_gid, mirror, spring):
     """spring[k] = the spring of entry k's pair at its computing entry (mirror[k]), for every
     entry that does not compute its pair: zero where the pair no longer touches, since the

@@ -40,25 +40,28 @@ _clear_entry = jit(rows.clear_entry, inline=True)
 
 
 @parallel_kernel
-def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, slot, e_tab,
+def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, ghosts, nbr, slot, e_tab,
               g_tab, prm, opt, spring, pair_buf, touching, status):
     """Pass 1 of ``two_pass``: every pair once, at its computing entry k (the lower-id
     particle's, or the owned side of a pair with a ghost), stored in buffer row slot[k]:
     force on the lower-id particle, its torque, the partner's torque (N, N m). A pair out of
     contact stores zeros, so that the gather adds it without a test: x + 0.0 is x for every
-    partial sum (which starts at +0.0 and so is never -0.0). See rows.pair_pass_row."""
+    partial sum (which starts at +0.0 and so is never -0.0). A row's entries from split[i]
+    on have higher-id partners; below it only ghost partners (``ghosts``: the rank has some)
+    are computed here. See rows.pair_pass_row."""
     history = opt[O_HISTORY] != 0
     for i in prange(n_rows):
-        gi = gid[i]
-        for k in range(offsets[i], offsets[i + 1]):
+        mid = split[i]
+        first = offsets[i] if ghosts else mid
+        for k in range(first, offsets[i + 1]):
             j = nbr[k]
-            gj = nbr_gid[k]
-            if gi > gj and j < n_rows:
+            lower = k >= mid        # i has the lower id
+            if not lower and j < n_rows:
                 continue  # computed by j
             s = slot[k]
             # int64 on both sides: the prange index may be unsigned, and int64/uint64 unify
             # to float
-            if gi < gj:
+            if lower:
                 a = np.int64(i)
                 b = np.int64(j)
             else:
@@ -79,7 +82,7 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, sl
             res = _pair(a, b, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, sx, sy, sz)
             if res[13]:
                 status[0] = STATUS_COINCIDENT
-                status[1] = min(gi, gj)
+                status[1] = min(gid[i], gid[j])
             if not res[0]:
                 _clear_entry(k, history, spring, touching)
                 for c in range(9):
@@ -102,39 +105,40 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, sl
 
 
 @parallel_kernel
-def gather_pass(n_rows, gid, offsets, nbr_gid, slot, pair_buf, force, torque):
+def gather_pass(n_rows, offsets, split, slot, pair_buf, force, torque):
     """Pass 2 of ``two_pass``: each particle sums its contacts in ascending partner id into
-    force and torque (overwritten: contacts are the first force stage); see
-    rows.gather_pass_row (the same with one buffer row per entry). Every entry adds its
-    pair's buffer row, zeros out of contact (see :func:`pair_pass`), so the pass reads only
-    the partner ids, the slots and one 72-byte row per entry. Unlike the GPU's, it leaves the
-    spring of a pair's other entry stale: copying it every step was a third of this pass, and
-    only a rebuild, a migration or a checkpoint reads it, each after
-    :func:`demflow.kernels.cells.current_springs`."""
+    force and torque (overwritten: contacts are the first force stage): the entries below
+    split[i] (lower-id partners: minus the pair force, the partner-side torque), then the rest
+    (the pair force and torque as stored). See rows.gather_pass_row (the same with one buffer
+    row per entry). Every entry adds its pair's buffer row, zeros out of contact (see
+    :func:`pair_pass`), so the pass reads only the slots and one 72-byte row per entry.
+    Unlike the GPU's, it leaves the spring of a pair's other entry stale: copying it every
+    step was a third of this pass, and only a rebuild, a migration or a checkpoint reads it,
+    each after :func:`demflow.kernels.cells.current_springs`."""
     for i in prange(n_rows):
-        gi = gid[i]
         fx = 0.0
         fy = 0.0
         fz = 0.0
         tx = 0.0
         ty = 0.0
         tz = 0.0
-        for k in range(offsets[i], offsets[i + 1]):
+        mid = split[i]
+        for k in range(offsets[i], mid):
             s = slot[k]
-            if gi < nbr_gid[k]:
-                fx += pair_buf[s, 0]
-                fy += pair_buf[s, 1]
-                fz += pair_buf[s, 2]
-                tx += pair_buf[s, 3]
-                ty += pair_buf[s, 4]
-                tz += pair_buf[s, 5]
-            else:
-                fx -= pair_buf[s, 0]
-                fy -= pair_buf[s, 1]
-                fz -= pair_buf[s, 2]
-                tx += pair_buf[s, 6]
-                ty += pair_buf[s, 7]
-                tz += pair_buf[s, 8]
+            fx -= pair_buf[s, 0]
+            fy -= pair_buf[s, 1]
+            fz -= pair_buf[s, 2]
+            tx += pair_buf[s, 6]
+            ty += pair_buf[s, 7]
+            tz += pair_buf[s, 8]
+        for k in range(mid, offsets[i + 1]):
+            s = slot[k]
+            fx += pair_buf[s, 0]
+            fy += pair_buf[s, 1]
+            fz += pair_buf[s, 2]
+            tx += pair_buf[s, 3]
+            ty += pair_buf[s, 4]
+            tz += pair_buf[s, 5]
         force[i, 0] = fx
         force[i, 1] = fy
         force[i, 2] = fz

@@ -36,10 +36,11 @@ class ContactForces(Stage):
         if ctx.scene.neighbour.kernel == "two_pass":
             pb = state.pairs
             cpu.pair_pass(nl.n_rows, p.gid, p.x, p.v, p.omega, p.radius, p.mass, p.material,
-                          nl.offsets, nl.nbr, nl.nbr_gid, nl.slot, t.e_star, t.g_star, self.prm,
-                          opt, nl.spring, pb.rows, nl.touching, state.status)
-            cpu.gather_pass(nl.n_rows, p.gid, nl.offsets, nl.nbr_gid, nl.slot, pb.rows,
-                            p.force, p.torque)
+                          nl.offsets, nl.split, p.n_ghost > 0, nl.nbr, nl.slot,
+                          t.e_star, t.g_star, self.prm, opt, nl.spring, pb.rows, nl.touching,
+                          state.status)
+            cpu.gather_pass(nl.n_rows, nl.offsets, nl.split, nl.slot, pb.rows, p.force,
+                            p.torque)
             nl.mirror_springs_stale = bool(ctx.history)
         else:
             cpu.gather_contacts(nl.n_rows, p.gid, p.x, p.v, p.omega, p.radius, p.mass, p.material,

@@ -92,6 +92,7 @@ class ContactSearch(Stage):
             nl = state.neighbours
             nl.slot = np.empty(m, dtype=np.int32)
             nl.n_pairs = int(cells.pair_slots(n, p.gid, offsets, nbr, nbr_gid, mirror, nl.slot))
+            nl.split = cells.row_splits(n, p.gid, offsets, nbr_gid)
             state.pairs = state.pairs.ensure(nl.n_pairs, p.real)
         if ctx.wall_points.shape[0]:
             from ..kernels.cpu import near_walls
