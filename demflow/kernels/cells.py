@@ -28,21 +28,26 @@ def grid_for_bounds(lo, hi, n, cell_size):
     """The grid of n points within [lo, hi] (m), cells of edge >= ``cell_size``.
 
     The cell count is bounded by a few cells per particle, so that a sparse scene (a particle
-    rolling across a large domain) never allocates a huge grid. Returns (lo, inv_h, dims).
+    rolling across a large domain) never allocates a huge grid. The origin is snapped to a
+    multiple of the cell edge: while the particles' box drifts by less than a cell, every
+    particle keeps its cell, so the spatial re-ordering of a rebuild moves only the particles
+    that changed cell (in a settled bed, a fraction of them) instead of nearly all.
+    Returns (lo, inv_h, dims).
     """
     if n == 0:
         return np.zeros(3), np.ones(3), np.ones(3, dtype=np.int64)
     lo = np.asarray(lo, dtype=np.float64)
-    extent = np.maximum(np.asarray(hi, dtype=np.float64) - lo, 0.0)
+    hi = np.asarray(hi, dtype=np.float64)
     budget = 4 * n + 64
     size = float(cell_size)
     while True:
-        dims = np.floor(extent / size).astype(np.int64) + 1
+        start = np.floor(lo / size) * size
+        dims = np.floor(np.maximum(hi - start, 0.0) / size).astype(np.int64) + 1
         if int(np.prod(dims)) <= budget:
             break
         size *= 1.26
     inv_h = 1.0 / size * np.ones(3)
-    return lo, inv_h, dims
+    return start, inv_h, dims
 
 
 @parallel_kernel
@@ -69,6 +74,18 @@ def bin_by_cell(cell, n_cells):
         order[fill[c]] = i
         fill[c] += 1
     return start, order
+
+
+@jit
+def nearly_in_order(perm):
+    """True when the permutation breaks the row order in fewer than 1 place in 64: the
+    re-ordering of a rebuild would then move every row to gain almost no locality."""
+    n = perm.shape[0]
+    breaks = 0
+    for i in range(1, n):
+        if perm[i] != perm[i - 1] + 1:
+            breaks += 1
+    return breaks * 64 < n
 
 
 @parallel_kernel

@@ -61,10 +61,15 @@ class ContactSearch(Stage):
         # spatial order of the owned rows, for locality
         cell = cells.cell_index(n, p.x, lo, inv_h, dims)
         _, perm = cells.bin_by_cell(cell, n_cells)
-        p.permute(perm)
-        for hook in state.permute_hooks:
-            hook(perm)
-        cell = cell[perm]
+        if cells.nearly_in_order(perm):
+            # the rows are still (nearly) in cell order: moving every particle's data would
+            # cost more than the few out-of-place rows lose in locality
+            perm = np.arange(n, dtype=np.int64)
+        else:
+            p.permute(perm)
+            for hook in state.permute_hooks:
+                hook(perm)
+            cell = cell[perm]
         if p.n_ghost:
             gcell = cells.cell_index(p.n_ghost, p.x[n:], lo, inv_h, dims)
             cell = np.concatenate([cell, gcell])
