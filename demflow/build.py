@@ -22,7 +22,8 @@ from .stages.checkpoint import Checkpoint
 from .stages.guards import Guards
 from .stages.integrate import IntegrateFinal, IntegrateFirst
 from .stages.neighbours import ContactSearch, HistoryRemap, RebuildCheck
-from .stages.parallel import DecideRepartition, GhostExchange, MeasureLoad, RcbMigrate
+from .stages.parallel import (DecideRepartition, EmulatedSlowdown, GhostExchange, MeasureLoad,
+                              RcbMigrate)
 from .stages.rerun_log import RerunLog
 from .stages.snapshots import Snapshots
 from .stages.walls import Gravity, Walls
@@ -31,8 +32,8 @@ from .state import NeighbourList, Particles, RunContext, SimState
 # registered stage classes; their order in the step is STEP_ORDER
 REGISTRY = {cls.key: cls for cls in (IntegrateFirst, RebuildCheck, MeasureLoad, DecideRepartition,
                                      RcbMigrate, GhostExchange, ContactSearch, HistoryRemap,
-                                     ContactForces, Walls, Gravity, IntegrateFinal, Guards,
-                                     Snapshots, Checkpoint, RerunLog)}
+                                     ContactForces, Walls, Gravity, IntegrateFinal,
+                                     EmulatedSlowdown, Guards, Snapshots, Checkpoint, RerunLog)}
 
 FORCE_WRITERS = ("contact_forces", "walls", "gravity")
 

@@ -14,6 +14,7 @@ One step, in the order of the published method (velocity Verlet split around the
     walls               kernel 4a planar walls
     gravity             kernel 4b body force
     integrate_final     kernel 5b v += F/m dt/2, omega += T/I dt/2
+    emulated_slowdown   (MPI test aid) slowed ranks sleep in proportion to their kernel time
     guards              every few steps: non-finite state, particles out, runaway overlaps
     snapshots           output (checkpoints and the rerun log have their own stages)
 
@@ -37,7 +38,7 @@ from . import signals
 STEP_ORDER = (
     "integrate_first", "rebuild_check", "measure_load", "decide_repartition", "rcb_migrate",
     "ghost_exchange", "contact_search", "history_remap", "contact_forces", "walls", "gravity",
-    "integrate_final", "guards", "snapshots", "checkpoint", "rerun_log",
+    "integrate_final", "emulated_slowdown", "guards", "snapshots", "checkpoint", "rerun_log",
 )
 
 # the stages that make up the force evaluation, re-run by prime()
@@ -182,12 +183,15 @@ class Pipeline:
         state.step += 1
         state.time = state.step * state.dt
         ctx.stop_requested = signals.requested()
+        timers = ctx.timers
+        wall, cpu = time.perf_counter, time.process_time
         if ctx.size > 1:     # a collective decision: a signal to any rank stops every rank
             from mpi4py import MPI
 
+            t0 = wall()
             ctx.stop_requested = ctx.comm.allreduce(ctx.stop_requested, op=MPI.LOR)
-        timers = ctx.timers
-        wall, cpu = time.perf_counter, time.process_time
+            # its own bucket: the wait for the slowest rank's previous step lands here
+            timers.add("stop_check", wall() - t0)
         for s in self.stages:
             if s.trigger(state, ctx):
                 t0, c0 = wall(), cpu()

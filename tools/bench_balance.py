@@ -4,7 +4,8 @@ repartitioning with emulated unequal ranks. Writes benchmarks/balance.md and PNG
 * speedup: the dense 256k bed (tools/prepare_dense.py), 1 rank x 1 thread against 2 ranks x
   1 thread, alternating, particle-steps/s of the time loop.
 * unequal ranks: 4 ranks slowed by (1, 1, 2, 4) (speeds 1, 1, 0.5, 0.25) with the
-  ``parallel.slow`` test aid; wall time weighted against unweighted, alternating, beside the
+  ``parallel.slow`` test aid, then 2 ranks of speeds (1, 0.5) (one core per rank on a
+  2-core machine); wall time weighted against unweighted, alternating, beside the
   ideal gain from the speeds: unweighted, equal shares make the step last as long as the
   slowest rank's share, N/P / s_min; weighted, N / sum(s). Ranks outnumber cores here, so the
   load clock is the kernels' CPU time.
@@ -32,6 +33,7 @@ from benchinfo import ROOT, command_line, header  # noqa: E402
 BIN = Path(sys.executable).parent
 WORK = ROOT / "out" / "balance"
 SPEEDS = (1.0, 1.0, 0.5, 0.25)
+SPEEDS_2 = (1.0, 0.5)
 
 
 def scene(steps, weighted=True, slow=None, period=0):
@@ -68,6 +70,25 @@ def run(ranks, d, tag):
     balance = WORK / tag / "balance.json"
     return float(m.group(1)), float(m.group(2)), (json.loads(balance.read_text())
                                                   if balance.exists() else None)
+
+
+def unequal(speeds, steps, pairs, suffix):
+    """Weighted against unweighted runs (alternating) of ranks with the given speeds."""
+    slow = {i: 1.0 / s for i, s in enumerate(speeds) if s < 1.0}
+    tw, tu, logs = [], [], {}
+    for _ in range(pairs):
+        t, _, logs["weighted"] = run(len(speeds), scene(steps, True, slow), "weighted" + suffix)
+        tw.append(t)
+        t, _, logs["unweighted"] = run(len(speeds), scene(steps, False, slow),
+                                       "unweighted" + suffix)
+        tu.append(t)
+        print(f"speeds {speeds}: weighted {tw[-1]:.2f} s, unweighted {tu[-1]:.2f} s", flush=True)
+    return tw, tu, logs
+
+
+def ideal_gain(speeds):
+    """Equal shares make a step last N/P / s_min; shares by speed, N / sum(s)."""
+    return 1.0 - (1.0 / sum(speeds)) / (1.0 / len(speeds) / min(speeds))
 
 
 def plot(data, path):
@@ -110,22 +131,17 @@ def main():
         one.append(run(1, scene(args.steps), "one")[1])
         two.append(run(2, scene(args.steps), "two")[1])
         print(f"1 rank {one[-1]:.4g}, 2 ranks {two[-1]:.4g} particle-steps/s", flush=True)
-    slow = {i: 1.0 / s for i, s in enumerate(SPEEDS) if s < 1.0}
-    tw, tu, logs = [], [], {}
     steps = 3 * args.steps
-    for _ in range(args.pairs):
-        t, _, logs["weighted"] = run(4, scene(steps, True, slow), "weighted")
-        tw.append(t)
-        t, _, logs["unweighted"] = run(4, scene(steps, False, slow), "unweighted")
-        tu.append(t)
-        print(f"weighted {tw[-1]:.2f} s, unweighted {tu[-1]:.2f} s", flush=True)
-    n, p = 1.0, len(SPEEDS)
-    ideal = 1.0 - (n / sum(SPEEDS)) / (n / p / min(SPEEDS))
-    gain = 1.0 - statistics.median(tw) / statistics.median(tu)
+    tw, tu, logs = unequal(SPEEDS, steps, args.pairs, "")
+    ideal, gain = ideal_gain(SPEEDS), 1.0 - statistics.median(tw) / statistics.median(tu)
+    # the same with one core per rank on any machine of two cores or more
+    tw2, tu2, _ = unequal(SPEEDS_2, steps, args.pairs, "_2")
+    ideal2, gain2 = ideal_gain(SPEEDS_2), 1.0 - statistics.median(tw2) / statistics.median(tu2)
     png = dest / "balance.png"
     dest.mkdir(parents=True, exist_ok=True)
     (dest / "balance_runs.json").write_text(json.dumps(
-        {"one": one, "two": two, "weighted_s": tw, "unweighted_s": tu, "logs": logs}, indent=1))
+        {"one": one, "two": two, "weighted_s": tw, "unweighted_s": tu, "logs": logs,
+         "two_ranks_weighted_s": tw2, "two_ranks_unweighted_s": tu2}, indent=1))
     try:
         plot(logs, png)
     except ImportError:     # a machine without matplotlib: plot balance_runs.json elsewhere
@@ -149,6 +165,15 @@ def main():
              ("Four single-threaded ranks share fewer cores here, so a slowed rank's sleep "
               "frees a core for the others, which a slow node does not: the ideal assumes one "
               "core per rank." if os.cpu_count() < 4 else "One core per rank."), "",
+             "## Emulated unequal ranks: speeds (1, 0.5), 2 ranks", "",
+             f"{steps} steps of the same bed; one core per rank wherever there are two.", "",
+             "| mode | wall time (median) | runs |", "|---|---|---|",
+             f"| unweighted | {statistics.median(tu2):.2f} s | "
+             f"{', '.join(f'{t:.2f}' for t in tu2)} |",
+             f"| weighted | {statistics.median(tw2):.2f} s | "
+             f"{', '.join(f'{t:.2f}' for t in tw2)} |",
+             "", f"time saved by weighting: {100 * gain2:.1f} %; ideal from the speeds "
+             f"{100 * ideal2:.1f} %; achieved / ideal = {gain2 / ideal2:.2f} (target 0.9)", "",
              "![lambda, weights and loads](balance.png)", "",
              "weighted run, repartitions (step, lambda, weights):", ""]
     for r in logs["weighted"]["repartitions"]:

@@ -70,6 +70,7 @@ def main():
     ap.add_argument("--name", default="scaling")
     args = ap.parse_args()
     out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
     work = Path(os.environ.get("TMPDIR", "/tmp")) / "demflow-scaling"
     work.mkdir(parents=True, exist_ok=True)
     # compile once into the shared cache, serial and parallel kernels both, before timing

@@ -28,7 +28,7 @@ PALETTE = np.array([[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40]
 
 # stages counted as communication, and as waiting (collective decisions)
 COMM_STAGES = ("ghost_exchange", "rcb_migrate")
-WAIT_STAGES = ("rebuild_check", "measure_load", "decide_repartition")
+WAIT_STAGES = ("stop_check", "rebuild_check", "measure_load", "decide_repartition")
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 

@@ -19,6 +19,14 @@ KERNEL_KEYS = ("integrate_first", "contact_search", "history_remap", "contact_fo
                "gravity", "integrate_final", "emulated_slowdown")
 
 
+def compute_seconds(timers, clock: str = "wall") -> float:
+    """Seconds of the compute kernels alone (the emulated slowdown left out)."""
+    keys = KERNEL_KEYS[:-1]
+    if clock == "cpu":
+        return sum(timers.cpu_seconds.get(k, 0.0) for k in keys)
+    return sum(timers.seconds.get(k, 0.0) for k in keys)
+
+
 def kernel_seconds(timers, clock: str = "wall", work: float = 0.0) -> float:
     """Seconds spent in the kernels: wall time, or process CPU time (``clock: cpu``, for
     oversubscribed machines where wall time also measures the contention for cores). The
@@ -42,9 +50,6 @@ def _parallel_only(ctx):
 class MeasureLoad(Stage):
     """Per-rank kernel time since the last repartition (MPI waits excluded).
 
-    With ``parallel.slow`` (a test aid, printed at start) a rank sleeps (factor - 1) times its
-    kernel time of the previous step, as a rank that much slower would; that time is load.
-
     ``parallel.load_clock: work`` (a test aid) counts instead the owned rows plus list
     entries of each step, times the slow factor, without sleeping: the balancer's response to
     unequal ranks free of the timing noise of a shared machine.
@@ -62,8 +67,7 @@ class MeasureLoad(Stage):
         self.factor = float(ctx.scene.parallel.slow.get(ctx.rank, 1.0))
         self.clock = ctx.scene.parallel.load_clock
         ctx.work = 0.0
-        self.last = kernel_seconds(ctx.timers, self.clock, ctx.work)
-        ctx.load_base = self.last
+        ctx.load_base = kernel_seconds(ctx.timers, self.clock, ctx.work)
 
     def run(self, state, ctx):
         if self.clock == "work":
@@ -72,15 +76,45 @@ class MeasureLoad(Stage):
             ctx.work += self.factor * (state.particles.n_owned + entries)
             ctx.load = ctx.work - ctx.load_base
             return
-        now = kernel_seconds(ctx.timers, self.clock)
+        ctx.load = kernel_seconds(ctx.timers, self.clock) - ctx.load_base
+
+
+class EmulatedSlowdown(Stage):
+    """The ``parallel.slow`` test aid (printed at start): a rank slowed by a factor f sleeps
+    (f - 1) times its kernel time of the step, as a rank that much slower would; the sleep
+    counts as load.
+
+    It runs at the end of the step's kernels, before the next collective: there the sleep
+    overlaps the other ranks' kernels as a slower rank's own work would. Placed between two
+    collectives of its own (the rebuild decision and the ghost exchange), it would add to the
+    step instead, and a balanced run would look slower than the ranks' speeds allow.
+    """
+
+    key = "emulated_slowdown"
+    reads = ()
+    writes = ()
+
+    @classmethod
+    def needed(cls, scene, ctx):
+        if ctx["size"] < 2:
+            return False, "one rank"
+        if not scene.parallel.slow:
+            return False, "no rank slowed (parallel.slow)"
+        if scene.parallel.load_clock == "work":
+            return False, "load_clock work counts the slow factors without sleeping"
+        return True, "test aid: ranks " + ", ".join(
+            f"{r} x{f:g}" for r, f in sorted(scene.parallel.slow.items()))
+
+    def setup(self, state, ctx):
+        self.factor = float(ctx.scene.parallel.slow.get(ctx.rank, 1.0))
+        self.clock = ctx.scene.parallel.load_clock
+        self.last = compute_seconds(ctx.timers, self.clock)
+
+    def run(self, state, ctx):
+        now = compute_seconds(ctx.timers, self.clock)
         if self.factor > 1.0:
-            wait = (self.factor - 1.0) * (now - self.last)
-            t0 = time.perf_counter()
-            time.sleep(wait)
-            ctx.timers.add("emulated_slowdown", time.perf_counter() - t0)
-            now = kernel_seconds(ctx.timers, self.clock)
+            time.sleep((self.factor - 1.0) * (now - self.last))
         self.last = now
-        ctx.load = now - ctx.load_base
 
 
 # the stages whose extra work at a repartition step is the cost of repartitioning
