@@ -12,6 +12,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def commit() -> str:
+    if os.environ.get("DEMFLOW_COMMIT"):    # a copy of the tree on another machine
+        return os.environ["DEMFLOW_COMMIT"]
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, text=True,
                              capture_output=True, check=True).stdout.strip()
@@ -19,8 +21,7 @@ def commit() -> str:
                                cwd=ROOT, text=True, capture_output=True).stdout.strip()
         return rev + ("+uncommitted" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
-        # a copy of the tree without .git (a remote machine): the commit it was made from
-        return os.environ.get("DEMFLOW_COMMIT", "unknown")
+        return "unknown"
 
 
 def cpu_model() -> str:
