@@ -35,10 +35,7 @@ def kernel_seconds(timers, clock: str = "wall", work: float = 0.0) -> float:
     (see MeasureLoad)."""
     if clock == "work":
         return work
-    if clock == "cpu":
-        return (sum(timers.cpu_seconds.get(k, 0.0) for k in KERNEL_KEYS)
-                + timers.seconds.get("emulated_slowdown", 0.0))
-    return sum(timers.seconds.get(k, 0.0) for k in KERNEL_KEYS)
+    return compute_seconds(timers, clock) + timers.seconds.get("emulated_slowdown", 0.0)
 
 
 def _parallel_only(ctx):
