@@ -198,6 +198,28 @@ def brute_force_neighbours(x, radius, skin, gid, n_rows=None):
 
 
 @jit
+def pack_motion(rows, x, v, w, out):
+    """out[t] = (x, v, omega) of row rows[t], widened to float64 (exact)."""
+    for t in range(rows.shape[0]):
+        i = rows[t]
+        for d in range(3):
+            out[t, d] = x[i, d]
+            out[t, 3 + d] = v[i, d]
+            out[t, 6 + d] = w[i, d]
+
+
+@jit
+def unpack_motion(buf, start, x, v, w):
+    """Rows start, start + 1, ... take x, v, omega from the packed rows of ``buf``."""
+    for t in range(buf.shape[0]):
+        i = start + t
+        for d in range(3):
+            x[i, d] = buf[t, d]
+            v[i, d] = buf[t, 3 + d]
+            w[i, d] = buf[t, 6 + d]
+
+
+@jit
 def halo_mask(x, bounds, rank, halo):
     """mask[i, q] = 1 where point i lies within ``halo`` (m) of box q (q != rank, finite box):
     the Euclidean distance from the point to the box, max(lo - x, x - hi, 0) per axis."""

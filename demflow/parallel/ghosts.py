@@ -46,6 +46,7 @@ class GhostExchanger:
         self.send = [np.zeros(0, dtype=np.int64)] * comm.size
         self.recv_counts = np.zeros(comm.size, dtype=np.int64)
         self.version = 0          # changes whenever the send lists do
+        self._plan = None         # the step refresh's rows, buffers and layouts, per version
 
     def rebuild(self, p) -> None:
         """New ghost sets from the owned positions; full ghost rows exchanged. ``p``: a host
@@ -64,8 +65,23 @@ class GhostExchanger:
         self._exchange(p, Particles.GHOST_FULL, send_counts)
 
     def refresh(self, p: Particles) -> None:
-        send_counts = np.array([len(s) for s in self.send], dtype=np.int64)
-        self._exchange(p, Particles.GHOST_STEP, send_counts)
+        """x, v and omega of the ghosts, through buffers kept from one rebuild to the next
+        (no allocation per step)."""
+        from ..kernels.cells import pack_motion, unpack_motion
+
+        plan = self._plan
+        if plan is None or plan[0] != self.version:
+            rows = self.send_rows()
+            send_counts = np.array([len(s) for s in self.send], dtype=np.int64)
+            s_sizes, r_sizes = send_counts * 9, self.recv_counts * 9
+            plan = self._plan = (self.version, rows, np.empty((len(rows), 9)),
+                                 np.empty((int(self.recv_counts.sum()), 9)),
+                                 (s_sizes, _displ(s_sizes)), (r_sizes, _displ(r_sizes)))
+        _, rows, sendbuf, recvbuf, s_layout, r_layout = plan
+        pack_motion(rows, p.x, p.v, p.omega, sendbuf)
+        self.comm.Alltoallv([sendbuf.ravel(), s_layout, MPI.DOUBLE],
+                            [recvbuf.ravel(), r_layout, MPI.DOUBLE])
+        unpack_motion(recvbuf, p.n_owned, p.x, p.v, p.omega)
 
     def send_rows(self) -> np.ndarray:
         return np.concatenate(self.send) if self.send else np.zeros(0, dtype=np.int64)
