@@ -88,9 +88,9 @@ class Particles:
     # the fields a migrating particle carries (x_ref is reset by the rebuild that follows)
     MIGRATING = ("gid", "x", "v", "omega", "force", "torque", "radius", "mass", "inv_mass",
                  "inv_inertia", "material", "wall_spring", "wall_touch")
-    # the fields a ghost carries at a rebuild, and on every other step
+    # the fields a ghost carries at a rebuild (on every other step: x, v, omega, packed by
+    # kernels.cells.pack_motion)
     GHOST_FULL = ("gid", "x", "v", "omega", "radius", "mass", "material")
-    GHOST_STEP = ("x", "v", "omega")
 
     def owned(self, name: str) -> np.ndarray:
         """The owned rows of one field (a view)."""

@@ -28,26 +28,21 @@ def grid_for_bounds(lo, hi, n, cell_size):
     """The grid of n points within [lo, hi] (m), cells of edge >= ``cell_size``.
 
     The cell count is bounded by a few cells per particle, so that a sparse scene (a particle
-    rolling across a large domain) never allocates a huge grid. The origin is snapped to a
-    multiple of the cell edge: while the particles' box drifts by less than a cell, every
-    particle keeps its cell, so the spatial re-ordering of a rebuild moves only the particles
-    that changed cell (in a settled bed, a fraction of them) instead of nearly all.
-    Returns (lo, inv_h, dims).
+    rolling across a large domain) never allocates a huge grid. Returns (lo, inv_h, dims).
     """
     if n == 0:
         return np.zeros(3), np.ones(3), np.ones(3, dtype=np.int64)
     lo = np.asarray(lo, dtype=np.float64)
-    hi = np.asarray(hi, dtype=np.float64)
+    extent = np.maximum(np.asarray(hi, dtype=np.float64) - lo, 0.0)
     budget = 4 * n + 64
     size = float(cell_size)
     while True:
-        start = np.floor(lo / size) * size
-        dims = np.floor(np.maximum(hi - start, 0.0) / size).astype(np.int64) + 1
+        dims = np.floor(extent / size).astype(np.int64) + 1
         if int(np.prod(dims)) <= budget:
             break
         size *= 1.26
     inv_h = 1.0 / size * np.ones(3)
-    return start, inv_h, dims
+    return lo, inv_h, dims
 
 
 @parallel_kernel

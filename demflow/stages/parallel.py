@@ -14,17 +14,17 @@ import numpy as np
 from ..parallel.balance import imbalance, imbalance_due, new_weights
 from ..pipeline import Stage, Trigger
 
-# the timer buckets of the compute kernels: the load that the balancer equalises
-KERNEL_KEYS = ("integrate_first", "contact_search", "history_remap", "contact_forces", "walls",
-               "gravity", "integrate_final", "emulated_slowdown")
+# the timer buckets of the compute kernels: with the emulated slowdown's, the load that the
+# balancer equalises
+COMPUTE_KEYS = ("integrate_first", "contact_search", "history_remap", "contact_forces", "walls",
+                "gravity", "integrate_final")
 
 
 def compute_seconds(timers, clock: str = "wall") -> float:
     """Seconds of the compute kernels alone (the emulated slowdown left out)."""
-    keys = KERNEL_KEYS[:-1]
     if clock == "cpu":
-        return sum(timers.cpu_seconds.get(k, 0.0) for k in keys)
-    return sum(timers.seconds.get(k, 0.0) for k in keys)
+        return sum(timers.cpu_seconds.get(k, 0.0) for k in COMPUTE_KEYS)
+    return sum(timers.seconds.get(k, 0.0) for k in COMPUTE_KEYS)
 
 
 def kernel_seconds(timers, clock: str = "wall", work: float = 0.0) -> float:
