@@ -101,6 +101,11 @@ class Stage:
     def setup(self, state, ctx) -> None:
         pass
 
+    def warm(self, state, ctx) -> None:
+        """Compile the kernels that this stage calls without changing the state (kernels run
+        on no rows), so that compilation lands in the set-up rather than in the timed loop.
+        Stages whose kernels the priming force evaluation runs need not."""
+
     def run(self, state, ctx) -> None:  # pragma: no cover - interface
         raise NotImplementedError
 
@@ -173,6 +178,9 @@ class Pipeline:
                 for s in self.stages:
                     if s.key in keys:
                         self.run_stage(s, state, ctx)
+                if state.device is None:
+                    for s in self.stages:
+                        s.warm(state, ctx)
         finally:
             ctx.priming = False
             state.rebuild = False

@@ -1,12 +1,14 @@
 """Strong scaling over MPI ranks on one many-core node, homogeneous and heterogeneous.
 
-Runs ``configs/packing1m.yaml`` (the reference gravity packing, 1,000,188 particles) for a
-few hundred steps with 1, 2, 4, 8 and 16 ranks of one thread each, then heterogeneous mixes
-of ranks with unequal thread counts (the analogue of unequal containers), weighted against
-unweighted repartitioning. Reports particle-steps/s of the time loop, speedup and efficiency
+Runs ``configs/packing1m.yaml`` (the reference gravity packing, 1,000,188 particles) for
+2000 of its 10,000 steps, repartitioning every 1000 steps as the reference benchmark does
+and checking the imbalance every 100, with 1, 2, 4, 8 and 16 ranks of one thread each, then
+heterogeneous mixes of ranks with unequal thread counts (the analogue of unequal
+containers), weighted against unweighted repartitioning. All kernels are compiled before
+the timed loop (warm runs fill the cache, and each run compiles in its set-up). Reports particle-steps/s of the time loop, speedup and efficiency
 against one rank, and lambda; writes a markdown report and a PNG.
 
-    python tools/bench_scaling.py [--steps 300] [--ranks 1 2 4 8 16] [--out DIR]
+    python tools/bench_scaling.py [--steps 2000] [--ranks 1 2 4 8 16] [--out DIR]
 """
 
 from __future__ import annotations
@@ -37,11 +39,11 @@ def mpiexec_path():
     return found
 
 
-def run(ranks, steps, work, tag, threads=None, weighted=True, period=100):
+def run(ranks, steps, work, tag, threads=None, weighted=True, period=1000):
     scene = yaml.safe_load((ROOT / "configs" / "packing1m.yaml").read_text())
     scene["parallel"] = {"repartition": {"weighted": weighted, "period": period,
-                                         "check_every": 50, "imbalance_threshold": 0.1,
-                                         "hysteresis": 0.07}}
+                                         "check_every": 100, "imbalance_threshold": 0.1,
+                                         "hysteresis": 0.05}}
     if threads:
         scene["parallel"]["threads"] = threads
     path = work / f"{tag}.yaml"
@@ -64,7 +66,7 @@ def run(ranks, steps, work, tag, threads=None, weighted=True, period=100):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--ranks", type=int, nargs="+", default=[1, 2, 4, 8, 16])
     ap.add_argument("--out", default=str(ROOT / "benchmarks"))
     ap.add_argument("--name", default="scaling")
@@ -76,7 +78,7 @@ def main():
     # compile once into the shared cache, serial and parallel kernels both, before timing
     run(1, 5, work, "warm")
     run(1, 5, work, "warm4", threads=[4])
-    probe = run(2, 2, work, "probe")
+    probe = run(2, 2, work, "probe", period=1)     # and the migration's, at a repartition
     if probe["owned"] is None or len(probe["owned"]) != 2:
         sys.exit("mpiexec did not start one MPI job of 2 ranks (mismatched MPI libraries?):\n"
                  + probe["log"][-2000:])

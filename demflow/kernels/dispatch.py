@@ -86,10 +86,19 @@ class Kernel:
         self.__name__ = fn.__name__
         self.__wrapped__ = fn
 
-    def __call__(self, n, *args):
+    def variant(self, n):
+        """The compilation that a call with ``n`` rows runs."""
         if n < self.min_rows or numba.get_num_threads() == 1:
-            return self.serial(n, *args)
-        return self.parallel(n, *args)
+            return self.serial
+        return self.parallel
+
+    def __call__(self, n, *args):
+        return self.variant(n)(n, *args)
+
+    def warm(self, n, *args):
+        """Compile (or load from the cache) the variant that a call with ``n`` rows runs, and
+        run it on no rows: the arguments are read for their types only."""
+        return self.variant(n)(0, *args)
 
 
 def parallel_kernel(fn=None, *, min_rows: int = PARALLEL_MIN):

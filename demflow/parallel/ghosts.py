@@ -83,6 +83,15 @@ class GhostExchanger:
                             [recvbuf.ravel(), r_layout, MPI.DOUBLE])
         unpack_motion(recvbuf, p.n_owned, p.x, p.v, p.omega)
 
+    @staticmethod
+    def warm(p: Particles) -> None:
+        """Compile the step refresh's kernels (on no rows)."""
+        from ..kernels.cells import pack_motion, unpack_motion
+
+        none = np.empty((0, 9))
+        pack_motion(np.zeros(0, dtype=np.int64), p.x, p.v, p.omega, none)
+        unpack_motion(none, p.n_owned, p.x, p.v, p.omega)
+
     def send_rows(self) -> np.ndarray:
         return np.concatenate(self.send) if self.send else np.zeros(0, dtype=np.int64)
 

@@ -66,15 +66,21 @@ class Guards(Stage):
         raise PhysicsError(what, step=state.step, particle=int(gid), rank=ctx.rank, cause=cause,
                            fix=fix)
 
+    def _args(self, state, ctx):
+        p, nl = state.particles, state.neighbours
+        return (p.x, p.v, p.omega, p.radius, p.gid, self.lo, self.hi, ctx.wall_points,
+                ctx.wall_normals, nl.offsets, nl.nbr, nl.nbr_gid, self.code, self.ratio)
+
+    def warm(self, state, ctx):
+        _scan.warm(state.particles.n_owned, *self._args(state, ctx))
+
     def run(self, state, ctx):
         p = state.particles
         n = p.n_owned
         if self.code.shape[0] != n:
             self.code = np.zeros(n, dtype=np.int8)
             self.ratio = np.zeros(n)
-        nl = state.neighbours
-        _scan(n, p.x, p.v, p.omega, p.radius, p.gid, self.lo, self.hi, ctx.wall_points,
-              ctx.wall_normals, nl.offsets, nl.nbr, nl.nbr_gid, self.code, self.ratio)
+        _scan(n, *self._args(state, ctx))
         dt_note = f"dt = {state.dt:.3g} s"
         if n and self.code.max() == 1:
             i = int(np.argmax(self.code == 1))

@@ -19,11 +19,17 @@ class IntegrateFirst(Stage):
     writes = ("x", "v", "omega", "moved")
     doc = "v += F/m dt/2; x += v dt; omega += T/I dt/2; largest displacement since the build"
 
-    def run(self, state, ctx):
+    @staticmethod
+    def _args(state, ctx):
         p = state.particles
-        state.moved_sq = cpu.verlet_first(p.n_owned, p.x, p.v, p.omega, p.force, p.torque,
-                                          p.inv_mass, p.inv_inertia, state.dt, ctx.rotate,
-                                          p.x_ref)
+        return (p.x, p.v, p.omega, p.force, p.torque, p.inv_mass, p.inv_inertia, state.dt,
+                ctx.rotate, p.x_ref)
+
+    def warm(self, state, ctx):
+        cpu.verlet_first.warm(state.particles.n_owned, *self._args(state, ctx))
+
+    def run(self, state, ctx):
+        state.moved_sq = cpu.verlet_first(state.particles.n_owned, *self._args(state, ctx))
 
 
 class IntegrateFinal(Stage):
@@ -32,7 +38,13 @@ class IntegrateFinal(Stage):
     writes = ("v", "omega")
     doc = "v += F/m dt/2; omega += T/I dt/2"
 
-    def run(self, state, ctx):
+    @staticmethod
+    def _args(state, ctx):
         p = state.particles
-        cpu.verlet_final(p.n_owned, p.v, p.omega, p.force, p.torque, p.inv_mass, p.inv_inertia,
-                         state.dt, ctx.rotate)
+        return p.v, p.omega, p.force, p.torque, p.inv_mass, p.inv_inertia, state.dt, ctx.rotate
+
+    def warm(self, state, ctx):
+        cpu.verlet_final.warm(state.particles.n_owned, *self._args(state, ctx))
+
+    def run(self, state, ctx):
+        cpu.verlet_final(state.particles.n_owned, *self._args(state, ctx))

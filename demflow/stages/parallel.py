@@ -213,6 +213,14 @@ class RcbMigrate(Stage):
     def needed(cls, scene, ctx):
         return _parallel_only(ctx)
 
+    def warm(self, state, ctx):
+        nl = state.neighbours
+        if ctx.history and nl is not None:     # the history of a migration is made current
+            from ..kernels.cells import copy_mirror_springs
+
+            copy_mirror_springs.warm(nl.n_rows, state.particles.gid, nl.offsets, nl.nbr,
+                                     nl.nbr_gid, nl.mirror, nl.spring)
+
     def run(self, state, ctx):
         from ..parallel.migrate import migrate, stored_springs
         from ..parallel.rcb import weighted_rcb
@@ -257,6 +265,9 @@ class GhostExchange(Stage):
 
         self.exchanger = GhostExchanger(ctx.comm, 2.0 * ctx.r_max + ctx.skin)
         state.permute_hooks.append(self.exchanger.permuted)
+
+    def warm(self, state, ctx):
+        self.exchanger.warm(state.particles)
 
     def run(self, state, ctx):
         d = state.device
