@@ -147,7 +147,7 @@ class NeighbourList:
     nbr_gid: np.ndarray
     mirror: np.ndarray
     touching: np.ndarray
-    spring: np.ndarray  # (entries, 3) or (0, 3) without history
+    spring: np.ndarray  # (entries, 3), (pairs, 3) with pair_springs, or (0, 3) without history
     n_rows: int
     skin: float
     # the CPU two-pass kernel's pair-buffer row of each entry (one row per pair), and the
@@ -156,10 +156,10 @@ class NeighbourList:
     # and of each row, its first entry with a higher-id partner (cells.row_splits)
     split: np.ndarray | None = None
     n_pairs: int = 0
-    # the CPU two-pass kernel updates each pair's spring at its computing entry only; the
-    # other entry's copy is brought up to date by cells.current_springs when something reads
-    # the whole history (rebuild, migration, checkpoint)
-    mirror_springs_stale: bool = False
+    # the CPU two-pass kernel keeps one spring per pair, in row slot[k] of ``spring`` (the
+    # lower-id particle's view, as both entries of a pair hold it otherwise): half the memory
+    # and traffic of a copy per entry; entry_springs() lays them out per entry
+    pair_springs: bool = False
     # the rows that can reach a wall before the next build (kernels.cpu.near_walls); None
     # without walls or before the CPU list build has listed them
     wall_rows: np.ndarray | None = None
@@ -167,6 +167,13 @@ class NeighbourList:
     @property
     def n_entries(self) -> int:
         return int(self.offsets[self.n_rows])
+
+    def entry_springs(self) -> np.ndarray:
+        """The spring of every entry, (entries, 3) (a new array where they are kept per
+        pair); (0, 3) without history."""
+        if self.pair_springs and self.spring.shape[0]:
+            return self.spring[self.slot]
+        return self.spring
 
     @staticmethod
     def empty(n_rows: int, real, history: bool, skin: float) -> "NeighbourList":

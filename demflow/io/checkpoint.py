@@ -51,10 +51,9 @@ def local_rows(state, ctx):
             "force": p.force[:n], "torque": p.torque[:n], "radius": p.radius[:n],
             "material": p.material[:n], "wall_spring": p.wall_spring[:n],
             "wall_touch": p.wall_touch[:n]}
-    from ..kernels.cells import current_springs
     from ..parallel.migrate import stored_springs
 
-    nl = current_springs(state.neighbours, p.gid)
+    nl = state.neighbours
     if ctx.history and nl is not None and nl.spring.shape[0]:
         owner, partner, spring = stored_springs(nl)
         hist = (p.gid[owner], partner, spring)

@@ -146,29 +146,35 @@ def row_splits(n_rows, gid, offsets, nbr_gid):
 
 
 @parallel_kernel
-def copy_mirror_springs(n_rows, gid, offsets, nbr, nbr_gid, mirror, spring):
-    """spring[k] = the spring of entry k's pair at its computing entry (mirror[k]), for every
-    entry that does not compute its pair: zero where the pair no longer touches, since the
-    computing entry is cleared then."""
+def remap_pair_springs(n_rows, perm, old_offsets, old_nbr_gid, old_slot, old_spring, gid,
+                       offsets, nbr, nbr_gid, slot, spring):
+    """:func:`remap_history` into a list that keeps one spring per pair (row slot[k]): each
+    pair's computing entry (the lower id's, or the owned side of a pair with a ghost) takes
+    the spring of its partner in the old row, which sits in row old_slot[a] of
+    ``old_spring`` (old_slot: the old list's slots, or 0, 1, 2, ... for a list of one spring
+    per entry). Only computing entries write, so no two threads write one row; every spring
+    is the lower-id particle's view in either layout."""
     for i in prange(n_rows):
         gi = gid[i]
+        o = perm[i]
+        a = old_offsets[o]
+        a_end = old_offsets[o + 1]
         for k in range(offsets[i], offsets[i + 1]):
-            if gi < nbr_gid[k] or nbr[k] >= n_rows:
+            g = nbr_gid[k]
+            if not (gi < g or nbr[k] >= n_rows):
                 continue
-            p = mirror[k]
-            spring[k, 0] = spring[p, 0]
-            spring[k, 1] = spring[p, 1]
-            spring[k, 2] = spring[p, 2]
-
-
-def current_springs(nl, gid):
-    """Make every entry of a host list hold its pair's current spring (see
-    ``NeighbourList.mirror_springs_stale``); returns the list."""
-    if nl is not None and nl.mirror_springs_stale:
-        copy_mirror_springs(nl.n_rows, gid, nl.offsets, nl.nbr, nl.nbr_gid, nl.mirror,
-                            nl.spring)
-        nl.mirror_springs_stale = False
-    return nl
+            while a < a_end and old_nbr_gid[a] < g:
+                a += 1
+            s = slot[k]
+            if a < a_end and old_nbr_gid[a] == g:
+                q = old_slot[a]
+                spring[s, 0] = old_spring[q, 0]
+                spring[s, 1] = old_spring[q, 1]
+                spring[s, 2] = old_spring[q, 2]
+            else:
+                spring[s, 0] = 0.0
+                spring[s, 1] = 0.0
+                spring[s, 2] = 0.0
 
 
 @parallel_kernel

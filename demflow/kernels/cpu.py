@@ -39,6 +39,16 @@ _overlapping = jit(rows.overlapping, inline=True)
 _clear_entry = jit(rows.clear_entry, inline=True)
 
 
+@jit(inline=True)
+def _clear_pair(k, s, history, spring, touching):
+    """Entry k, whose pair's spring is row s, is out of contact: no touch, no spring."""
+    touching[k] = 0
+    if history:
+        spring[s, 0] = 0.0
+        spring[s, 1] = 0.0
+        spring[s, 2] = 0.0
+
+
 @parallel_kernel
 def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, ghosts, nbr, slot, e_tab,
               g_tab, prm, opt, spring, pair_buf, touching, status):
@@ -48,7 +58,8 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, ghosts, n
     contact stores zeros, so that the gather adds it without a test: x + 0.0 is x for every
     partial sum (which starts at +0.0 and so is never -0.0). A row's entries from split[i]
     on have higher-id partners; below it only ghost partners (``ghosts``: the rank has some)
-    are computed here. See rows.pair_pass_row."""
+    are computed here. The tangential spring of the pair is kept in row slot[k] of ``spring``
+    too (NeighbourList.pair_springs). See rows.pair_pass_row."""
     history = opt[O_HISTORY] != 0
     for i in prange(n_rows):
         mid = split[i]
@@ -68,7 +79,7 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, ghosts, n
                 a = np.int64(j)
                 b = np.int64(i)
             if not _overlapping(a, b, x, radius):
-                _clear_entry(k, history, spring, touching)
+                _clear_pair(k, s, history, spring, touching)
                 for c in range(9):
                     pair_buf[s, c] = 0.0
                 continue
@@ -76,23 +87,23 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, ghosts, n
             sy = 0.0
             sz = 0.0
             if history:
-                sx = spring[k, 0]
-                sy = spring[k, 1]
-                sz = spring[k, 2]
+                sx = spring[s, 0]
+                sy = spring[s, 1]
+                sz = spring[s, 2]
             res = _pair(a, b, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, sx, sy, sz)
             if res[13]:
                 status[0] = STATUS_COINCIDENT
                 status[1] = min(gid[i], gid[j])
             if not res[0]:
-                _clear_entry(k, history, spring, touching)
+                _clear_pair(k, s, history, spring, touching)
                 for c in range(9):
                     pair_buf[s, c] = 0.0
                 continue
             touching[k] = 1
             if history:
-                spring[k, 0] = res[10]
-                spring[k, 1] = res[11]
-                spring[k, 2] = res[12]
+                spring[s, 0] = res[10]
+                spring[s, 1] = res[11]
+                spring[s, 2] = res[12]
             pair_buf[s, 0] = res[1]
             pair_buf[s, 1] = res[2]
             pair_buf[s, 2] = res[3]
@@ -111,10 +122,7 @@ def gather_pass(n_rows, offsets, split, slot, pair_buf, force, torque):
     split[i] (lower-id partners: minus the pair force, the partner-side torque), then the rest
     (the pair force and torque as stored). See rows.gather_pass_row (the same with one buffer
     row per entry). Every entry adds its pair's buffer row, zeros out of contact (see
-    :func:`pair_pass`), so the pass reads only the slots and one 72-byte row per entry.
-    Unlike the GPU's, it leaves the spring of a pair's other entry stale: copying it every
-    step was a third of this pass, and only a rebuild, a migration or a checkpoint reads it,
-    each after :func:`demflow.kernels.cells.current_springs`."""
+    :func:`pair_pass`), so the pass reads only the slots and one 72-byte row per entry."""
     for i in prange(n_rows):
         fx = 0.0
         fy = 0.0

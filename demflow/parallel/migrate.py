@@ -23,9 +23,10 @@ def stored_springs(nl: NeighbourList | None):
     """(owner row, partner id, spring) of every stored (non-zero) spring of a host list."""
     if nl is None or nl.spring.shape[0] == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
-    entries = np.nonzero(np.any(nl.spring != 0.0, axis=1))[0]
+    spring = nl.entry_springs()
+    entries = np.nonzero(np.any(spring != 0.0, axis=1))[0]
     owner = np.searchsorted(nl.offsets, entries, side="right") - 1
-    return owner, nl.nbr_gid[entries], nl.spring[entries]
+    return owner, nl.nbr_gid[entries], spring[entries]
 
 
 def migrate(comm, rows, springs, dest: np.ndarray, history: bool, step: int,

@@ -41,7 +41,6 @@ class ContactForces(Stage):
                           state.status)
             cpu.gather_pass(nl.n_rows, nl.offsets, nl.split, nl.slot, pb.rows, p.force,
                             p.torque)
-            nl.mirror_springs_stale = bool(ctx.history)
         else:
             cpu.gather_contacts(nl.n_rows, p.gid, p.x, p.v, p.omega, p.radius, p.mass, p.material,
                                 nl.offsets, nl.nbr, nl.nbr_gid, t.e_star, t.g_star, self.prm, opt,

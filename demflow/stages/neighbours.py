@@ -47,14 +47,16 @@ class ContactSearch(Stage):
     def run(self, state, ctx):
         p = state.particles
         n = p.n_owned
-        old = cells.current_springs(state.neighbours, p.gid)
+        old = state.neighbours
         if old is not None:
-            # the remap reads only the old rows' partner ids and springs: the rest of the old
-            # list is freed before the new one is allocated, which lowers the peak memory of
-            # a rebuild by ~21 B per list entry
+            # the remap reads only the old rows' partner ids and springs (and their slots):
+            # the rest of the old list is freed before the new one is allocated, which lowers
+            # the peak memory of a rebuild
             none = np.zeros(0, dtype=np.int64)
             old = NeighbourList(old.offsets, none, old.nbr_gid if ctx.history else none, none,
-                                np.zeros(0, dtype=np.int8), old.spring, old.n_rows, old.skin)
+                                np.zeros(0, dtype=np.int8), old.spring, old.n_rows, old.skin,
+                                slot=old.slot if old.pair_springs else None,
+                                pair_springs=old.pair_springs)
             state.neighbours = None
         lo, inv_h, dims = cells.grid_for(p.x, p.n_total, self.cell_size)
         n_cells = int(np.prod(dims))
@@ -87,18 +89,25 @@ class ContactSearch(Stage):
                               offsets, nbr, nbr_gid)
         mirror = np.empty(m, dtype=index)
         cells.find_mirrors(n, p.gid, offsets, nbr, nbr_gid, mirror)
-        spring = np.zeros((m if ctx.history else 0, 3), dtype=p.real)
-        state.neighbours = NeighbourList(offsets, nbr, nbr_gid, mirror,
-                                         np.zeros(m, dtype=np.int8), spring, n, self.skin)
+        touching = np.zeros(m, dtype=np.int8)
+        if ctx.scene.neighbour.kernel == "two_pass":
+            # one buffer row and one spring per pair, not per entry: half the entries compute
+            # no pair; the mirrors serve only to number the pairs
+            slot = np.empty(m, dtype=np.int32)
+            n_pairs = int(cells.pair_slots(n, p.gid, offsets, nbr, nbr_gid, mirror, slot))
+            spring = np.zeros((n_pairs if ctx.history else 0, 3), dtype=p.real)
+            nl = NeighbourList(offsets, nbr, nbr_gid, np.zeros(0, dtype=index), touching,
+                               spring, n, self.skin, slot=slot, n_pairs=n_pairs,
+                               split=cells.row_splits(n, p.gid, offsets, nbr_gid),
+                               pair_springs=True)
+            del mirror
+            state.pairs = state.pairs.ensure(n_pairs, p.real)
+        else:
+            spring = np.zeros((m if ctx.history else 0, 3), dtype=p.real)
+            nl = NeighbourList(offsets, nbr, nbr_gid, mirror, touching, spring, n, self.skin)
+        state.neighbours = nl
         state.previous_neighbours = old
         state.previous_order = perm
-        if ctx.scene.neighbour.kernel == "two_pass":
-            # one buffer row per pair, not per entry: half the entries compute no pair
-            nl = state.neighbours
-            nl.slot = np.empty(m, dtype=np.int32)
-            nl.n_pairs = int(cells.pair_slots(n, p.gid, offsets, nbr, nbr_gid, mirror, nl.slot))
-            nl.split = cells.row_splits(n, p.gid, offsets, nbr_gid)
-            state.pairs = state.pairs.ensure(nl.n_pairs, p.real)
         if ctx.wall_points.shape[0]:
             from ..kernels.cpu import near_walls
 
@@ -127,6 +136,13 @@ class HistoryRemap(Stage):
     def run(self, state, ctx):
         old = state.previous_neighbours
         new = state.neighbours
-        cells.remap_history(new.n_rows, state.previous_order, old.offsets, old.nbr_gid, old.spring,
-                            new.offsets, new.nbr_gid, new.spring)
+        perm = state.previous_order
+        if new.pair_springs:
+            old_slot = old.slot if old.pair_springs else np.arange(old.spring.shape[0])
+            cells.remap_pair_springs(new.n_rows, perm, old.offsets, old.nbr_gid, old_slot,
+                                     old.spring, state.particles.gid, new.offsets, new.nbr,
+                                     new.nbr_gid, new.slot, new.spring)
+        else:
+            cells.remap_history(new.n_rows, perm, old.offsets, old.nbr_gid,
+                                old.entry_springs(), new.offsets, new.nbr_gid, new.spring)
         state.previous_neighbours = None

@@ -213,14 +213,6 @@ class RcbMigrate(Stage):
     def needed(cls, scene, ctx):
         return _parallel_only(ctx)
 
-    def warm(self, state, ctx):
-        nl = state.neighbours
-        if ctx.history and nl is not None:     # the history of a migration is made current
-            from ..kernels.cells import copy_mirror_springs
-
-            copy_mirror_springs.warm(nl.n_rows, state.particles.gid, nl.offsets, nl.nbr,
-                                     nl.nbr_gid, nl.mirror, nl.spring)
-
     def run(self, state, ctx):
         from ..parallel.migrate import migrate, stored_springs
         from ..parallel.rcb import weighted_rcb
@@ -228,10 +220,7 @@ class RcbMigrate(Stage):
         d = state.device
         skin = state.neighbours.skin if state.neighbours is not None else ctx.skin
         if d is None:
-            from ..kernels.cells import current_springs
-
-            nl = current_springs(state.neighbours, state.particles.gid)
-            rows, springs = state.particles, stored_springs(nl)
+            rows, springs = state.particles, stored_springs(state.neighbours)
         else:
             from ..device import DeviceRows
 
