@@ -110,11 +110,7 @@ def find_mirrors(n_rows, gid, offsets, nbr, nbr_gid, mirror):
 
 
 @jit
-def pair_slots(n_rows, gid, offsets, nbr, nbr_gid, mirror, slot):
-    """slot[k]: the row of the pair buffer that holds entry k's pair. Each pair has one row,
-    numbered in list order at its computing entry (the lower id's, or the owned side of a
-    pair with a ghost); the other entry of the pair shares it through its mirror. Returns the
-    number of pairs."""
+def _number_pairs(n_rows, gid, offsets, nbr, nbr_gid, slot):
     count = 0
     for i in range(n_rows):
         gi = gid[i]
@@ -122,12 +118,28 @@ def pair_slots(n_rows, gid, offsets, nbr, nbr_gid, mirror, slot):
             if gi < nbr_gid[k] or nbr[k] >= n_rows:
                 slot[k] = count
                 count += 1
-    for i in range(n_rows):
+    return count
+
+
+@parallel_kernel
+def _share_slots(n_rows, gid, offsets, nbr, nbr_gid, slot):
+    for i in prange(n_rows):
         gi = gid[i]
         for k in range(offsets[i], offsets[i + 1]):
-            if not (gi < nbr_gid[k] or nbr[k] >= n_rows):
-                slot[k] = slot[mirror[k]]
-    return count
+            j = nbr[k]
+            if gi < nbr_gid[k] or j >= n_rows:
+                continue
+            slot[k] = slot[rows.entry_of(j, gi, offsets, nbr_gid)]
+
+
+def pair_slots(n_rows, gid, offsets, nbr, nbr_gid, slot) -> int:
+    """slot[k]: the row of the pair buffer (and spring) that holds entry k's pair. Each pair
+    has one row, numbered in list order at its computing entry (the lower id's, or the owned
+    side of a pair with a ghost); the other entry of an owned pair finds it in the partner's
+    row by bisection. Returns the number of pairs."""
+    count = _number_pairs(n_rows, gid, offsets, nbr, nbr_gid, slot)
+    _share_slots(n_rows, gid, offsets, nbr, nbr_gid, slot)
+    return int(count)
 
 
 @parallel_kernel

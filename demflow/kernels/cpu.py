@@ -37,6 +37,7 @@ from .rows import (O_CAP_TOTAL, O_CLIP, O_DAMP, O_HISTORY, O_LAW, O_UPDATE,  # n
 _pair = jit(rows.pair, inline=True)
 _overlapping = jit(rows.overlapping, inline=True)
 _clear_entry = jit(rows.clear_entry, inline=True)
+_plane_distance = jit(rows.plane_distance, inline=True)
 
 
 @jit(inline=True)
@@ -244,9 +245,7 @@ def wall_forces(n_listed, rows, x, v, w, radius, mass, mat, wall_point, wall_nor
         # a cheap scan first keeps the law out of the path of rows that touch no wall
         near = touched != 0
         for q in range(n_walls):
-            if ri > ((x[i, 0] - wall_point[q, 0]) * wall_normal[q, 0]
-                     + (x[i, 1] - wall_point[q, 1]) * wall_normal[q, 1]
-                     + (x[i, 2] - wall_point[q, 2]) * wall_normal[q, 2]):
+            if ri > _plane_distance(i, x, wall_point, wall_normal, q):
                 near = True
         if not near:
             continue
@@ -254,8 +253,7 @@ def wall_forces(n_listed, rows, x, v, w, radius, mass, mat, wall_point, wall_nor
             px = wall_normal[q, 0]
             py = wall_normal[q, 1]
             pz = wall_normal[q, 2]
-            d = ((x[i, 0] - wall_point[q, 0]) * px + (x[i, 1] - wall_point[q, 1]) * py
-                 + (x[i, 2] - wall_point[q, 2]) * pz)
+            d = _plane_distance(i, x, wall_point, wall_normal, q)
             delta = ri - d
             bit = np.int64(1) << q
             if delta <= 0.0:
@@ -316,9 +314,7 @@ def near_walls(n, x, radius, reach, wall_point, wall_normal, wall_touch):
         r = radius[i] + reach
         flag = wall_touch[i] != 0
         for q in range(n_walls):
-            if r > ((x[i, 0] - wall_point[q, 0]) * wall_normal[q, 0]
-                    + (x[i, 1] - wall_point[q, 1]) * wall_normal[q, 1]
-                    + (x[i, 2] - wall_point[q, 2]) * wall_normal[q, 2]):
+            if r > _plane_distance(i, x, wall_point, wall_normal, q):
                 flag = True
         if flag:
             near[count] = i

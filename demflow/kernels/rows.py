@@ -104,15 +104,21 @@ def mirrors_of(i, n_rows, gid, offsets, nbr, nbr_gid, mirror):
         if j >= n_rows:
             mirror[k] = -1
             continue
-        lo = offsets[j]
-        hi = offsets[j + 1]
-        while lo < hi:
-            mid = (lo + hi) // 2
-            if nbr_gid[mid] < g:
-                lo = mid + 1
-            else:
-                hi = mid
-        mirror[k] = lo
+        mirror[k] = entry_of(j, g, offsets, nbr_gid)
+
+
+def entry_of(j, g, offsets, nbr_gid):
+    """The entry of row j whose partner has global id g (rows are sorted by partner id:
+    bisection); where g is not listed, the entry before which it would be."""
+    lo = offsets[j]
+    hi = offsets[j + 1]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if nbr_gid[mid] < g:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
 
 
 def remap_row(i, perm, old_offsets, old_nbr_gid, old_spring, offsets, nbr_gid, spring):
@@ -356,6 +362,14 @@ def gather_contacts_row(i, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gi
 
 # --- walls ---------------------------------------------------------------------------------
 
+def plane_distance(i, x, wall_point, wall_normal, q):
+    """Signed distance (m) of particle i's centre from the plane of wall q, positive on the
+    side its unit normal points to (the inside of the domain)."""
+    return ((x[i, 0] - wall_point[q, 0]) * wall_normal[q, 0]
+            + (x[i, 1] - wall_point[q, 1]) * wall_normal[q, 1]
+            + (x[i, 2] - wall_point[q, 2]) * wall_normal[q, 2])
+
+
 def wall_row(i, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, g_wall, prm, opt,
              wall_spring, wall_touch, g, gravity, force, torque, assign):
     """Planar walls on particle i: each wall is the partner b (infinite radius and mass, at
@@ -378,8 +392,7 @@ def wall_row(i, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, g_w
         px = wall_normal[q, 0]
         py = wall_normal[q, 1]
         pz = wall_normal[q, 2]
-        d = ((x[i, 0] - wall_point[q, 0]) * px + (x[i, 1] - wall_point[q, 1]) * py
-             + (x[i, 2] - wall_point[q, 2]) * pz)
+        d = plane_distance(i, x, wall_point, wall_normal, q)
         delta = ri - d
         bit = np.int64(1) << q
         if delta <= 0.0:
@@ -451,9 +464,7 @@ def guard_row(i, x, v, w, radius, gid, lo, hi, wall_point, wall_normal, offsets,
     best = 0.0
     ri = radius[i]
     for q in range(wall_point.shape[0]):
-        dd = ((x[i, 0] - wall_point[q, 0]) * wall_normal[q, 0]
-              + (x[i, 1] - wall_point[q, 1]) * wall_normal[q, 1]
-              + (x[i, 2] - wall_point[q, 2]) * wall_normal[q, 2])
+        dd = plane_distance(i, x, wall_point, wall_normal, q)
         best = max(best, (ri - dd) / ri)
     gi = gid[i]
     for k in range(offsets[i], offsets[i + 1]):
@@ -470,6 +481,6 @@ def guard_row(i, x, v, w, radius, gid, lo, hi, wall_point, wall_normal, offsets,
     return c, best
 
 
-ROW_FUNCTIONS = (cell_of, neighbours_of, sort_row, mirrors_of, remap_row, overlapping, pair,
+ROW_FUNCTIONS = (cell_of, neighbours_of, sort_row, entry_of, mirrors_of, remap_row, overlapping, pair,
                  clear_entry, pair_at_entry, pair_pass_row, gather_pass_row, gather_contacts_row,
-                 wall_row, guard_row)
+                 plane_distance, wall_row, guard_row)

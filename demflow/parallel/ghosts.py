@@ -62,7 +62,7 @@ class GhostExchanger:
         n_ghost = int(self.recv_counts.sum())
         self.version += 1
         p.resize(n, n_ghost)
-        self._exchange(p, Particles.GHOST_FULL, send_counts)
+        self._exchange(p, Particles.GHOST_FULL)
 
     def refresh(self, p: Particles) -> None:
         """x, v and omega of the ghosts, through buffers kept from one rebuild to the next
@@ -95,7 +95,7 @@ class GhostExchanger:
     def send_rows(self) -> np.ndarray:
         return np.concatenate(self.send) if self.send else np.zeros(0, dtype=np.int64)
 
-    def _exchange(self, p, names, send_counts) -> None:
+    def _exchange(self, p, names) -> None:
         width = p.row_width(names)
         recv = self.exchange_rows(p.pack(self.send_rows(), names), width)
         p.unpack_into(recv, p.n_owned, names)

@@ -87,20 +87,19 @@ class ContactSearch(Stage):
         nbr_gid = np.empty(m, dtype=np.int64)
         cells.fill_neighbours(n, p.x, p.radius, self.skin, cell, start, order, dims, p.gid,
                               offsets, nbr, nbr_gid)
-        mirror = np.empty(m, dtype=index)
-        cells.find_mirrors(n, p.gid, offsets, nbr, nbr_gid, mirror)
         touching = np.zeros(m, dtype=np.int8)
+        # no CPU kernel reads an entry's mirror (the GPU's list keeps them)
+        mirror = np.zeros(0, dtype=index)
         if ctx.scene.neighbour.kernel == "two_pass":
             # one buffer row and one spring per pair, not per entry: half the entries compute
-            # no pair; the mirrors serve only to number the pairs
+            # no pair
             slot = np.empty(m, dtype=np.int32)
-            n_pairs = int(cells.pair_slots(n, p.gid, offsets, nbr, nbr_gid, mirror, slot))
+            n_pairs = cells.pair_slots(n, p.gid, offsets, nbr, nbr_gid, slot)
             spring = np.zeros((n_pairs if ctx.history else 0, 3), dtype=p.real)
-            nl = NeighbourList(offsets, nbr, nbr_gid, np.zeros(0, dtype=index), touching,
-                               spring, n, self.skin, slot=slot, n_pairs=n_pairs,
+            nl = NeighbourList(offsets, nbr, nbr_gid, mirror, touching, spring, n, self.skin,
+                               slot=slot, n_pairs=n_pairs,
                                split=cells.row_splits(n, p.gid, offsets, nbr_gid),
                                pair_springs=True)
-            del mirror
             state.pairs = state.pairs.ensure(n_pairs, p.real)
         else:
             spring = np.zeros((m if ctx.history else 0, 3), dtype=p.real)

@@ -62,6 +62,29 @@ def test_mirror_points_back():
     assert np.array_equal(row_of[mirror], nbr)
 
 
+def test_pair_slots_number_each_pair_once():
+    """Both entries of an owned pair share one slot; a ghost partner's entry has its own;
+    the slots are 0 .. n_pairs - 1, each taken by exactly one computing entry."""
+    x, radius = random_packing(600, 0.02, 0.0005, 0.001, 6)
+    gid = np.random.default_rng(6).permutation(600).astype(np.int64) * 3 + 1
+    offsets, nbr, nbr_gid = build_list(x, radius, 0.0004, gid)
+    n_rows = 500                                  # rows 500 .. 599 play ghosts
+    offsets = offsets[:n_rows + 1]
+    m = int(offsets[-1])
+    slot = np.full(m, -1, dtype=np.int32)
+    n_pairs = cells.pair_slots(n_rows, gid, offsets, nbr[:m], nbr_gid[:m], slot)
+    row_of = np.repeat(np.arange(n_rows), np.diff(offsets))
+    pairs = {}
+    for k in range(m):
+        i, j = int(row_of[k]), int(nbr[k])
+        key = (min(gid[i], gid[j]), max(gid[i], gid[j]), j if j >= n_rows else -1)
+        pairs.setdefault(key, set()).add(int(slot[k]))
+    assert all(len(s) == 1 for s in pairs.values()), "a pair with two slots"
+    used = sorted(next(iter(s)) for s in pairs.values())
+    assert used == list(range(n_pairs)), "slots are not 0 .. n_pairs - 1, one per pair"
+    assert any(j >= n_rows for j in nbr[:m]) and n_pairs < m, "ghost and owned pairs present"
+
+
 def test_contact_search_stage_matches_brute_force(tmp_path):
     """The stage (cell re-ordering included) yields the brute-force sets by global id."""
     x, radius = random_packing(2500, 0.03, 0.0004, 0.0012, 9)
