@@ -347,7 +347,8 @@ def describe(scene_path):
                        f"{counts}; imbalance lambda = (L_max - L_avg)/L_max is measured while "
                        f"running; repartition {'weighted' if r.weighted else 'unweighted'} "
                        f"every {r.period} steps or when lambda > {r.imbalance_threshold} "
-                       f"(checked every {r.check_every} steps, hysteresis {r.hysteresis})")
+                       f"(checked every {r.check_every} steps and {r.first_check} steps after "
+                       f"the start, hysteresis {r.hysteresis})")
         if comm is None or comm.rank == 0:
             click.echo(report)
     except DemflowError as exc:

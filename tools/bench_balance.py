@@ -10,7 +10,7 @@ repartitioning with emulated unequal ranks. Writes benchmarks/balance.md and PNG
   slowest rank's share, N/P / s_min; weighted, N / sum(s). Ranks outnumber cores here, so the
   load clock is the kernels' CPU time.
 
-    python tools/bench_balance.py [--pairs 2] [--steps 100]
+    python tools/bench_balance.py [--pairs 2] [--steps 100] [--sections unequal4 ...]
 """
 
 from __future__ import annotations
@@ -119,69 +119,83 @@ def plot(data, path):
     fig.savefig(path, dpi=110)
 
 
+SECTIONS = ("speedup", "unequal4", "unequal2")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pairs", type=int, default=2)
     ap.add_argument("--steps", type=int, default=100)
+    ap.add_argument("--sections", nargs="+", choices=SECTIONS, default=list(SECTIONS),
+                    help="speedup: 2 ranks against 1; unequal4, unequal2: the emulated "
+                         "unequal ranks")
     ap.add_argument("--out", default=str(ROOT / "benchmarks"))
     args = ap.parse_args()
     dest = Path(args.out)
-    one, two = [], []
-    for _ in range(args.pairs):
-        one.append(run(1, scene(args.steps), "one")[1])
-        two.append(run(2, scene(args.steps), "two")[1])
-        print(f"1 rank {one[-1]:.4g}, 2 ranks {two[-1]:.4g} particle-steps/s", flush=True)
-    steps = 3 * args.steps
-    tw, tu, logs = unequal(SPEEDS, steps, args.pairs, "")
-    ideal, gain = ideal_gain(SPEEDS), 1.0 - statistics.median(tw) / statistics.median(tu)
-    # the same with one core per rank on any machine of two cores or more
-    tw2, tu2, _ = unequal(SPEEDS_2, steps, args.pairs, "_2")
-    ideal2, gain2 = ideal_gain(SPEEDS_2), 1.0 - statistics.median(tw2) / statistics.median(tu2)
-    png = dest / "balance.png"
     dest.mkdir(parents=True, exist_ok=True)
-    (dest / "balance_runs.json").write_text(json.dumps(
-        {"one": one, "two": two, "weighted_s": tw, "unweighted_s": tu, "logs": logs,
-         "two_ranks_weighted_s": tw2, "two_ranks_unweighted_s": tu2}, indent=1))
-    try:
-        plot(logs, png)
-    except ImportError:     # a machine without matplotlib: plot balance_runs.json elsewhere
-        print("matplotlib is not installed: no balance.png", file=sys.stderr)
-    speedups = [b / a for a, b in zip(one, two)]
+    steps = 3 * args.steps
+    runs = {}
     lines = ["# Parallel speed and resource-aware balancing on this machine", "",
-             header(command_line()), "",
-             "## 2 ranks against 1 (dense 256k bed, 1 thread per rank)", "",
-             f"particle-steps/s: 1 rank median {statistics.median(one):.4g}, 2 ranks median "
-             f"{statistics.median(two):.4g}; speedup median {statistics.median(speedups):.2f} "
-             f"(min {min(speedups):.2f}, max {max(speedups):.2f}; target 1.8)", "",
-             f"## Emulated unequal ranks: speeds (1, 1, 0.5, 0.25), 4 ranks on {os.cpu_count()} "
-             "cores", "",
-             f"{steps} steps of the dense 256k bed; imbalance checked every 20 steps.", "",
-             "| mode | wall time (median) | runs |", "|---|---|---|",
-             f"| unweighted | {statistics.median(tu):.2f} s | {', '.join(f'{t:.2f}' for t in tu)} |",
-             f"| weighted | {statistics.median(tw):.2f} s | {', '.join(f'{t:.2f}' for t in tw)} |",
-             "", f"time saved by weighting: {100 * gain:.1f} %; ideal from the speeds "
-             f"{100 * ideal:.1f} % (equal shares: N/P / s_min; weighted: N / sum s); achieved / "
-             f"ideal = {gain / ideal:.2f} (target 0.9)", "",
-             ("Four single-threaded ranks share fewer cores here, so a slowed rank's sleep "
-              "frees a core for the others, which a slow node does not: the ideal assumes one "
-              "core per rank." if os.cpu_count() < 4 else "One core per rank."), "",
-             "## Emulated unequal ranks: speeds (1, 0.5), 2 ranks", "",
-             f"{steps} steps of the same bed; one core per rank wherever there are two.", "",
-             "| mode | wall time (median) | runs |", "|---|---|---|",
-             f"| unweighted | {statistics.median(tu2):.2f} s | "
-             f"{', '.join(f'{t:.2f}' for t in tu2)} |",
-             f"| weighted | {statistics.median(tw2):.2f} s | "
-             f"{', '.join(f'{t:.2f}' for t in tw2)} |",
-             "", f"time saved by weighting: {100 * gain2:.1f} %; ideal from the speeds "
-             f"{100 * ideal2:.1f} %; achieved / ideal = {gain2 / ideal2:.2f} (target 0.9)", "",
-             "![lambda, weights and loads](balance.png)", "",
-             "weighted run, repartitions (step, lambda, weights):", ""]
-    for r in logs["weighted"]["repartitions"]:
-        lines.append(f"- {r['step']}: lambda {r['lambda']:.3f}, weights "
-                     f"{[round(w, 3) for w in r['weights']]}")
+             header(command_line()), ""]
+    if "speedup" in args.sections:
+        one, two = [], []
+        for _ in range(args.pairs):
+            one.append(run(1, scene(args.steps), "one")[1])
+            two.append(run(2, scene(args.steps), "two")[1])
+            print(f"1 rank {one[-1]:.4g}, 2 ranks {two[-1]:.4g} particle-steps/s", flush=True)
+        runs.update(one=one, two=two)
+        speedups = [b / a for a, b in zip(one, two)]
+        lines += ["## 2 ranks against 1 (dense 256k bed, 1 thread per rank)", "",
+                  f"particle-steps/s: 1 rank median {statistics.median(one):.4g}, 2 ranks "
+                  f"median {statistics.median(two):.4g}; speedup median "
+                  f"{statistics.median(speedups):.2f} (min {min(speedups):.2f}, max "
+                  f"{max(speedups):.2f}; target 1.8)", ""]
+    logs = None
+    if "unequal4" in args.sections:
+        tw, tu, logs = unequal(SPEEDS, steps, args.pairs, "")
+        runs.update(weighted_s=tw, unweighted_s=tu, logs=logs)
+        lines += [f"## Emulated unequal ranks: speeds (1, 1, 0.5, 0.25), 4 ranks on "
+                  f"{os.cpu_count()} cores", "",
+                  f"{steps} steps of the dense 256k bed; imbalance checked 5 steps after the start, then every 20.", ""]
+        lines += _comparison(tw, tu, SPEEDS)
+        lines += [("Four single-threaded ranks share fewer cores here, so a slowed rank's "
+                   "sleep frees a core for the others, which a slow node does not: the ideal "
+                   "assumes one core per rank." if os.cpu_count() < 4 else
+                   "One core per rank."), ""]
+    if "unequal2" in args.sections:
+        # the same with one core per rank on any machine of two cores or more
+        tw2, tu2, _ = unequal(SPEEDS_2, steps, args.pairs, "_2")
+        runs.update(two_ranks_weighted_s=tw2, two_ranks_unweighted_s=tu2)
+        lines += ["## Emulated unequal ranks: speeds (1, 0.5), 2 ranks", "",
+                  f"{steps} steps of the same bed; one core per rank wherever there are two.",
+                  ""]
+        lines += _comparison(tw2, tu2, SPEEDS_2)
+    (dest / "balance_runs.json").write_text(json.dumps(runs, indent=1))
+    if logs is not None:
+        png = dest / "balance.png"
+        try:
+            plot(logs, png)
+            lines += ["![lambda, weights and loads](balance.png)", ""]
+        except ImportError:  # a machine without matplotlib: plot balance_runs.json elsewhere
+            print("matplotlib is not installed: no balance.png", file=sys.stderr)
+        lines += ["weighted run, repartitions (step, lambda, weights):", ""]
+        for r in logs["weighted"]["repartitions"]:
+            lines.append(f"- {r['step']}: lambda {r['lambda']:.3f}, weights "
+                         f"{[round(w, 3) for w in r['weights']]}")
     text = "\n".join(lines) + "\n"
     (dest / "balance.md").write_text(text)
     print(text)
+
+
+def _comparison(tw, tu, speeds):
+    """Table and gain of weighted against unweighted wall times, beside the ideal gain."""
+    ideal, gain = ideal_gain(speeds), 1.0 - statistics.median(tw) / statistics.median(tu)
+    return ["| mode | wall time (median) | runs |", "|---|---|---|",
+            f"| unweighted | {statistics.median(tu):.2f} s | {', '.join(f'{t:.2f}' for t in tu)} |",
+            f"| weighted | {statistics.median(tw):.2f} s | {', '.join(f'{t:.2f}' for t in tw)} |",
+            "", f"time saved by weighting: {100 * gain:.1f} %; ideal from the speeds "
+            f"{100 * ideal:.1f} % (equal shares: N/P / s_min; weighted: N / sum s); achieved / "
+            f"ideal = {gain / ideal:.2f} (target 0.9)", ""]
 
 
 if __name__ == "__main__":

@@ -273,6 +273,10 @@ class Repartition(Strict):
                                   "threshold - hysteresis before it can trigger again")
     check_every: Annotated[int, Field(ge=1)] = Field(default=100, description="steps between "
                                                      "imbalance checks")
+    first_check: Annotated[int, Field(ge=0)] = Field(
+        default=5, description="steps after the start of a run to the first imbalance check, "
+                               "when sooner than check_every: the initial partition knows "
+                               "nothing of the ranks' speeds; 0: none before check_every")
     on_rebuild: bool = Field(default=False, description="repartition whenever the skin is "
                                                         "used up")
     alpha: Annotated[float, Field(gt=0.0, le=1.0)] = Field(default=1.0,

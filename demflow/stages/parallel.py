@@ -121,6 +121,8 @@ REPARTITION_KEYS = ("rcb_migrate", "ghost_exchange", "contact_search", "history_
 class DecideRepartition(Stage):
     """Repartition when lambda exceeds the threshold (with hysteresis), at a fixed period, or
     (option) whenever the skin is used up; update the weights from the measured loads.
+    Lambda is checked every ``check_every`` steps, and once ``first_check`` steps after the
+    start, when that comes sooner.
 
     With ``cost_aware`` a repartition for lambda also waits until the imbalance has cost more
     than the last repartition did: until L_max - L_avg, the time each rank waited on average
@@ -147,6 +149,9 @@ class DecideRepartition(Stage):
         self.cost = 0.0             # wall time of the last repartition step (s), all ranks
         self.local_cost = 0.0       # this rank's, measured the step after
         self.cost_mark = None
+        # the initial partition knows nothing of the ranks' speeds: check early once
+        first = self.cfg.first_check
+        self.first_check = state.step + first if 0 < first < self.cfg.check_every else -1
         state.repartition = False
 
     def _cost_clock(self, ctx) -> float:
@@ -160,7 +165,8 @@ class DecideRepartition(Stage):
         due_period = cfg.period > 0 and step % cfg.period == 0
         due_rebuild = cfg.on_rebuild and state.rebuild
         state.repartition = False
-        if not (due_period or due_rebuild or step % cfg.check_every == 0):
+        if not (due_period or due_rebuild or step % cfg.check_every == 0
+                or step == self.first_check):
             return
         gathered = np.array(ctx.comm.allgather((ctx.load, self.local_cost)))
         loads = gathered[:, 0]

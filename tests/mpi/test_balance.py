@@ -69,6 +69,15 @@ def test_lambda_falls_below_five_percent_within_three_repartitions(slowed):
     assert np.allclose(w, np.array([4, 4, 2, 1]) / 11, rtol=0.05), w
 
 
+def test_first_check_comes_early(slowed):
+    """The initial partition knows nothing of the speeds: the first imbalance check comes
+    first_check (default 5) steps after the start, not check_every (40) steps, and the
+    others on the multiples of check_every."""
+    steps = [c["step"] for c in slowed[0]["checks"]]
+    assert steps[0] == 5 and slowed[0]["repartitions"][0]["step"] == 5, steps
+    assert all(s % 40 == 0 for s in steps[1:]), steps
+
+
 def _ordered(data):
     w = data["weights"]
     return w[3] < w[2] < min(w[0], w[1])
