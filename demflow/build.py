@@ -134,6 +134,9 @@ class Simulation:
     resumed: bool = False
 
     def start(self, n_steps: int) -> None:
+        # the whole scene's initial arrays (about 100 B per particle, on every rank) serve
+        # only the build and describe(): freed before the state's first list is built
+        self.init = None
         self.ctx.last_step = self.state.step + n_steps
         if self.ctx.device != "cpu" and self.state.device is None:
             from .device import DeviceMirror, activate

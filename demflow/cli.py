@@ -185,7 +185,7 @@ def _execute(make_sim, steps, quiet, comm, say):
     try:
         sim = make_sim()
         n = sim.steps if steps is None else steps
-        n_all = sim.init.n
+        n_all = sim.ctx.n_particles
         say(f"demflow {__version__}: {n_all:,} particles, {n:,} steps of dt = "
             f"{sim.state.dt:.4g} s ({sim.ctx.scene.precision}); stages: "
             f"{', '.join(sim.pipeline.keys)}")

@@ -26,7 +26,8 @@ SCENE = {
                                "cells": [8, 8, 6], "diameter_fraction": 0.95,
                                "speed": [0.2, 0.5], "seed": 3, "material": "m"}}],
     "output": {"rerun": {"every": 20, "points": BUDGET}},
-    "parallel": {"repartition": {"period": 50}},
+    # repartitions at the period alone (no early imbalance check): a fixed logging schedule
+    "parallel": {"repartition": {"period": 50, "first_check": 0}},
 }
 # the stages whose time is logged per rank (output stages time themselves after logging)
 TIMED = ("integrate_first", "rebuild_check", "measure_load", "decide_repartition",

@@ -132,6 +132,18 @@ class HistoryRemap(Stage):
             return False, "tangential: no_history"
         return True, "friction with tangential history"
 
+    def warm(self, state, ctx):
+        # priming builds the first list with no old one to remap from
+        new = state.neighbours
+        if new is None or not new.pair_springs:
+            return
+        none = np.zeros(0, dtype=np.int64)
+        for old_slot in (new.slot, none):     # an old list of pair springs, or per entry
+            cells.remap_pair_springs.warm(new.n_rows, none, new.offsets, new.nbr_gid,
+                                          old_slot, new.spring, state.particles.gid,
+                                          new.offsets, new.nbr, new.nbr_gid, new.slot,
+                                          new.spring)
+
     def run(self, state, ctx):
         old = state.previous_neighbours
         new = state.neighbours

@@ -149,7 +149,8 @@ class DecideRepartition(Stage):
         self.cost = 0.0             # wall time of the last repartition step (s), all ranks
         self.local_cost = 0.0       # this rank's, measured the step after
         self.cost_mark = None
-        # the initial partition knows nothing of the ranks' speeds: check early once
+        # the initial partition knows nothing of the ranks' speeds: check early once, at the
+        # threshold itself (the loads of a few steps are noisy on equal ranks)
         first = self.cfg.first_check
         self.first_check = state.step + first if 0 < first < self.cfg.check_every else -1
         state.repartition = False
@@ -178,9 +179,10 @@ class DecideRepartition(Stage):
         # unweighted shares are equal whatever the loads: a repartition for lambda could not
         # change them, only migrate particles for nothing
         # the work clock counts entries, not seconds: no repartition cost to weigh against
-        due_lambda = cfg.weighted and imbalance_due(
-            loads, cfg.imbalance_threshold if self.balanced else low, self.cost,
-            cfg.cost_aware and self.clock != "work")
+        level = (cfg.imbalance_threshold if self.balanced or step == self.first_check
+                 else low)
+        due_lambda = cfg.weighted and imbalance_due(loads, level, self.cost,
+                                                    cfg.cost_aware and self.clock != "work")
         ctx.repartition_cost = self.cost
         if lam < low:
             self.balanced = True
