@@ -47,11 +47,21 @@ def cell_of(i, x, lo, inv_h, dims):
 
 def neighbours_of(i, x, radius, skin, cell, start, order, dims, gid, k, nbr, nbr_gid, fill):
     """Visit the particles j != i of the 27 cells around i's with |x_i - x_j| < r_i + r_j +
-    skin: count them, or (``fill``) write them from entry k on. Returns the count."""
+    skin: count them, or (``fill``) write them from entry k on. Returns the count.
+
+    Along x, the three cells of each of the nine (y, z) rows around i's are consecutive in
+    cell order, so one range of ``order`` covers them: nine ranges instead of 27."""
     c = cell[i]
-    cx = c % dims[0]
-    cy = (c // dims[0]) % dims[1]
-    cz = c // (dims[0] * dims[1])
+    nx = dims[0]
+    cx = c % nx
+    cy = (c // nx) % dims[1]
+    cz = c // (nx * dims[1])
+    lo_x = max(cx - 1, 0)
+    hi_x = min(cx + 1, nx - 1)
+    xi = x[i, 0]
+    yi = x[i, 1]
+    zi = x[i, 2]
+    ri = radius[i]
     count = 0
     for dz in range(-1, 2):
         z = cz + dz
@@ -61,24 +71,20 @@ def neighbours_of(i, x, radius, skin, cell, start, order, dims, gid, k, nbr, nbr
             y = cy + dy
             if y < 0 or y >= dims[1]:
                 continue
-            for dx in range(-1, 2):
-                xx = cx + dx
-                if xx < 0 or xx >= dims[0]:
+            row = nx * (y + dims[1] * z)
+            for s in range(start[row + lo_x], start[row + hi_x + 1]):
+                j = order[s]
+                if j == i:
                     continue
-                cc = xx + dims[0] * (y + dims[1] * z)
-                for s in range(start[cc], start[cc + 1]):
-                    j = order[s]
-                    if j == i:
-                        continue
-                    rx = x[j, 0] - x[i, 0]
-                    ry = x[j, 1] - x[i, 1]
-                    rz = x[j, 2] - x[i, 2]
-                    cut = radius[i] + radius[j] + skin
-                    if rx * rx + ry * ry + rz * rz < cut * cut:
-                        if fill:
-                            nbr[k + count] = j
-                            nbr_gid[k + count] = gid[j]
-                        count += 1
+                rx = x[j, 0] - xi
+                ry = x[j, 1] - yi
+                rz = x[j, 2] - zi
+                cut = ri + radius[j] + skin
+                if rx * rx + ry * ry + rz * rz < cut * cut:
+                    if fill:
+                        nbr[k + count] = j
+                        nbr_gid[k + count] = gid[j]
+                    count += 1
     return count
 
 
