@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
 import shutil
 import statistics
 import subprocess
@@ -28,7 +27,7 @@ from pathlib import Path
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from benchinfo import ROOT, command_line, header  # noqa: E402
+from benchinfo import ROOT, command_line, header, loop_rate  # noqa: E402
 
 BIN = Path(sys.executable).parent
 WORK = ROOT / "out" / "balance"
@@ -66,10 +65,9 @@ def run(ranks, d, tag):
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=ROOT)
     if out.returncode != 0:
         raise RuntimeError(out.stderr[-3000:])
-    m = re.search(r"done: [\d,]+ steps in ([\d.]+) s \(([\d.e+]+) particle-steps/s", out.stderr)
+    seconds, rate = loop_rate(out.stderr)
     balance = WORK / tag / "balance.json"
-    return float(m.group(1)), float(m.group(2)), (json.loads(balance.read_text())
-                                                  if balance.exists() else None)
+    return seconds, rate, json.loads(balance.read_text()) if balance.exists() else None
 
 
 def unequal(speeds, steps, pairs, suffix):
@@ -156,7 +154,8 @@ def main():
         runs.update(weighted_s=tw, unweighted_s=tu, logs=logs)
         lines += [f"## Emulated unequal ranks: speeds (1, 1, 0.5, 0.25), 4 ranks on "
                   f"{os.cpu_count()} cores", "",
-                  f"{steps} steps of the dense 256k bed; imbalance checked 5 steps after the start, then every 20.", ""]
+                  f"{steps} steps of the dense 256k bed; imbalance checked 5 steps after the "
+                  "start, then every 20.", ""]
         lines += _comparison(tw, tu, SPEEDS)
         lines += [("Four single-threaded ranks share fewer cores here, so a slowed rank's "
                    "sleep frees a core for the others, which a slow node does not: the ideal "

@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
 import shutil
 import subprocess
 import sys
@@ -25,7 +24,7 @@ from pathlib import Path
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from benchinfo import ROOT, command_line, header  # noqa: E402
+from benchinfo import ROOT, command_line, header, loop_rate  # noqa: E402
 
 # heterogeneous mixes: threads per rank (sums to 16 cores)
 MIXES = {"8 ranks, threads 4,4,2,2,1,1,1,1": [4, 4, 2, 2, 1, 1, 1, 1],
@@ -56,11 +55,11 @@ def run(ranks, steps, work, tag, threads=None, weighted=True, period=1000):
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=ROOT)
     if out.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)}\n{out.stderr[-3000:]}")
-    m = re.search(r"done: [\d,]+ steps in ([\d.]+) s \(([\d.e+]+) particle-steps/s", out.stderr)
+    seconds, rate = loop_rate(out.stderr)
     bal = work / tag / "balance.json"
     data = json.loads(bal.read_text()) if bal.exists() else {}
     lam = data["checks"][-1]["lambda"] if data.get("checks") else 0.0
-    return {"seconds": float(m.group(1)), "rate": float(m.group(2)), "lambda": lam,
+    return {"seconds": seconds, "rate": rate, "lambda": lam,
             "weights": data.get("weights"), "owned": data.get("owned"), "log": out.stderr}
 
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 import statistics
 import subprocess
 import sys
@@ -21,7 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_peers import SCENES, WORK, write_inputs  # noqa: E402
-from benchinfo import ROOT, command_line, header  # noqa: E402
+from benchinfo import ROOT, command_line, header, loop_rate  # noqa: E402
 
 
 def run(folder: Path, threads: int) -> float:
@@ -32,8 +31,7 @@ def run(folder: Path, threads: int) -> float:
     out = subprocess.run(cmd, cwd=folder, env=env, capture_output=True, text=True)
     if out.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{out.stderr[-3000:]}")
-    m = re.search(r"done: [\d,]+ steps in [\d.]+ s \(([\d.e+]+) particle-steps/s", out.stderr)
-    return float(m.group(1))
+    return loop_rate(out.stderr)[1]
 
 
 def main():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import platform
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -51,3 +52,11 @@ def header(command: str) -> str:
 
 def command_line() -> str:
     return "python " + " ".join([os.path.relpath(sys.argv[0], ROOT)] + sys.argv[1:])
+
+
+def loop_rate(log: str) -> tuple[float, float]:
+    """(seconds, particle-steps/s) of the time loop, from the ``done:`` line of a run's log."""
+    m = re.search(r"done: [\d,]+ steps in ([\d.]+) s \(([\d.e+]+) particle-steps/s", log)
+    if m is None:
+        raise RuntimeError("no 'done:' line in the run's log:\n" + log[-2000:])
+    return float(m.group(1)), float(m.group(2))

@@ -487,6 +487,6 @@ def guard_row(i, x, v, w, radius, gid, lo, hi, wall_point, wall_normal, offsets,
     return c, best
 
 
-ROW_FUNCTIONS = (cell_of, neighbours_of, sort_row, entry_of, mirrors_of, remap_row, overlapping, pair,
-                 clear_entry, pair_at_entry, pair_pass_row, gather_pass_row, gather_contacts_row,
+ROW_FUNCTIONS = (cell_of, neighbours_of, sort_row, entry_of, mirrors_of, remap_row, overlapping,
+                 pair, clear_entry, pair_at_entry, pair_pass_row, gather_pass_row, gather_contacts_row,
                  plane_distance, wall_row, guard_row)

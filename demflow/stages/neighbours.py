@@ -135,9 +135,13 @@ class HistoryRemap(Stage):
     def warm(self, state, ctx):
         # priming builds the first list with no old one to remap from
         new = state.neighbours
-        if new is None or not new.pair_springs:
+        if new is None:
             return
         none = np.zeros(0, dtype=np.int64)
+        if not new.pair_springs:
+            cells.remap_history.warm(new.n_rows, none, new.offsets, new.nbr_gid, new.spring,
+                                     new.offsets, new.nbr_gid, new.spring)
+            return
         for old_slot in (new.slot, none):     # an old list of pair springs, or per entry
             cells.remap_pair_springs.warm(new.n_rows, none, new.offsets, new.nbr_gid,
                                           old_slot, new.spring, state.particles.gid,
