@@ -25,7 +25,7 @@ def pair_contacts(state) -> int:
     if nl is None or not nl.n_entries:
         return 0
     return int(cpu.count_touching(nl.n_rows, p.gid, nl.offsets, nl.nbr, nl.nbr_gid,
-                                  nl.touching))
+                                  nl.touching, nl.pair_springs))
 
 
 def totals(state, ctx) -> dict:

@@ -186,15 +186,16 @@ class NeighbourList:
 
 @dataclass
 class PairBuffer:
-    """Pair results of the CPU two-pass contact kernel, one row of 9 per pair: the force on
-    the lower-id particle (N), its torque and the partner's (N m), contiguous so that a
-    gather reads one 72-byte row per contact; grown, never per step."""
+    """Pair results of the CPU two-pass contact kernel, one row of 6 per pair: the force on
+    the lower-id particle (N) and its torque (N m), contiguous so that the gather reads one
+    48-byte row per contact (the higher-id side is summed where the pair is computed);
+    grown, never per step."""
 
     rows: np.ndarray
 
     @staticmethod
     def sized(n: int, real) -> "PairBuffer":
-        return PairBuffer(np.zeros((n, 9), dtype=real))
+        return PairBuffer(np.zeros((n, 6), dtype=real))
 
     def ensure(self, n: int, real) -> "PairBuffer":
         if self.rows.shape[0] >= n:

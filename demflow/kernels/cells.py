@@ -115,7 +115,7 @@ def _number_pairs(n_rows, gid, offsets, nbr, nbr_gid, slot):
     for i in range(n_rows):
         gi = gid[i]
         for k in range(offsets[i], offsets[i + 1]):
-            if gi < nbr_gid[k] or nbr[k] >= n_rows:
+            if gi > nbr_gid[k] or nbr[k] >= n_rows:
                 slot[k] = count
                 count += 1
     return count
@@ -127,16 +127,16 @@ def _share_slots(n_rows, gid, offsets, nbr, nbr_gid, slot):
         gi = gid[i]
         for k in range(offsets[i], offsets[i + 1]):
             j = nbr[k]
-            if gi < nbr_gid[k] or j >= n_rows:
+            if gi > nbr_gid[k] or j >= n_rows:
                 continue
             slot[k] = slot[rows.entry_of(j, gi, offsets, nbr_gid)]
 
 
 def pair_slots(n_rows, gid, offsets, nbr, nbr_gid, slot) -> int:
     """slot[k]: the row of the pair buffer (and spring) that holds entry k's pair. Each pair
-    has one row, numbered in list order at its computing entry (the lower id's, or the owned
-    side of a pair with a ghost); the other entry of an owned pair finds it in the partner's
-    row by bisection. Returns the number of pairs."""
+    has one row, numbered in list order at its computing entry (the higher id's, or the owned
+    side of a pair with a ghost: cpu.pair_pass); the other entry of an owned pair finds it in
+    the partner's row by bisection. Returns the number of pairs."""
     count = _number_pairs(n_rows, gid, offsets, nbr, nbr_gid, slot)
     _share_slots(n_rows, gid, offsets, nbr, nbr_gid, slot)
     return int(count)
@@ -161,7 +161,7 @@ def row_splits(n_rows, gid, offsets, nbr_gid):
 def remap_pair_springs(n_rows, perm, old_offsets, old_nbr_gid, old_slot, old_spring, gid,
                        offsets, nbr, nbr_gid, slot, spring):
     """:func:`remap_history` into a list that keeps one spring per pair (row slot[k]): each
-    pair's computing entry (the lower id's, or the owned side of a pair with a ghost) takes
+    pair's computing entry (the higher id's, or the owned side of a pair with a ghost) takes
     the spring of its partner in the old row, which sits in row old_slot[a] of
     ``old_spring`` (old_slot: the old list's slots, or 0, 1, 2, ... for a list of one spring
     per entry). Only computing entries write, so no two threads write one row; every spring
@@ -173,7 +173,7 @@ def remap_pair_springs(n_rows, perm, old_offsets, old_nbr_gid, old_slot, old_spr
         a_end = old_offsets[o + 1]
         for k in range(offsets[i], offsets[i + 1]):
             g = nbr_gid[k]
-            if not (gi < g or nbr[k] >= n_rows):
+            if not (gi > g or nbr[k] >= n_rows):
                 continue
             while a < a_end and old_nbr_gid[a] < g:
                 a += 1

@@ -8,9 +8,10 @@ sum depends on the thread count, the particle order or the rebuild schedule.
 
 Two equivalent contact kernels (identical bits, different cost):
 
-* ``two_pass``: :func:`pair_pass` evaluates each pair once, at the entry of the lower-id
-  particle (or at the owned side of a pair with a ghost), into a pair buffer;
-  :func:`gather_pass` then sums each particle's contributions in row order.
+* ``two_pass``: :func:`pair_pass` evaluates each pair once, at the entry of the higher-id
+  particle (or at the owned side of a pair with a ghost), which adds its side at once (its
+  lower-id partners come first in its sum) and stores the lower-id particle's side in a pair
+  buffer; :func:`gather_pass` then adds each particle's higher-id partners from the buffer.
 * ``gather``: :func:`gather_contacts` evaluates each pair from both sides (twice the law work,
   no pair buffer).
 """
@@ -52,28 +53,38 @@ def _clear_pair(k, s, history, spring, touching):
 
 @parallel_kernel
 def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, ghosts, nbr, slot, e_tab,
-              g_tab, prm, opt, spring, pair_buf, touching, status):
-    """Pass 1 of ``two_pass``: every pair once, at its computing entry k (the lower-id
-    particle's, or the owned side of a pair with a ghost), stored in buffer row slot[k]:
-    force on the lower-id particle, its torque, the partner's torque (N, N m). A pair out of
-    contact stores zeros, so that the gather adds it without a test: x + 0.0 is x for every
-    partial sum (which starts at +0.0 and so is never -0.0). A row's entries from split[i]
-    on have higher-id partners; below it only ghost partners (``ghosts``: the rank has some)
-    are computed here. The tangential spring of the pair is kept in row slot[k] of ``spring``
-    too (NeighbourList.pair_springs). See rows.pair_pass_row."""
+              g_tab, prm, opt, spring, pair_buf, touching, status, force, torque):
+    """Pass 1 of ``two_pass``: every pair once, at its computing entry k (the higher-id
+    particle's, or the owned side of a pair with a ghost). Row i's entries below split[i]
+    (its lower-id partners) come first in its ascending-id sum, so i adds its own side of
+    those pairs at once and writes the partial sum to force[i], torque[i] (N, N m; overwritten:
+    contacts are the first force stage). The lower-id particle's side (its force and torque)
+    goes to buffer row slot[k], for :func:`gather_pass` to add in its turn; so does i's own
+    side of a pair with a higher-id ghost, which comes after. A pair out of contact stores
+    zeros, so that the gather adds it without a test: x + 0.0 is x for every partial sum
+    (which starts at +0.0 and so is never -0.0); a skipped term leaves i's sum as x - 0.0
+    would. Entries from split[i] on are computed here only for ghost partners (``ghosts``:
+    the rank has some). The pair's tangential spring is kept in row slot[k] of ``spring``
+    (NeighbourList.pair_springs; the lower-id particle's view)."""
     history = opt[O_HISTORY] != 0
     for i in prange(n_rows):
         mid = split[i]
-        first = offsets[i] if ghosts else mid
-        for k in range(first, offsets[i + 1]):
+        last = offsets[i + 1] if ghosts else mid
+        fx = 0.0
+        fy = 0.0
+        fz = 0.0
+        tx = 0.0
+        ty = 0.0
+        tz = 0.0
+        for k in range(offsets[i], last):
             j = nbr[k]
-            lower = k >= mid        # i has the lower id
-            if not lower and j < n_rows:
+            higher = k >= mid       # j has the higher id: i is the pair's a
+            if higher and j < n_rows:
                 continue  # computed by j
             s = slot[k]
             # int64 on both sides: the prange index may be unsigned, and int64/uint64 unify
             # to float
-            if lower:
+            if higher:
                 a = np.int64(i)
                 b = np.int64(j)
             else:
@@ -81,7 +92,7 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, ghosts, n
                 b = np.int64(i)
             if not _overlapping(a, b, x, radius):
                 _clear_pair(k, s, history, spring, touching)
-                for c in range(9):
+                for c in range(6):
                     pair_buf[s, c] = 0.0
                 continue
             sx = 0.0
@@ -97,7 +108,7 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, ghosts, n
                 status[1] = min(gid[i], gid[j])
             if not res[0]:
                 _clear_pair(k, s, history, spring, touching)
-                for c in range(9):
+                for c in range(6):
                     pair_buf[s, c] = 0.0
                 continue
             touching[k] = 1
@@ -105,42 +116,49 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, ghosts, n
                 spring[s, 0] = res[10]
                 spring[s, 1] = res[11]
                 spring[s, 2] = res[12]
+            if not higher:
+                # i is b: minus the pair force, b's torque, in i's sum now
+                fx -= res[1]
+                fy -= res[2]
+                fz -= res[3]
+                tx += res[7]
+                ty += res[8]
+                tz += res[9]
+                if j >= n_rows:
+                    continue  # the ghost's side is its own rank's
             pair_buf[s, 0] = res[1]
             pair_buf[s, 1] = res[2]
             pair_buf[s, 2] = res[3]
             pair_buf[s, 3] = res[4]
             pair_buf[s, 4] = res[5]
             pair_buf[s, 5] = res[6]
-            pair_buf[s, 6] = res[7]
-            pair_buf[s, 7] = res[8]
-            pair_buf[s, 8] = res[9]
+        force[i, 0] = fx
+        force[i, 1] = fy
+        force[i, 2] = fz
+        torque[i, 0] = tx
+        torque[i, 1] = ty
+        torque[i, 2] = tz
 
 
 @parallel_kernel
 def gather_pass(n_rows, offsets, split, slot, pair_buf, force, torque):
-    """Pass 2 of ``two_pass``: each particle sums its contacts in ascending partner id into
-    force and torque (overwritten: contacts are the first force stage): the entries below
-    split[i] (lower-id partners: minus the pair force, the partner-side torque), then the rest
-    (the pair force and torque as stored). See rows.gather_pass_row (the same with one buffer
-    row per entry). Every entry adds its pair's buffer row, zeros out of contact (see
-    :func:`pair_pass`), so the pass reads only the slots and one 72-byte row per entry."""
+    """Pass 2 of ``two_pass``: each particle continues its sum from :func:`pair_pass` with
+    its higher-id partners, in ascending id: each adds the pair force on the lower-id
+    particle and its torque, as stored in buffer row slot[k] (zeros out of contact). The
+    pass reads the slots and one 48-byte row of its higher-id half of the entries only. See
+    rows.gather_pass_row (the GPU's form, summing a row's every entry)."""
     for i in prange(n_rows):
-        fx = 0.0
-        fy = 0.0
-        fz = 0.0
-        tx = 0.0
-        ty = 0.0
-        tz = 0.0
         mid = split[i]
-        for k in range(offsets[i], mid):
-            s = slot[k]
-            fx -= pair_buf[s, 0]
-            fy -= pair_buf[s, 1]
-            fz -= pair_buf[s, 2]
-            tx += pair_buf[s, 6]
-            ty += pair_buf[s, 7]
-            tz += pair_buf[s, 8]
-        for k in range(mid, offsets[i + 1]):
+        end = offsets[i + 1]
+        if mid == end:
+            continue
+        fx = force[i, 0]
+        fy = force[i, 1]
+        fz = force[i, 2]
+        tx = torque[i, 0]
+        ty = torque[i, 1]
+        tz = torque[i, 2]
+        for k in range(mid, end):
             s = slot[k]
             fx += pair_buf[s, 0]
             fy += pair_buf[s, 1]
@@ -376,13 +394,19 @@ def verlet_final(n, v, w, force, torque, inv_mass, inv_inertia, dt, rotate):
 
 
 @jit
-def count_touching(n_rows, gid, offsets, nbr, nbr_gid, touching):
-    """Number of touching pairs, each counted on the rank that owns its lower id."""
+def count_touching(n_rows, gid, offsets, nbr, nbr_gid, touching, at_higher):
+    """Number of touching pairs, each counted on the rank that owns its lower id.
+    ``at_higher``: an owned pair's flag is at its higher-id entry (the CPU two-pass list),
+    else at its lower-id entry; a pair with a ghost is flagged at its owned entry."""
     c = 0
     for i in range(n_rows):
         gi = gid[i]
         for k in range(offsets[i], offsets[i + 1]):
-            if gi < nbr_gid[k]:     # each pair once over all ranks: by its lower id
+            lower = gi < nbr_gid[k]     # each pair once over all ranks: by its lower id
+            if nbr[k] >= n_rows:
+                if lower:
+                    c += touching[k]
+            elif lower != at_higher:
                 c += touching[k]
     return c
 

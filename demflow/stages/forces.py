@@ -38,7 +38,7 @@ class ContactForces(Stage):
             cpu.pair_pass(nl.n_rows, p.gid, p.x, p.v, p.omega, p.radius, p.mass, p.material,
                           nl.offsets, nl.split, p.n_ghost > 0, nl.nbr, nl.slot,
                           t.e_star, t.g_star, self.prm, opt, nl.spring, pb.rows, nl.touching,
-                          state.status)
+                          state.status, p.force, p.torque)
             cpu.gather_pass(nl.n_rows, nl.offsets, nl.split, nl.slot, pb.rows, p.force,
                             p.torque)
         else:

@@ -55,4 +55,4 @@ def write_scene(path: Path, d: dict) -> Path:
 def last_snapshot(out: Path):
     with h5py.File(out / "snapshots.h5") as f:
         g = f["snapshots"][sorted(f["snapshots"])[-1]]
-        return {k: g[k][:] for k in ("id", "x", "v", "omega")}, dict(g.attrs)
+        return {k: g[k][:] for k in ("id", "x", "v", "omega", "radius")}, dict(g.attrs)

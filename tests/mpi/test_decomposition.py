@@ -50,6 +50,20 @@ def test_contacts_and_repartitions_happen(runs):
     assert np.abs(snap["omega"]).max() > 0
 
 
+@pytest.mark.parametrize("n", [1, 2, 3, 4])
+def test_contact_count_is_each_pair_once(runs, n):
+    """The snapshot's contact count (each pair counted once over all ranks, at the rank of
+    its lower id, from the flags the force kernel left) equals a brute-force count of the
+    overlapping pairs of the snapshot's positions: exact integers, no tolerance."""
+    (snap, attrs), _ = runs[n]
+    x, r = snap["x"], snap["radius"]
+    # the kernel's test in its own arithmetic: dx^2 + dy^2 + dz^2 < (r_a + r_b)^2
+    dx, dy, dz = (x[:, None, c] - x[None, :, c] for c in range(3))
+    rsum = r[:, None] + r[None, :]
+    overlapping = np.triu(dx * dx + dy * dy + dz * dz < rsum * rsum, k=1)
+    assert attrs["contacts"] == int(overlapping.sum()) > 500
+
+
 @pytest.mark.parametrize("n", [2, 3, 4])
 def test_bit_identical_to_one_rank(runs, n):
     (ref, _), _ = runs[1]
