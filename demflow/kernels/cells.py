@@ -20,8 +20,26 @@ def grid_for(x, n, cell_size):
     Returns (lo, inv_h, dims)."""
     if n == 0:
         return grid_for_bounds(None, None, 0, cell_size)
-    pts = np.asarray(x[:n], dtype=np.float64)
-    return grid_for_bounds(pts.min(axis=0), pts.max(axis=0), n, cell_size)
+    lo, hi = bounding_box(x, n)
+    return grid_for_bounds(lo, hi, n, cell_size)
+
+
+@jit
+def bounding_box(x, n):
+    """(lo, hi) of the first n points (m, float64), in one pass over them."""
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for d in range(3):
+        lo[d] = x[0, d]
+        hi[d] = x[0, d]
+    for i in range(1, n):
+        for d in range(3):
+            v = x[i, d]
+            if v < lo[d]:
+                lo[d] = v
+            elif v > hi[d]:
+                hi[d] = v
+    return lo, hi
 
 
 def grid_for_bounds(lo, hi, n, cell_size):
@@ -89,7 +107,7 @@ def count_neighbours(n_rows, x, radius, skin, cell, start, order, dims):
     none = np.empty(0, dtype=np.int64)
     for i in prange(n_rows):
         counts[i] = rows.neighbours_of(np.int64(i), x, radius, skin, cell, start, order, dims,
-                                       none, 0, none, none, False)
+                                       none, 0, none, none, False, 0)
     return counts
 
 
@@ -98,8 +116,97 @@ def fill_neighbours(n_rows, x, radius, skin, cell, start, order, dims, gid, offs
     """Fill each row, then sort it by partner global id."""
     for i in prange(n_rows):
         rows.neighbours_of(np.int64(i), x, radius, skin, cell, start, order, dims, gid,
-                           offsets[i], nbr, nbr_gid, True)
+                           offsets[i], nbr, nbr_gid, True, offsets[i + 1])
         rows.sort_row(offsets[i], offsets[i + 1], nbr, nbr_gid)
+
+
+@parallel_kernel
+def fill_chunks(n_rows, n_chunks, x, radius, skin, cell, start, order, dims, gid, base, cap_end,
+                nbr, nbr_gid, row_end, split, n_comp):
+    """Fill the rows in one pass, without counting them first: the rows are cut into
+    ``n_chunks`` consecutive ranges, and range c writes its rows one after the other from
+    entry base[c], below cap_end[c] (capacities estimated from the previous list). Each row is
+    sorted by partner id as it is written; row_end[i] is its end entry, split[i] its first
+    entry with a higher-id partner (as :func:`row_splits`) and n_comp[i] the number of pairs
+    it computes in the CPU two-pass kernel (its lower-id partners and its higher-id ghosts).
+    Returns, per range, its entry count, or -1 where it ran out of room (then nothing of it
+    is valid and the caller counts the rows first). The rows are the same however many
+    ranges there are; :func:`compact_chunks` closes the gaps between them."""
+    used = np.empty(n_chunks, dtype=np.int64)
+    for c in prange(n_chunks):
+        lo = c * n_rows // n_chunks
+        hi = (c + 1) * n_rows // n_chunks
+        k = base[c]
+        end = cap_end[c]
+        full = False
+        for i in range(lo, hi):
+            count = rows.neighbours_of(np.int64(i), x, radius, skin, cell, start, order, dims,
+                                       gid, k, nbr, nbr_gid, True, end)
+            if k + count > end:
+                full = True
+                break
+            rows.sort_row(k, k + count, nbr, nbr_gid)
+            gi = gid[i]
+            mid = k
+            while mid < k + count and nbr_gid[mid] < gi:
+                mid += 1
+            comp = mid - k
+            for q in range(mid, k + count):
+                if nbr[q] >= n_rows:
+                    comp += 1
+            k += count
+            row_end[i] = k
+            split[i] = mid
+            n_comp[i] = comp
+        used[c] = -1 if full else k - base[c]
+    return used
+
+
+@jit
+def compact_chunks(n_rows, base, used, nbr, nbr_gid, row_end, split, offsets):
+    """Move the ranges of :func:`fill_chunks` down to close the gaps between them (in order,
+    each to a lower or equal place, so no entry is overwritten before it is moved), and set
+    offsets (n_rows + 1) and split to the packed entries. Returns the entry count."""
+    n_chunks = base.shape[0]
+    dst = 0
+    offsets[0] = 0
+    for c in range(n_chunks):
+        lo = c * n_rows // n_chunks
+        hi = (c + 1) * n_rows // n_chunks
+        src = base[c]
+        shift = src - dst
+        if shift:
+            for q in range(used[c]):
+                nbr[dst + q] = nbr[src + q]
+                nbr_gid[dst + q] = nbr_gid[src + q]
+        for i in range(lo, hi):
+            offsets[i + 1] = row_end[i] - shift
+            split[i] = split[i] - shift
+        dst += used[c]
+    return dst
+
+
+@parallel_kernel
+def _number_from(n_rows, gid, offsets, nbr, nbr_gid, first, slot):
+    for i in prange(n_rows):
+        gi = gid[i]
+        s = first[i]
+        for k in range(offsets[i], offsets[i + 1]):
+            if gi > nbr_gid[k] or nbr[k] >= n_rows:
+                slot[k] = s
+                s += 1
+
+
+def slots_from_counts(n_rows, gid, offsets, nbr, nbr_gid, n_comp, slot) -> int:
+    """:func:`pair_slots` from the rows' computing-entry counts (:func:`fill_chunks`), in
+    parallel: row i numbers its computing entries in list order from the sum of the counts
+    of the rows before it; then each other entry of an owned pair takes the slot of its
+    partner's entry by bisection. Returns the number of pairs."""
+    first = np.zeros(n_rows + 1, dtype=np.int64)
+    np.cumsum(n_comp[:n_rows], out=first[1:])
+    _number_from(n_rows, gid, offsets, nbr, nbr_gid, first, slot)
+    _share_slots(n_rows, gid, offsets, nbr, nbr_gid, slot)
+    return int(first[n_rows])
 
 
 @parallel_kernel

@@ -196,7 +196,7 @@ def count_neighbours(n_rows, x, radius, skin, cell, start, order, dims, counts):
     i = cuda.grid(1)
     if i < n_rows:
         counts[i] = _neighbours_of(i, x, radius, skin, cell, start, order, dims, counts, 0,
-                                   counts, counts, False)
+                                   counts, counts, False, 0)
 
 
 @cuda.jit(cache=True)
@@ -206,7 +206,7 @@ def fill_neighbours(n_rows, x, radius, skin, cell, start, order, dims, gid, offs
     i = cuda.grid(1)
     if i < n_rows:
         _neighbours_of(i, x, radius, skin, cell, start, order, dims, gid, offsets[i], nbr,
-                       nbr_gid, True)
+                       nbr_gid, True, offsets[i + 1])
         _sort_row(offsets[i], offsets[i + 1], nbr, nbr_gid)
 
 

@@ -45,9 +45,11 @@ def cell_of(i, x, lo, inv_h, dims):
     return c
 
 
-def neighbours_of(i, x, radius, skin, cell, start, order, dims, gid, k, nbr, nbr_gid, fill):
+def neighbours_of(i, x, radius, skin, cell, start, order, dims, gid, k, nbr, nbr_gid, fill,
+                  limit):
     """Visit the particles j != i of the 27 cells around i's with |x_i - x_j| < r_i + r_j +
-    skin: count them, or (``fill``) write them from entry k on. Returns the count.
+    skin: count them, or (``fill``) write them from entry k on, below entry ``limit`` (the
+    count goes on past it, so that the caller sees the overflow). Returns the count.
 
     Along x, the three cells of each of the nine (y, z) rows around i's are consecutive in
     cell order, so one range of ``order`` covers them: nine ranges instead of 27."""
@@ -81,7 +83,7 @@ def neighbours_of(i, x, radius, skin, cell, start, order, dims, gid, k, nbr, nbr
                 rz = x[j, 2] - zi
                 cut = ri + radius[j] + skin
                 if rx * rx + ry * ry + rz * rz < cut * cut:
-                    if fill:
+                    if fill and k + count < limit:
                         nbr[k + count] = j
                         nbr_gid[k + count] = gid[j]
                     count += 1

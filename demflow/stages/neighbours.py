@@ -8,9 +8,10 @@ cell for memory locality; the order never changes a result (sums run in partner-
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
-from ..kernels import cells
+from ..kernels import cells, dispatch
 from ..pipeline import OnRebuild, Stage
 from ..state import NeighbourList, PairBuffer
 
@@ -43,6 +44,7 @@ class ContactSearch(Stage):
         self.skin = ctx.skin
         self.cell_size = 2.0 * ctx.r_max + self.skin
         state.pairs = PairBuffer.sized(0, p.real)
+        self.one_pass_builds = 0      # builds filled without a count (see _fill_once)
 
     def run(self, state, ctx):
         p = state.particles
@@ -76,17 +78,26 @@ class ContactSearch(Stage):
             gcell = cells.cell_index(p.n_ghost, p.x[n:], lo, inv_h, dims)
             cell = np.concatenate([cell, gcell])
         start, order = cells.bin_by_cell(cell, n_cells)
-        counts = cells.count_neighbours(n, p.x, p.radius, self.skin, cell, start, order, dims)
-        offsets = np.zeros(n + 1, dtype=np.int64)
-        np.cumsum(counts, out=offsets[1:])
-        m = int(offsets[-1])
         # row indices in 32 bits where they fit: less memory and traffic per entry; global
         # ids keep 64
         index = np.int32 if p.n_total < 2 ** 31 else np.int64
-        nbr = np.empty(m, dtype=index)
-        nbr_gid = np.empty(m, dtype=np.int64)
-        cells.fill_neighbours(n, p.x, p.radius, self.skin, cell, start, order, dims, p.gid,
-                              offsets, nbr, nbr_gid)
+        grid = (p.x, p.radius, self.skin, cell, start, order, dims)
+        filled = self._fill_once(n, p.gid, grid, index, old)
+        if filled is None:
+            # no earlier list to size the rows from, or a range outgrew its estimate: count
+            # the rows, then fill them
+            counts = cells.count_neighbours(n, *grid)
+            offsets = np.zeros(n + 1, dtype=np.int64)
+            np.cumsum(counts, out=offsets[1:])
+            m = int(offsets[-1])
+            nbr = np.empty(m, dtype=index)
+            nbr_gid = np.empty(m, dtype=np.int64)
+            cells.fill_neighbours(n, *grid, p.gid, offsets, nbr, nbr_gid)
+            split = n_comp = None
+        else:
+            offsets, nbr, nbr_gid, split, n_comp = filled
+            m = int(offsets[-1])
+            self.one_pass_builds += 1
         touching = np.zeros(m, dtype=np.int8)
         # no CPU kernel reads an entry's mirror (the GPU's list keeps them)
         mirror = np.zeros(0, dtype=index)
@@ -94,12 +105,14 @@ class ContactSearch(Stage):
             # one buffer row and one spring per pair, not per entry: half the entries compute
             # no pair
             slot = np.empty(m, dtype=np.int32)
-            n_pairs = cells.pair_slots(n, p.gid, offsets, nbr, nbr_gid, slot)
+            if n_comp is None:
+                n_pairs = cells.pair_slots(n, p.gid, offsets, nbr, nbr_gid, slot)
+                split = cells.row_splits(n, p.gid, offsets, nbr_gid)
+            else:
+                n_pairs = cells.slots_from_counts(n, p.gid, offsets, nbr, nbr_gid, n_comp, slot)
             spring = np.zeros((n_pairs if ctx.history else 0, 3), dtype=p.real)
             nl = NeighbourList(offsets, nbr, nbr_gid, mirror, touching, spring, n, self.skin,
-                               slot=slot, n_pairs=n_pairs,
-                               split=cells.row_splits(n, p.gid, offsets, nbr_gid),
-                               pair_springs=True)
+                               slot=slot, n_pairs=n_pairs, split=split, pair_springs=True)
             state.pairs = state.pairs.ensure(n_pairs, p.real)
         else:
             spring = np.zeros((m if ctx.history else 0, 3), dtype=p.real)
@@ -115,6 +128,42 @@ class ContactSearch(Stage):
                                                     p.wall_touch)
         p.x_ref[:n] = p.x[:n]
         state.n_builds += 1
+
+    # room for this much more than the previous list held over the same rows: between two
+    # builds no particle moves more than skin/2, so a row's partners change little
+    ROOM = 1.1
+    ROOM_MIN = 64
+
+    def _fill_once(self, n, gid, grid, index, old):
+        """The list in one pass over the rows (:func:`cells.fill_chunks`), sized from the
+        previous list; returns (offsets, nbr, nbr_gid, split, n_comp), or None where there is
+        no previous list or a range of rows outgrew its room."""
+        if old is None or n == 0 or old.n_rows == 0:
+            return None
+        n_chunks = numba.get_num_threads() if n >= dispatch.PARALLEL_MIN else 1
+        bounds = np.arange(n_chunks + 1, dtype=np.int64) * n // n_chunks
+        if old.n_rows == n:
+            # the rows keep their places but for the cell re-ordering of particles that moved
+            expected = np.diff(old.offsets[bounds])
+        else:
+            expected = np.diff(bounds) * (old.offsets[old.n_rows] / old.n_rows)
+        room = (np.asarray(expected, dtype=np.float64) * self.ROOM).astype(np.int64) \
+            + self.ROOM_MIN
+        cap_end = np.cumsum(room)
+        base = cap_end - room
+        size = int(cap_end[-1])
+        nbr = np.empty(size, dtype=index)
+        nbr_gid = np.empty(size, dtype=np.int64)
+        row_end = np.empty(n, dtype=np.int64)
+        split = np.empty(n, dtype=np.int64)
+        n_comp = np.empty(n, dtype=np.int64)
+        used = cells.fill_chunks(n, n_chunks, *grid, gid, base, cap_end, nbr, nbr_gid, row_end,
+                                 split, n_comp)
+        if (used < 0).any():
+            return None
+        offsets = np.empty(n + 1, dtype=np.int64)
+        m = cells.compact_chunks(n, base, used, nbr, nbr_gid, row_end, split, offsets)
+        return offsets, nbr[:m], nbr_gid[:m], split, n_comp
 
 
 class HistoryRemap(Stage):

@@ -85,6 +85,57 @@ def test_pair_slots_number_each_pair_once():
     assert any(j >= n_rows for j in nbr[:m]) and n_pairs < m, "ghost and owned pairs present"
 
 
+def one_pass_list(x, radius, skin, gid, n_rows, room):
+    """cells.fill_chunks + compact_chunks over len(room) ranges of the n_rows rows, range c
+    given room[c] entries; returns (used, offsets, nbr, nbr_gid, split, n_comp)."""
+    n = x.shape[0]
+    lo, inv_h, dims = cells.grid_for(x, n, 2 * radius.max() + skin)
+    cell = cells.cell_index(n, x, lo, inv_h, dims)
+    start, order = cells.bin_by_cell(cell, int(np.prod(dims)))
+    room = np.asarray(room, dtype=np.int64)
+    cap_end = np.cumsum(room)
+    base = cap_end - room
+    nbr = np.full(cap_end[-1], -7, dtype=np.int32)
+    nbr_gid = np.full(cap_end[-1], -7, dtype=np.int64)
+    row_end, split, n_comp = (np.empty(n_rows, dtype=np.int64) for _ in range(3))
+    used = cells.fill_chunks(n_rows, len(room), x, radius, skin, cell, start, order, dims, gid,
+                             base, cap_end, nbr, nbr_gid, row_end, split, n_comp)
+    if (used < 0).any():
+        return used, None, None, None, None, None
+    offsets = np.empty(n_rows + 1, dtype=np.int64)
+    m = cells.compact_chunks(n_rows, base, used, nbr, nbr_gid, row_end, split, offsets)
+    return used, offsets, nbr[:m], nbr_gid[:m], split, n_comp
+
+
+@pytest.mark.parametrize("n_chunks", [1, 3, 7])
+def test_one_pass_fill_equals_counted_fill(n_chunks):
+    """Filled in one pass over any number of row ranges, with room to spare, the list, its
+    splits and its pair slots are those of the counted fill, entry for entry; a range given
+    too little room reports it (-1) instead of writing past it."""
+    x, radius = random_packing(600, 0.02, 0.0005, 0.001, 6)
+    gid = np.random.default_rng(7).permutation(600).astype(np.int64) * 3 + 1
+    skin, n_rows = 0.0004, 500                  # rows 500 .. 599 play ghosts
+    offsets, nbr, nbr_gid = build_list(x, radius, skin, gid)
+    offsets = offsets[:n_rows + 1]
+    m = int(offsets[-1])
+    rows_per = np.diff(np.arange(n_chunks + 1) * n_rows // n_chunks)
+    room = rows_per * 40 + 3 * np.arange(n_chunks)       # unequal gaps between the ranges
+    used, off1, nbr1, gid1, split1, n_comp = one_pass_list(x, radius, skin, gid, n_rows, room)
+    assert (used >= 0).all() and used.sum() == m
+    assert np.array_equal(off1, offsets)
+    assert np.array_equal(nbr1, nbr[:m]) and np.array_equal(gid1, nbr_gid[:m])
+    assert np.array_equal(split1, cells.row_splits(n_rows, gid, offsets, nbr_gid[:m]))
+    slot_ref = np.empty(m, dtype=np.int32)
+    slot = np.empty(m, dtype=np.int32)
+    n_ref = cells.pair_slots(n_rows, gid, offsets, nbr[:m], nbr_gid[:m], slot_ref)
+    assert cells.slots_from_counts(n_rows, gid, offsets, nbr1, gid1, n_comp, slot) == n_ref
+    assert np.array_equal(slot, slot_ref)
+    # the last range gets a row less room than it needs
+    room[-1] = used[-1] - 1
+    used2 = one_pass_list(x, radius, skin, gid, n_rows, room)[0]
+    assert used2[-1] == -1 and (used2[:-1] == used[:-1]).all()
+
+
 def test_contact_search_stage_matches_brute_force(tmp_path):
     """The stage (cell re-ordering included) yields the brute-force sets by global id."""
     x, radius = random_packing(2500, 0.03, 0.0004, 0.0012, 9)
@@ -98,5 +149,18 @@ def test_contact_search_stage_matches_brute_force(tmp_path):
     p, nl = sim.state.particles, sim.state.neighbours
     ref = cells.brute_force_neighbours(x, radius, 0.0003, np.arange(2500))
     assert not np.array_equal(p.gid, np.arange(2500)), "rows must have been re-ordered by cell"
+    for i in range(2500):
+        assert list(nl.nbr_gid[nl.offsets[i]:nl.offsets[i + 1]]) == ref[p.gid[i]]
+    # a rebuild after the particles moved is filled in one pass, sized from this list
+    stage = sim.pipeline["contact_search"]
+    rng = np.random.default_rng(10)
+    p.x[:2500] += rng.uniform(-0.0003, 0.0003, size=(2500, 3))
+    x_now = np.empty_like(x)
+    x_now[p.gid[:2500]] = p.x[:2500]
+    before = stage.one_pass_builds
+    stage.run(sim.state, sim.ctx)
+    assert stage.one_pass_builds == before + 1
+    p, nl = sim.state.particles, sim.state.neighbours
+    ref = cells.brute_force_neighbours(x_now, radius, 0.0003, np.arange(2500))
     for i in range(2500):
         assert list(nl.nbr_gid[nl.offsets[i]:nl.offsets[i + 1]]) == ref[p.gid[i]]
