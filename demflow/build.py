@@ -189,7 +189,9 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
     ``replace`` maps stage keys to stage objects; ``device`` is cpu, cuda or auto (default:
     the scene's ``parallel.devices``, else cpu)."""
     from .device import choose_device
+    from .memory import return_large_blocks
 
+    return_large_blocks()
     base = Path(scene_path).parent if scene_path and not scene_path.startswith("<") else Path(".")
     size = comm.size if comm is not None else 1
     rank = comm.rank if comm is not None else 0

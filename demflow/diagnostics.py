@@ -15,8 +15,10 @@ from .kernels import cpu
 def translational_energy(p, n=None) -> float:
     """This rank's sum 1/2 m v^2 over its first n (default: owned) particles (J)."""
     n = p.n_owned if n is None else n
-    v = p.v[:n].astype(np.float64)
-    return float(0.5 * np.sum(p.mass[:n].astype(np.float64) * np.einsum("ij,ij->i", v, v)))
+    return float(cpu.body_energies(n, p.mass, p.radius, p.x, p.v, p.omega, _NO_GRAVITY)[0])
+
+
+_NO_GRAVITY = np.zeros(3)
 
 
 def pair_contacts(state) -> int:
@@ -30,19 +32,12 @@ def pair_contacts(state) -> int:
 
 def totals(state, ctx) -> dict:
     p = state.particles
-    n = p.n_owned
-    m = p.mass[:n].astype(np.float64)
-    w = p.omega[:n].astype(np.float64)
-    inertia = 0.4 * m * p.radius[:n].astype(np.float64) ** 2
-    out = {
-        "ke_trans": translational_energy(p),
-        "ke_rot": float(0.5 * np.sum(inertia * np.einsum("ij,ij->i", w, w))),
-        "pe_grav": float(-np.sum(m * (p.x[:n].astype(np.float64) @ np.asarray(ctx.gravity)))),
-    }
-    wall_delta = _wall_overlaps(state, ctx)
-    out["pe_elastic"] = elastic_energy(state, ctx, wall_delta)
+    ke_t, ke_r, pe_g = cpu.body_energies(p.n_owned, p.mass, p.radius, p.x, p.v, p.omega,
+                                         np.asarray(ctx.gravity, dtype=np.float64))
+    out = {"ke_trans": float(ke_t), "ke_rot": float(ke_r), "pe_grav": float(pe_g)}
+    pe_walls, out["wall_contacts"] = _walls(state, ctx)
+    out["pe_elastic"] = elastic_energy(state, ctx) + pe_walls
     out["contacts"] = pair_contacts(state)
-    out["wall_contacts"] = int(np.sum(wall_delta > 0.0))
     if ctx.comm is not None and ctx.size > 1:
         from mpi4py import MPI
 
@@ -53,38 +48,29 @@ def totals(state, ctx) -> dict:
     return out
 
 
-def _wall_overlaps(state, ctx):
+def _walls(state, ctx) -> tuple[float, int]:
+    """(elastic energy (J), contacts) of this rank's particle-wall contacts."""
     p = state.particles
-    n = p.n_owned
     if ctx.wall_points.shape[0] == 0:
-        return np.zeros((n, 0))
-    d = np.einsum("iqk,qk->iq", p.x[:n, None, :] - ctx.wall_points[None], ctx.wall_normals)
-    return p.radius[:n, None] - d
+        return 0.0, 0
+    energy, contacts = cpu.wall_energy(p.n_owned, p.x, p.radius, p.material, ctx.wall_points,
+                                       ctx.wall_normals, ctx.tables.e_wall,
+                                       ctx.scene.contact.law == "linear",
+                                       float(ctx.tables.prm[cpu.P_KN]))
+    return float(energy), int(contacts)
 
 
-def elastic_energy(state, ctx, wall_delta=None) -> float:
+def elastic_energy(state, ctx) -> float:
+    """Elastic energy of this rank's particle-particle contacts (J)."""
     p = state.particles
-    n = p.n_owned
     t = ctx.tables
     nl = state.neighbours
-    linear = ctx.scene.contact.law == "linear"
-    total = 0.0
-    if nl is not None and nl.n_entries:
-        if linear:
-            total += _linear_pair_energy(p, nl, float(t.prm[cpu.P_KN]))
-        else:
-            total += float(cpu.hertz_pair_energy(nl.n_rows, p.gid, p.x, p.radius, p.material,
-                                                 nl.offsets, nl.nbr, nl.nbr_gid, t.e_star))
-    delta = _wall_overlaps(state, ctx) if wall_delta is None else wall_delta
-    if delta.size:
-        dpos = np.where(delta > 0.0, delta, 0.0)
-        r = p.radius[:n, None].astype(np.float64)
-        if linear:
-            total += float(np.sum(0.5 * t.prm[cpu.P_KN] * dpos ** 2))
-        else:
-            es = t.e_wall[p.material[:n]][:, None]
-            total += float(np.sum(8.0 / 15.0 * es * np.sqrt(r) * dpos ** 2.5))
-    return total
+    if nl is None or not nl.n_entries:
+        return 0.0
+    if ctx.scene.contact.law == "linear":
+        return _linear_pair_energy(p, nl, float(t.prm[cpu.P_KN]))
+    return float(cpu.hertz_pair_energy(nl.n_rows, p.gid, p.x, p.radius, p.material,
+                                       nl.offsets, nl.nbr, nl.nbr_gid, t.e_star))
 
 
 def _linear_pair_energy(p, nl, kn):

@@ -188,19 +188,14 @@ class NeighbourList:
 class PairBuffer:
     """Pair results of the CPU two-pass contact kernel, one row of 6 per pair: the force on
     the lower-id particle (N) and its torque (N m), contiguous so that the gather reads one
-    48-byte row per contact (the higher-id side is summed where the pair is computed);
-    grown, never per step."""
+    48-byte row per contact (the higher-id side is summed where the pair is computed).
+    Scratch of one step: each list build allocates it for its pairs, none per step."""
 
     rows: np.ndarray
 
     @staticmethod
     def sized(n: int, real) -> "PairBuffer":
         return PairBuffer(np.zeros((n, 6), dtype=real))
-
-    def ensure(self, n: int, real) -> "PairBuffer":
-        if self.rows.shape[0] >= n:
-            return self
-        return PairBuffer.sized(int(n * 1.25) + 16, real)
 
 
 class Timers:

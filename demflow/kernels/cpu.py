@@ -428,3 +428,47 @@ def hertz_pair_energy(n_rows, gid, x, radius, mat, offsets, nbr, nbr_gid, e_tab)
                 r_star = radius[i] * radius[j] / (radius[i] + radius[j])
                 total += laws.hertz_elastic_energy(e_tab[mat[i], mat[j]], r_star, delta)
     return total
+
+
+@jit
+def wall_energy(n, x, radius, mat, wall_point, wall_normal, e_wall, linear, kn):
+    """(elastic energy (J), contacts) of the particle-wall contacts of the first n rows:
+    overlap delta = r - d with a plane at distance d; 8/15 E*_wall sqrt(r) delta^(5/2) for
+    Hertz (:func:`laws.hertz_elastic_energy`, R* = r), 1/2 kn delta^2 for the linear law.
+    One pass, no temporary arrays."""
+    total = 0.0
+    contacts = 0
+    for i in range(n):
+        r = np.float64(radius[i])
+        for q in range(wall_point.shape[0]):
+            delta = r - _plane_distance(i, x, wall_point, wall_normal, q)
+            if delta > 0.0:
+                contacts += 1
+                if linear:
+                    total += 0.5 * kn * delta * delta
+                else:
+                    total += laws.hertz_elastic_energy(e_wall[mat[i]], r, delta)
+    return total, contacts
+
+
+@jit
+def body_energies(n, mass, radius, x, v, w, g):
+    """(1/2 m v^2, 1/2 I omega^2 with I = 2/5 m R^2, -m g . x) summed over the first n rows
+    (J), in float64, in one pass without temporary arrays."""
+    ke_t = 0.0
+    ke_r = 0.0
+    pe = 0.0
+    for i in range(n):
+        m = np.float64(mass[i])
+        r = np.float64(radius[i])
+        vx = np.float64(v[i, 0])
+        vy = np.float64(v[i, 1])
+        vz = np.float64(v[i, 2])
+        wx = np.float64(w[i, 0])
+        wy = np.float64(w[i, 1])
+        wz = np.float64(w[i, 2])
+        ke_t += 0.5 * m * (vx * vx + vy * vy + vz * vz)
+        ke_r += 0.5 * (0.4 * m * r * r) * (wx * wx + wy * wy + wz * wz)
+        pe -= m * (np.float64(x[i, 0]) * g[0] + np.float64(x[i, 1]) * g[1]
+                   + np.float64(x[i, 2]) * g[2])
+    return ke_t, ke_r, pe

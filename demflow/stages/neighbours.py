@@ -60,6 +60,11 @@ class ContactSearch(Stage):
                                 slot=old.slot if old.pair_springs else None,
                                 pair_springs=old.pair_springs)
             state.neighbours = None
+            # the pair buffer holds nothing from one step to the next: freed while the new
+            # list and the old springs are both held (the peak of a run's memory), it is
+            # allocated again for the new pairs (page faults of ~15 ms per build at 256k
+            # particles, against ~200 B per particle less at the peak)
+            state.pairs = PairBuffer.sized(0, p.real)
         lo, inv_h, dims = cells.grid_for(p.x, p.n_total, self.cell_size)
         n_cells = int(np.prod(dims))
         # spatial order of the owned rows, for locality
@@ -113,7 +118,7 @@ class ContactSearch(Stage):
             spring = np.zeros((n_pairs if ctx.history else 0, 3), dtype=p.real)
             nl = NeighbourList(offsets, nbr, nbr_gid, mirror, touching, spring, n, self.skin,
                                slot=slot, n_pairs=n_pairs, split=split, pair_springs=True)
-            state.pairs = state.pairs.ensure(n_pairs, p.real)
+            state.pairs = PairBuffer.sized(n_pairs, p.real)
         else:
             spring = np.zeros((m if ctx.history else 0, 3), dtype=p.real)
             nl = NeighbourList(offsets, nbr, nbr_gid, mirror, touching, spring, n, self.skin)
