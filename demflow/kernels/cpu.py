@@ -294,8 +294,8 @@ def wall_forces(n_listed, rows, x, v, w, radius, mass, mat, wall_point, wall_nor
                 opt[O_LAW], e_wall[mi], g_wall[mi], ri, mass[i], prm[P_KN], prm[P_KT],
                 prm[P_BETA], prm[P_MU], prm[P_MUR], opt[O_CLIP] != 0, opt[O_DAMP] != 0,
                 history, opt[O_UPDATE] != 0, opt[O_CAP_TOTAL] != 0, prm[P_DT],
-                -px, -py, -pz, delta, ri - 0.5 * delta, 0.0,
-                v[i, 0], v[i, 1], v[i, 2], w[i, 0], w[i, 1], w[i, 2], 0.0, 0.0, 0.0, sx, sy, sz)
+                (-px, -py, -pz), delta, ri - 0.5 * delta, 0.0, (v[i, 0], v[i, 1], v[i, 2]),
+                (w[i, 0], w[i, 1], w[i, 2]), (0.0, 0.0, 0.0), (sx, sy, sz))
             fx += res[0]
             fy += res[1]
             fz += res[2]

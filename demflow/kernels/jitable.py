@@ -24,8 +24,11 @@ LAW_FUNCTIONS = (
     laws.hertz_elastic_energy,
 )
 
+# the laws are inlined into their callers at numba IR level too (no call passes the pair's
+# values through memory); a call must then have fewer than 30 arguments, which Python would
+# otherwise compile as a call with *args (see laws.contact)
 for _fn in LAW_FUNCTIONS:
-    register_jitable(error_model="numpy")(_fn)
+    register_jitable(error_model="numpy", inline="always")(_fn)
 
 # the row bodies of the kernels are inlined into their loops at numba IR level: a call
 # would pass every array structure on each row

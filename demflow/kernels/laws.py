@@ -173,16 +173,25 @@ def rolling_torque(wx, wy, wz, rolling_friction, r_star, fn):
 
 def contact(law, e_star, g_star, r_star, m_star, k_normal, k_tangential, beta, friction,
             rolling_friction, clip, damping, history, update, cap_total, dt,
-            nx, ny, nz, delta, lever_a, lever_b,
-            vx, vy, vz, wax, way, waz, wbx, wby, wbz, sx, sy, sz):
+            n, delta, lever_a, lever_b, v, wa, wb, spring):
     """One contact in canonical orientation: force on ``a``, torques on ``a`` and ``b``, spring.
 
-    ``v`` is v_a - v_b (m/s); ``wa``, ``wb`` the angular velocities (rad/s); ``lever_a`` and
+    ``n`` is the unit normal (a tuple of 3), ``v`` is v_a - v_b (m/s); ``wa``, ``wb`` the
+    angular velocities (rad/s); ``spring`` the tangential spring (m); ``lever_a`` and
     ``lever_b`` the distances from the centres to the contact point, R - delta/2 (m); for a
     wall ``lever_b`` is 0 and ``wb`` is zero. The torque on ``b`` follows from the force on
     ``b`` being -F_a applied at -lever_b n. Returns
     (fx, fy, fz, tax, tay, taz, tbx, tby, tbz, sx, sy, sz).
+
+    Vectors travel as tuples so that a call has fewer than 30 arguments: Python compiles a
+    longer call into one with ``*args``, which numba can neither inline nor pass without
+    packing every value (the contact kernels ran ~20 % slower so).
     """
+    nx, ny, nz = n
+    vx, vy, vz = v
+    wax, way, waz = wa
+    wbx, wby, wbz = wb
+    sx, sy, sz = spring
     if law == LAW_HERTZ:
         kn, kt, gamma_n, gamma_t = hertz_coefficients(e_star, g_star, r_star, m_star, delta, beta)
     else:

@@ -191,9 +191,9 @@ def pair(a, b, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, sx, sy, sz):
         opt[O_LAW], e_tab[ia, ib], g_tab[ia, ib], r_star, m_star, prm[P_KN], prm[P_KT],
         prm[P_BETA], prm[P_MU], prm[P_MUR], opt[O_CLIP] != 0, opt[O_DAMP] != 0,
         opt[O_HISTORY] != 0, opt[O_UPDATE] != 0, opt[O_CAP_TOTAL] != 0, prm[P_DT],
-        nx, ny, nz, delta, ra - 0.5 * delta, rb - 0.5 * delta,
-        v[a, 0] - v[b, 0], v[a, 1] - v[b, 1], v[a, 2] - v[b, 2],
-        w[a, 0], w[a, 1], w[a, 2], w[b, 0], w[b, 1], w[b, 2], sx, sy, sz)
+        (nx, ny, nz), delta, ra - 0.5 * delta, rb - 0.5 * delta,
+        (v[a, 0] - v[b, 0], v[a, 1] - v[b, 1], v[a, 2] - v[b, 2]),
+        (w[a, 0], w[a, 1], w[a, 2]), (w[b, 0], w[b, 1], w[b, 2]), (sx, sy, sz))
     return (True, res[0], res[1], res[2], res[3], res[4], res[5], res[6], res[7], res[8],
             res[9], res[10], res[11], False)
 
@@ -423,8 +423,8 @@ def wall_row(i, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, g_w
             opt[O_LAW], e_wall[mi], g_wall[mi], ri, mass[i], prm[P_KN], prm[P_KT],
             prm[P_BETA], prm[P_MU], prm[P_MUR], opt[O_CLIP] != 0, opt[O_DAMP] != 0,
             history, opt[O_UPDATE] != 0, opt[O_CAP_TOTAL] != 0, prm[P_DT],
-            -px, -py, -pz, delta, ri - 0.5 * delta, 0.0,
-            v[i, 0], v[i, 1], v[i, 2], w[i, 0], w[i, 1], w[i, 2], 0.0, 0.0, 0.0, sx, sy, sz)
+            (-px, -py, -pz), delta, ri - 0.5 * delta, 0.0, (v[i, 0], v[i, 1], v[i, 2]),
+            (w[i, 0], w[i, 1], w[i, 2]), (0.0, 0.0, 0.0), (sx, sy, sz))
         fx += res[0]
         fy += res[1]
         fz += res[2]
