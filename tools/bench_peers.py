@@ -186,6 +186,9 @@ def main():
         n = write_inputs(name, spec, folder)
         with tempfile.TemporaryDirectory() as cache:     # compilation measured on its own
             cold = run_demflow(folder, args.threads, cache_dir=cache)
+        # fills the default kernel cache, so that no timed run compiles (its peak memory
+        # would be the compiler's)
+        run_demflow(folder, args.threads)
         d_runs, l_runs = [], []
         for k in range(args.pairs):
             d_runs.append(run_demflow(folder, args.threads))

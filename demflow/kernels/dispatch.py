@@ -62,12 +62,21 @@ def jit(fn=None, *, inline=False):
     return wrap if fn is None else wrap(fn)
 
 
-def _clone(fn, suffix):
-    g = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + suffix, fn.__defaults__,
+def _clone(fn, suffix, **names):
+    """A copy of fn named with ``suffix`` (its own entry in the kernel cache), its global
+    ``names`` bound to other objects (numba compiles global values as constants)."""
+    scope = fn.__globals__
+    if names:
+        scope = dict(scope)
+        scope.update(names)
+    g = types.FunctionType(fn.__code__, scope, fn.__name__ + suffix, fn.__defaults__,
                            fn.__closure__)
     g.__qualname__ = fn.__qualname__ + suffix
     g.__doc__ = fn.__doc__
     return g
+
+
+clone = _clone
 
 
 class Kernel:

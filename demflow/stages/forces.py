@@ -27,6 +27,10 @@ class ContactForces(Stage):
         self.opt = ctx.tables.opt.copy()
         self.opt_setup = self.opt.copy()
         self.opt_setup[cpu.O_UPDATE] = 0
+        if ctx.scene.neighbour.kernel == "two_pass":
+            from ..kernels import specialize
+
+            self.pair_pass = specialize.pair_pass(*specialize.options(self.opt, self.prm))
 
     def run(self, state, ctx):
         p = state.particles
@@ -35,10 +39,10 @@ class ContactForces(Stage):
         opt = self.opt_setup if ctx.priming else self.opt
         if ctx.scene.neighbour.kernel == "two_pass":
             pb = state.pairs
-            cpu.pair_pass(nl.n_rows, p.gid, p.x, p.v, p.omega, p.radius, p.mass, p.material,
-                          nl.offsets, nl.split, p.n_ghost > 0, nl.nbr, nl.slot,
-                          t.e_star, t.g_star, self.prm, opt, nl.spring, pb.rows, nl.touching,
-                          state.status, p.force, p.torque)
+            self.pair_pass(nl.n_rows, p.gid, p.x, p.v, p.omega, p.radius, p.mass, p.material,
+                           nl.offsets, nl.split, p.n_ghost > 0, nl.nbr, nl.slot,
+                           t.e_star, t.g_star, self.prm, opt, nl.spring, pb.rows, nl.touching,
+                           state.status, p.force, p.torque)
             cpu.gather_pass(nl.n_rows, nl.offsets, nl.split, nl.slot, pb.rows, p.force,
                             p.torque)
         else:
