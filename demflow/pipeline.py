@@ -177,7 +177,9 @@ class Pipeline:
             with ctx.timers.time("setup"):
                 for s in self.stages:
                     if s.key in keys:
+                        t0 = time.perf_counter()
                         self.run_stage(s, state, ctx)
+                        ctx.prime_seconds[s.key] = time.perf_counter() - t0
                 if state.device is None:
                     for s in self.stages:
                         s.warm(state, ctx)

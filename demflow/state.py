@@ -283,6 +283,8 @@ class RunContext:
     boxes: np.ndarray = None
     history_log: list = field(default_factory=list)   # (step, lambda, loads, new weights)
     lambda_log: list = field(default_factory=list)    # (step, lambda) at every check
+    # seconds of each stage in the set-up force evaluation (Pipeline.prime), this rank
+    prime_seconds: dict = field(default_factory=dict)
     resumed: bool = False          # continuing from a checkpoint
     device: str = "cpu"            # where this rank's kernels run: cpu or cuda:<i>
     stop_requested: bool = False   # a signal arrived: checkpoint (if configured) and stop

@@ -45,6 +45,9 @@ class ContactSearch(Stage):
         self.cell_size = 2.0 * ctx.r_max + self.skin
         state.pairs = PairBuffer.sized(0, p.real)
         self.one_pass_builds = 0      # builds filled without a count (see _fill_once)
+        # this stage's last list (rows, offsets): the room of the next one-pass fill; not the
+        # state's list, which after a migration or a resume holds only the stored springs
+        self.last_built = None
 
     def run(self, state, ctx):
         p = state.particles
@@ -87,7 +90,7 @@ class ContactSearch(Stage):
         # ids keep 64
         index = np.int32 if p.n_total < 2 ** 31 else np.int64
         grid = (p.x, p.radius, self.skin, cell, start, order, dims)
-        filled = self._fill_once(n, p.gid, grid, index, old)
+        filled = self._fill_once(n, p.gid, grid, index)
         if filled is None:
             # no earlier list to size the rows from, or a range outgrew its estimate: count
             # the rows, then fill them
@@ -133,25 +136,27 @@ class ContactSearch(Stage):
                                                     p.wall_touch)
         p.x_ref[:n] = p.x[:n]
         state.n_builds += 1
+        self.last_built = (n, offsets)
 
     # room for this much more than the previous list held over the same rows: between two
     # builds no particle moves more than skin/2, so a row's partners change little
     ROOM = 1.1
     ROOM_MIN = 64
 
-    def _fill_once(self, n, gid, grid, index, old):
+    def _fill_once(self, n, gid, grid, index):
         """The list in one pass over the rows (:func:`cells.fill_chunks`), sized from the
-        previous list; returns (offsets, nbr, nbr_gid, split, n_comp), or None where there is
-        no previous list or a range of rows outgrew its room."""
-        if old is None or n == 0 or old.n_rows == 0:
+        previous list this stage built; returns (offsets, nbr, nbr_gid, split, n_comp), or
+        None where there is none or a range of rows outgrew its room."""
+        if self.last_built is None or n == 0 or self.last_built[0] == 0:
             return None
+        last_n, last_offsets = self.last_built
         n_chunks = numba.get_num_threads() if n >= dispatch.PARALLEL_MIN else 1
         bounds = np.arange(n_chunks + 1, dtype=np.int64) * n // n_chunks
-        if old.n_rows == n:
+        if last_n == n:
             # the rows keep their places but for the cell re-ordering of particles that moved
-            expected = np.diff(old.offsets[bounds])
-        else:
-            expected = np.diff(bounds) * (old.offsets[old.n_rows] / old.n_rows)
+            expected = np.diff(last_offsets[bounds])
+        else:       # a migration changed the rows: the mean entries per row
+            expected = np.diff(bounds) * (last_offsets[last_n] / last_n)
         room = (np.asarray(expected, dtype=np.float64) * self.ROOM).astype(np.int64) \
             + self.ROOM_MIN
         cap_end = np.cumsum(room)

@@ -128,7 +128,8 @@ class DecideRepartition(Stage):
     than the last repartition did: until L_max - L_avg, the time each rank waited on average
     for the slowest since the last repartition, exceeds the wall time of the last
     repartition step's migration, ghost rebuild and contact search (slowest rank) -- the
-    rule of D. M. Nicol and J. H. Saltz, IEEE Trans. Comput. 37 (1988) 1073.
+    rule of D. M. Nicol and J. H. Saltz, IEEE Trans. Comput. 37 (1988) 1073. Before the
+    first repartition the set-up's ghost exchange, list build and remap stand for its cost.
     """
 
     key = "decide_repartition"
@@ -147,7 +148,12 @@ class DecideRepartition(Stage):
         # only lambda > threshold does, so noise near one level cannot make it oscillate
         self.balanced = False
         self.cost = 0.0             # wall time of the last repartition step (s), all ranks
-        self.local_cost = 0.0       # this rank's, measured the step after
+        # this rank's, measured the step after; before the first repartition, the set-up's
+        # ghost exchange, list build and remap: what any repartition costs at least (a
+        # migration comes on top), so that the first check does not move particles to
+        # correct an imbalance of a few steps that costs less (noise on equal ranks)
+        # (known after the set-up: taken at the first step)
+        self.local_cost = None
         self.cost_mark = None
         # the initial partition knows nothing of the ranks' speeds: check early once, at the
         # threshold itself (the loads of a few steps are noisy on equal ranks)
@@ -160,6 +166,8 @@ class DecideRepartition(Stage):
 
     def run(self, state, ctx):
         cfg, step = self.cfg, state.step
+        if self.local_cost is None:
+            self.local_cost = sum(ctx.prime_seconds.get(k, 0.0) for k in REPARTITION_KEYS)
         if self.cost_mark is not None:      # the repartition step has run since the mark
             self.local_cost = self._cost_clock(ctx) - self.cost_mark
             self.cost_mark = None
