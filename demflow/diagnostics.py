@@ -11,14 +11,13 @@ import numpy as np
 
 from .kernels import cpu
 
+_NO_GRAVITY = np.zeros(3)   # body_energies' g where only the kinetic energy is wanted
+
 
 def translational_energy(p, n=None) -> float:
     """This rank's sum 1/2 m v^2 over its first n (default: owned) particles (J)."""
     n = p.n_owned if n is None else n
     return float(cpu.body_energies(n, p.mass, p.radius, p.x, p.v, p.omega, _NO_GRAVITY)[0])
-
-
-_NO_GRAVITY = np.zeros(3)
 
 
 def pair_contacts(state) -> int:

@@ -150,14 +150,10 @@ def fill_chunks(n_rows, n_chunks, x, radius, skin, cell, start, order, dims, gid
             mid = k
             while mid < k + count and nbr_gid[mid] < gi:
                 mid += 1
-            comp = mid - k
-            for q in range(mid, k + count):
-                if nbr[q] >= n_rows:
-                    comp += 1
+            n_comp[i] = rows.computed_pairs(k, mid, k + count, nbr, n_rows)
             k += count
             row_end[i] = k
             split[i] = mid
-            n_comp[i] = comp
         used[c] = -1 if full else k - base[c]
     return used
 
@@ -197,11 +193,23 @@ def _number_from(n_rows, gid, offsets, nbr, nbr_gid, first, slot):
                 s += 1
 
 
+@parallel_kernel
+def pair_counts(n_rows, offsets, split, nbr):
+    """n_comp[i]: the pairs row i computes in the CPU two-pass kernel (rows.computed_pairs),
+    for a list filled after a count (:func:`fill_chunks` gives them itself)."""
+    n_comp = np.empty(n_rows, dtype=np.int64)
+    for i in prange(n_rows):
+        n_comp[i] = rows.computed_pairs(offsets[i], split[i], offsets[i + 1], nbr, n_rows)
+    return n_comp
+
+
 def slots_from_counts(n_rows, gid, offsets, nbr, nbr_gid, n_comp, slot) -> int:
-    """:func:`pair_slots` from the rows' computing-entry counts (:func:`fill_chunks`), in
-    parallel: row i numbers its computing entries in list order from the sum of the counts
-    of the rows before it; then each other entry of an owned pair takes the slot of its
-    partner's entry by bisection. Returns the number of pairs."""
+    """slot[k]: the row of the pair buffer (and spring) that holds entry k's pair, from the
+    rows' computed-pair counts. Each pair has one row, numbered in list order at its
+    computing entry (the higher id's, or the owned side of a pair with a ghost:
+    cpu.pair_pass), row i from the sum of the counts of the rows before it; the other entry
+    of an owned pair finds it in the partner's row by bisection. Returns the number of
+    pairs."""
     first = np.zeros(n_rows + 1, dtype=np.int64)
     np.cumsum(n_comp[:n_rows], out=first[1:])
     _number_from(n_rows, gid, offsets, nbr, nbr_gid, first, slot)
@@ -216,18 +224,6 @@ def find_mirrors(n_rows, gid, offsets, nbr, nbr_gid, mirror):
         rows.mirrors_of(np.int64(i), n_rows, gid, offsets, nbr, nbr_gid, mirror)
 
 
-@jit
-def _number_pairs(n_rows, gid, offsets, nbr, nbr_gid, slot):
-    count = 0
-    for i in range(n_rows):
-        gi = gid[i]
-        for k in range(offsets[i], offsets[i + 1]):
-            if gi > nbr_gid[k] or nbr[k] >= n_rows:
-                slot[k] = count
-                count += 1
-    return count
-
-
 @parallel_kernel
 def _share_slots(n_rows, gid, offsets, nbr, nbr_gid, slot):
     for i in prange(n_rows):
@@ -240,13 +236,10 @@ def _share_slots(n_rows, gid, offsets, nbr, nbr_gid, slot):
 
 
 def pair_slots(n_rows, gid, offsets, nbr, nbr_gid, slot) -> int:
-    """slot[k]: the row of the pair buffer (and spring) that holds entry k's pair. Each pair
-    has one row, numbered in list order at its computing entry (the higher id's, or the owned
-    side of a pair with a ghost: cpu.pair_pass); the other entry of an owned pair finds it in
-    the partner's row by bisection. Returns the number of pairs."""
-    count = _number_pairs(n_rows, gid, offsets, nbr, nbr_gid, slot)
-    _share_slots(n_rows, gid, offsets, nbr, nbr_gid, slot)
-    return int(count)
+    """:func:`slots_from_counts` for a list given without its splits and counts."""
+    split = row_splits(n_rows, gid, offsets, nbr_gid)
+    return slots_from_counts(n_rows, gid, offsets, nbr, nbr_gid,
+                             pair_counts(n_rows, offsets, split, nbr), slot)
 
 
 @parallel_kernel

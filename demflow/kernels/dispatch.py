@@ -62,7 +62,7 @@ def jit(fn=None, *, inline=False):
     return wrap if fn is None else wrap(fn)
 
 
-def _clone(fn, suffix, **names):
+def clone(fn, suffix, **names):
     """A copy of fn named with ``suffix`` (its own entry in the kernel cache), its global
     ``names`` bound to other objects (numba compiles global values as constants)."""
     scope = fn.__globals__
@@ -76,8 +76,6 @@ def _clone(fn, suffix, **names):
     return g
 
 
-clone = _clone
-
 
 class Kernel:
     """A ``prange`` kernel whose first argument is its row count.
@@ -90,7 +88,7 @@ class Kernel:
         self.min_rows = min_rows
         with _cache_dir():
             self.parallel = njit(parallel=True, cache=True, error_model="numpy")(fn)
-            self.serial = njit(cache=True, error_model="numpy")(_clone(fn, "_serial"))
+            self.serial = njit(cache=True, error_model="numpy")(clone(fn, "_serial"))
         self.__doc__ = fn.__doc__
         self.__name__ = fn.__name__
         self.__wrapped__ = fn

@@ -104,6 +104,17 @@ def sort_row(lo, hi, nbr, nbr_gid):
         nbr[b + 1] = jj
 
 
+def computed_pairs(lo, mid, end, nbr, n_rows):
+    """How many of the entries [lo, end) of a row whose higher-id partners start at ``mid``
+    compute their pair in the CPU two-pass kernel: the lower-id partners, and the higher-id
+    ghosts (a ghost's side is its own rank's)."""
+    count = mid - lo
+    for k in range(mid, end):
+        if nbr[k] >= n_rows:
+            count += 1
+    return count
+
+
 def mirrors_of(i, n_rows, gid, offsets, nbr, nbr_gid, mirror):
     """mirror[k]: the entry of row j = nbr[k] that points back at i, or -1 for a ghost j."""
     g = gid[i]
@@ -489,6 +500,7 @@ def guard_row(i, x, v, w, radius, gid, lo, hi, wall_point, wall_normal, offsets,
     return c, best
 
 
-ROW_FUNCTIONS = (cell_of, neighbours_of, sort_row, entry_of, mirrors_of, remap_row, overlapping,
+ROW_FUNCTIONS = (cell_of, neighbours_of, sort_row, computed_pairs, entry_of, mirrors_of,
+                 remap_row, overlapping,
                  pair, clear_entry, pair_at_entry, pair_pass_row, gather_pass_row, gather_contacts_row,
                  plane_distance, wall_row, guard_row)

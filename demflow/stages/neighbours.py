@@ -114,10 +114,9 @@ class ContactSearch(Stage):
             # no pair
             slot = np.empty(m, dtype=np.int32)
             if n_comp is None:
-                n_pairs = cells.pair_slots(n, p.gid, offsets, nbr, nbr_gid, slot)
                 split = cells.row_splits(n, p.gid, offsets, nbr_gid)
-            else:
-                n_pairs = cells.slots_from_counts(n, p.gid, offsets, nbr, nbr_gid, n_comp, slot)
+                n_comp = cells.pair_counts(n, offsets, split, nbr)
+            n_pairs = cells.slots_from_counts(n, p.gid, offsets, nbr, nbr_gid, n_comp, slot)
             spring = np.zeros((n_pairs if ctx.history else 0, 3), dtype=p.real)
             nl = NeighbourList(offsets, nbr, nbr_gid, mirror, touching, spring, n, self.skin,
                                slot=slot, n_pairs=n_pairs, split=split, pair_springs=True)

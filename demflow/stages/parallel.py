@@ -149,10 +149,10 @@ class DecideRepartition(Stage):
         self.balanced = False
         self.cost = 0.0             # wall time of the last repartition step (s), all ranks
         # this rank's, measured the step after; before the first repartition, the set-up's
-        # ghost exchange, list build and remap: what any repartition costs at least (a
-        # migration comes on top), so that the first check does not move particles to
-        # correct an imbalance of a few steps that costs less (noise on equal ranks)
-        # (known after the set-up: taken at the first step)
+        # ghost exchange, list build and remap (known at the first step, after the set-up):
+        # what any repartition costs at least, a migration coming on top, so that the first
+        # check does not move particles for an imbalance of a few steps that costs less
+        # (noise on equal ranks)
         self.local_cost = None
         self.cost_mark = None
         # the initial partition knows nothing of the ranks' speeds: check early once, at the
