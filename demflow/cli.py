@@ -265,7 +265,8 @@ def _announce_ranks(scene, comm, say):
         f"{scene.parallel.repartition.imbalance_threshold}")
     if scene.parallel.slow:
         say("TEST AID ACTIVE: slowed ranks " + ", ".join(
-            f"{r} x{f:g}" for r, f in sorted(scene.parallel.slow.items())))
+            f"{r} x{f:g}" for r, f in sorted(scene.parallel.slow.items()))
+            + f" ({scene.parallel.slow_wait})")
     if scene.parallel.load_clock == "work":
         say("TEST AID ACTIVE: load_clock work (the load is rows and list entries visited, "
             "not time)")

@@ -7,8 +7,10 @@ repartitioning with emulated unequal ranks. Writes benchmarks/balance.md and PNG
   ``parallel.slow`` test aid, then 2 ranks of speeds (1, 0.5) (one core per rank on a
   2-core machine); wall time weighted against unweighted, alternating, beside the
   ideal gain from the speeds: unweighted, equal shares make the step last as long as the
-  slowest rank's share, N/P / s_min; weighted, N / sum(s). Ranks outnumber cores here, so the
-  load clock is the kernels' CPU time.
+  slowest rank's share, N/P / s_min; weighted, N / sum(s). The load clock is the kernels' CPU
+  time. Where the ranks outnumber the cores, a slowed rank spins instead of sleeping
+  (``parallel.slow_wait``, ``--slow-wait auto``): asleep, it would lend its core to the
+  others and make them faster than their speeds.
 
     python tools/bench_balance.py [--pairs 2] [--steps 100] [--sections unequal4 ...]
 """
@@ -35,7 +37,7 @@ SPEEDS = (1.0, 1.0, 0.5, 0.25)
 SPEEDS_2 = (1.0, 0.5)
 
 
-def scene(steps, weighted=True, slow=None, period=0):
+def scene(steps, weighted=True, slow=None, period=0, slow_wait="sleep"):
     bed = ROOT / "out" / "beds" / "dense256k.h5"
     if not bed.exists():
         sys.exit(f"{bed} is missing: run python tools/prepare_dense.py dense256k first")
@@ -50,7 +52,7 @@ def scene(steps, weighted=True, slow=None, period=0):
         "particles": [{"file": {"path": str(bed), "material": "p"}}],
         "parallel": {"repartition": {"weighted": weighted, "period": period, "check_every": 20,
                                      "imbalance_threshold": 0.1, "hysteresis": 0.05},
-                     "slow": slow or {}, "load_clock": "cpu"},
+                     "slow": slow or {}, "slow_wait": slow_wait, "load_clock": "cpu"},
     }
 
 
@@ -70,14 +72,22 @@ def run(ranks, d, tag):
     return seconds, rate, json.loads(balance.read_text()) if balance.exists() else None
 
 
-def unequal(speeds, steps, pairs, suffix):
+def slow_wait_for(ranks, choice):
+    """sleep or spin: ``auto`` spins where the ranks outnumber the cores."""
+    if choice != "auto":
+        return choice
+    return "spin" if ranks > (os.cpu_count() or 1) else "sleep"
+
+
+def unequal(speeds, steps, pairs, suffix, wait):
     """Weighted against unweighted runs (alternating) of ranks with the given speeds."""
     slow = {i: 1.0 / s for i, s in enumerate(speeds) if s < 1.0}
     tw, tu, logs = [], [], {}
     for _ in range(pairs):
-        t, _, logs["weighted"] = run(len(speeds), scene(steps, True, slow), "weighted" + suffix)
+        t, _, logs["weighted"] = run(len(speeds), scene(steps, True, slow, slow_wait=wait),
+                                     "weighted" + suffix)
         tw.append(t)
-        t, _, logs["unweighted"] = run(len(speeds), scene(steps, False, slow),
+        t, _, logs["unweighted"] = run(len(speeds), scene(steps, False, slow, slow_wait=wait),
                                        "unweighted" + suffix)
         tu.append(t)
         print(f"speeds {speeds}: weighted {tw[-1]:.2f} s, unweighted {tu[-1]:.2f} s", flush=True)
@@ -127,6 +137,8 @@ def main():
     ap.add_argument("--sections", nargs="+", choices=SECTIONS, default=list(SECTIONS),
                     help="speedup: 2 ranks against 1; unequal4, unequal2: the emulated "
                          "unequal ranks")
+    ap.add_argument("--slow-wait", choices=("auto", "sleep", "spin"), default="auto",
+                    help="how the slowed ranks wait (auto: spin where ranks outnumber cores)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks"))
     args = ap.parse_args()
     dest = Path(args.out)
@@ -150,25 +162,26 @@ def main():
                   f"{max(speedups):.2f}; target 1.8)", ""]
     logs = None
     if "unequal4" in args.sections:
-        tw, tu, logs = unequal(SPEEDS, steps, args.pairs, "")
-        runs.update(weighted_s=tw, unweighted_s=tu, logs=logs)
+        wait = slow_wait_for(len(SPEEDS), args.slow_wait)
+        tw, tu, logs = unequal(SPEEDS, steps, args.pairs, "", wait)
+        runs.update(weighted_s=tw, unweighted_s=tu, logs=logs, slow_wait=wait)
         lines += [f"## Emulated unequal ranks: speeds (1, 1, 0.5, 0.25), 4 ranks on "
                   f"{os.cpu_count()} cores", "",
                   f"{steps} steps of the dense 256k bed; imbalance checked 5 steps after the "
                   "start, then every 20.", ""]
         lines += _comparison(tw, tu, SPEEDS)
-        lines += [("Four single-threaded ranks share fewer cores here, so a slowed rank's "
-                   "sleep frees a core for the others, which a slow node does not: the ideal "
-                   "assumes one core per rank." if os.cpu_count() < 4 else
-                   "One core per rank."), ""]
+        lines += [_wait_note(len(SPEEDS), wait), ""]
     if "unequal2" in args.sections:
         # the same with one core per rank on any machine of two cores or more
-        tw2, tu2, _ = unequal(SPEEDS_2, steps, args.pairs, "_2")
-        runs.update(two_ranks_weighted_s=tw2, two_ranks_unweighted_s=tu2)
+        wait2 = slow_wait_for(len(SPEEDS_2), args.slow_wait)
+        tw2, tu2, _ = unequal(SPEEDS_2, steps, args.pairs, "_2", wait2)
+        runs.update(two_ranks_weighted_s=tw2, two_ranks_unweighted_s=tu2,
+                    two_ranks_slow_wait=wait2)
         lines += ["## Emulated unequal ranks: speeds (1, 0.5), 2 ranks", "",
                   f"{steps} steps of the same bed; one core per rank wherever there are two.",
                   ""]
         lines += _comparison(tw2, tu2, SPEEDS_2)
+        lines += [_wait_note(len(SPEEDS_2), wait2), ""]
     (dest / "balance_runs.json").write_text(json.dumps(runs, indent=1))
     if logs is not None:
         png = dest / "balance.png"
@@ -184,6 +197,17 @@ def main():
     text = "\n".join(lines) + "\n"
     (dest / "balance.md").write_text(text)
     print(text)
+
+
+def _wait_note(ranks, wait):
+    cores = os.cpu_count() or 1
+    where = (f"{ranks} single-threaded ranks share {cores} cores here" if ranks > cores else
+             "one core per rank")
+    how = ("slowed ranks spin (`slow_wait: spin`): they hold their core as a slower rank "
+           "would, and every rank gets the same share of the cores (the ranks that wait for "
+           "others poll)" if wait == "spin" else
+           "slowed ranks sleep (`slow_wait: sleep`)")
+    return f"{where.capitalize()}; {how}."
 
 
 def _comparison(tw, tu, speeds):

@@ -298,6 +298,11 @@ class Parallel(Strict):
                                   "takes GPU i when there is one, else the CPU")
     slow: dict[int, Annotated[float, Field(ge=1.0)]] = Field(
         default_factory=dict, description="test aid: rank -> factor by which it is slowed")
+    slow_wait: Literal["sleep", "spin"] = Field(
+        default="sleep", description="how a slowed rank spends its extra time: sleep frees "
+                                     "its core (a slower machine of its own); spin keeps it "
+                                     "busy (a slower machine among ranks that share cores, "
+                                     "as when ranks outnumber cores)")
     load_clock: Literal["wall", "cpu", "work"] = Field(
         default="wall", description="wall: kernel wall time; cpu: kernel process CPU time "
                                     "(for more ranks than cores, where wall time includes "

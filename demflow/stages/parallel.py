@@ -27,15 +27,16 @@ def compute_seconds(timers, clock: str = "wall") -> float:
     return sum(timers.seconds.get(k, 0.0) for k in COMPUTE_KEYS)
 
 
-def kernel_seconds(timers, clock: str = "wall", work: float = 0.0) -> float:
+def kernel_seconds(timers, clock: str = "wall", work: float = 0.0, spin: bool = False) -> float:
     """Seconds spent in the kernels: wall time, or process CPU time (``clock: cpu``, for
     oversubscribed machines where wall time also measures the contention for cores). The
-    emulated slowdown is a sleep and counts with its wall time on either clock. With
-    ``clock: work`` the load is ``work``, the rows and list entries the kernels have visited
-    (see MeasureLoad)."""
+    emulated slowdown counts as kernel time: a sleep with its wall time on either clock, a
+    spin (``spin``) on the clock of the kernels. With ``clock: work`` the load is ``work``,
+    the rows and list entries the kernels have visited (see MeasureLoad)."""
     if clock == "work":
         return work
-    return compute_seconds(timers, clock) + timers.seconds.get("emulated_slowdown", 0.0)
+    slowdown = timers.cpu_seconds if spin and clock == "cpu" else timers.seconds
+    return compute_seconds(timers, clock) + slowdown.get("emulated_slowdown", 0.0)
 
 
 def _parallel_only(ctx):
@@ -63,8 +64,9 @@ class MeasureLoad(Stage):
     def setup(self, state, ctx):
         self.factor = float(ctx.scene.parallel.slow.get(ctx.rank, 1.0))
         self.clock = ctx.scene.parallel.load_clock
+        ctx.spin = ctx.scene.parallel.slow_wait == "spin"
         ctx.work = 0.0
-        ctx.load_base = kernel_seconds(ctx.timers, self.clock, ctx.work)
+        ctx.load_base = kernel_seconds(ctx.timers, self.clock, ctx.work, ctx.spin)
 
     def run(self, state, ctx):
         if self.clock == "work":
@@ -73,13 +75,16 @@ class MeasureLoad(Stage):
             ctx.work += self.factor * (state.particles.n_owned + entries)
             ctx.load = ctx.work - ctx.load_base
             return
-        ctx.load = kernel_seconds(ctx.timers, self.clock) - ctx.load_base
+        ctx.load = kernel_seconds(ctx.timers, self.clock, spin=ctx.spin) - ctx.load_base
 
 
 class EmulatedSlowdown(Stage):
-    """The ``parallel.slow`` test aid (printed at start): a rank slowed by a factor f sleeps
-    (f - 1) times its kernel time of the step, as a rank that much slower would; the sleep
-    counts as load.
+    """The ``parallel.slow`` test aid (printed at start): a rank slowed by a factor f waits
+    (f - 1) times its kernel time of the step, as a rank that much slower would; the wait
+    counts as load. ``slow_wait: sleep`` frees the core meanwhile, as a slower machine of the
+    rank's own would; ``spin`` keeps it busy on the load clock's time (process CPU time with
+    ``load_clock: cpu``), as a slower rank would where ranks share cores: a sleeping rank
+    would lend its core to the others and make them faster than they are.
 
     It runs at the end of the step's kernels, before the next collective: there the sleep
     overlaps the other ranks' kernels as a slower rank's own work would. Placed between two
@@ -105,12 +110,20 @@ class EmulatedSlowdown(Stage):
     def setup(self, state, ctx):
         self.factor = float(ctx.scene.parallel.slow.get(ctx.rank, 1.0))
         self.clock = ctx.scene.parallel.load_clock
+        self.spin = ctx.scene.parallel.slow_wait == "spin"
         self.last = compute_seconds(ctx.timers, self.clock)
 
     def run(self, state, ctx):
         now = compute_seconds(ctx.timers, self.clock)
         if self.factor > 1.0:
-            time.sleep((self.factor - 1.0) * (now - self.last))
+            wait = (self.factor - 1.0) * (now - self.last)
+            if self.spin:
+                clock = time.process_time if self.clock == "cpu" else time.perf_counter
+                end = clock() + wait
+                while clock() < end:
+                    pass
+            else:
+                time.sleep(wait)
         self.last = now
 
 
@@ -201,7 +214,7 @@ class DecideRepartition(Stage):
         if cfg.weighted:
             ctx.weights = new_weights(ctx.weights, loads, cfg.alpha)
         ctx.history_log.append((step, lam, loads.tolist(), ctx.weights.tolist()))
-        ctx.load_base = kernel_seconds(ctx.timers, self.clock, ctx.work)
+        ctx.load_base = kernel_seconds(ctx.timers, self.clock, ctx.work, ctx.spin)
         ctx.load = 0.0
         self.cost_mark = self._cost_clock(ctx)
         state.repartition = True
