@@ -36,7 +36,7 @@ from .rows import (O_CAP_TOTAL, O_CLIP, O_DAMP, O_HISTORY, O_LAW, O_UPDATE,  # n
 # to the same results (1e-14 relative, float64).
 
 _pair = jit(rows.pair, inline=True)
-_overlapping = jit(rows.overlapping, inline=True)
+_overlap_pair = jit(rows.overlap_pair, inline=True)
 _clear_entry = jit(rows.clear_entry, inline=True)
 _plane_distance = jit(rows.plane_distance, inline=True)
 
@@ -51,6 +51,11 @@ def _clear_pair(k, s, history, spring, touching):
         spring[s, 2] = 0.0
 
 
+# options of pair_pass that a specialisation binds as constants (-1: read from the arguments)
+_HISTORY = -1
+_GHOSTS = -1
+
+
 @parallel_kernel
 def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, ghosts, nbr, slot, e_tab,
               g_tab, prm, opt, spring, pair_buf, touching, status, force, torque):
@@ -63,13 +68,16 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, ghosts, n
     side of a pair with a higher-id ghost, which comes after. A pair out of contact stores
     zeros, so that the gather adds it without a test: x + 0.0 is x for every partial sum
     (which starts at +0.0 and so is never -0.0); a skipped term leaves i's sum as x - 0.0
-    would. Entries from split[i] on are computed here only for ghost partners (``ghosts``:
+    would. A pair out of contact at this pass and the last (touching[k] == 0) is left as it
+    is: its spring and buffer row are zero already. Entries from split[i] on are computed here only for ghost partners (``ghosts``:
     the rank has some). The pair's tangential spring is kept in row slot[k] of ``spring``
     (NeighbourList.pair_springs; the lower-id particle's view)."""
-    history = opt[O_HISTORY] != 0
+    # a specialisation (kernels/specialize.py) fixes both at compilation
+    history = opt[O_HISTORY] != 0 if _HISTORY < 0 else _HISTORY == 1
+    with_ghosts = ghosts if _GHOSTS < 0 else _GHOSTS == 1
     for i in prange(n_rows):
         mid = split[i]
-        last = offsets[i + 1] if ghosts else mid
+        last = offsets[i + 1] if with_ghosts else mid
         fx = 0.0
         fy = 0.0
         fz = 0.0
@@ -78,7 +86,7 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, ghosts, n
         tz = 0.0
         for k in range(offsets[i], last):
             j = nbr[k]
-            higher = k >= mid       # j has the higher id: i is the pair's a
+            higher = with_ghosts and k >= mid       # j has the higher id: i is the pair's a
             if higher and j < n_rows:
                 continue  # computed by j
             s = slot[k]
@@ -90,10 +98,24 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, ghosts, n
             else:
                 a = np.int64(j)
                 b = np.int64(i)
-            if not _overlapping(a, b, x, radius):
-                _clear_pair(k, s, history, spring, touching)
-                for c in range(6):
-                    pair_buf[s, c] = 0.0
+            dx = x[b, 0] - x[a, 0]
+            dy = x[b, 1] - x[a, 1]
+            dz = x[b, 2] - x[a, 2]
+            r2 = dx * dx + dy * dy + dz * dz
+            rsum = radius[a] + radius[b]
+            # not (r2 < ...): a non-finite distance is no contact, so that the guards name
+            # the particle that went non-finite, not its partners
+            if not r2 < rsum * rsum or r2 == 0.0:
+                if r2 == 0.0:
+                    status[0] = STATUS_COINCIDENT
+                    status[1] = min(gid[i], gid[j])
+                # a pair that did not touch at the last pass holds a zero spring and a zero
+                # buffer row already: most entries of a list with skin, whose 72 bytes of
+                # stores are saved (a new list flags every entry, see ContactSearch)
+                if touching[k]:
+                    _clear_pair(k, s, history, spring, touching)
+                    for c in range(6):
+                        pair_buf[s, c] = 0.0
                 continue
             sx = 0.0
             sy = 0.0
@@ -102,36 +124,29 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, ghosts, n
                 sx = spring[s, 0]
                 sy = spring[s, 1]
                 sz = spring[s, 2]
-            res = _pair(a, b, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, sx, sy, sz)
-            if res[13]:
-                status[0] = STATUS_COINCIDENT
-                status[1] = min(gid[i], gid[j])
-            if not res[0]:
-                _clear_pair(k, s, history, spring, touching)
-                for c in range(6):
-                    pair_buf[s, c] = 0.0
-                continue
+            res = _overlap_pair(a, b, dx, dy, dz, r2, v, w, radius, mass, mat, e_tab, g_tab, prm,
+                                opt, sx, sy, sz)
             touching[k] = 1
             if history:
-                spring[s, 0] = res[10]
-                spring[s, 1] = res[11]
-                spring[s, 2] = res[12]
+                spring[s, 0] = res[9]
+                spring[s, 1] = res[10]
+                spring[s, 2] = res[11]
             if not higher:
                 # i is b: minus the pair force, b's torque, in i's sum now
-                fx -= res[1]
-                fy -= res[2]
-                fz -= res[3]
-                tx += res[7]
-                ty += res[8]
-                tz += res[9]
+                fx -= res[0]
+                fy -= res[1]
+                fz -= res[2]
+                tx += res[6]
+                ty += res[7]
+                tz += res[8]
                 if j >= n_rows:
                     continue  # the ghost's side is its own rank's
-            pair_buf[s, 0] = res[1]
-            pair_buf[s, 1] = res[2]
-            pair_buf[s, 2] = res[3]
-            pair_buf[s, 3] = res[4]
-            pair_buf[s, 4] = res[5]
-            pair_buf[s, 5] = res[6]
+            pair_buf[s, 0] = res[0]
+            pair_buf[s, 1] = res[1]
+            pair_buf[s, 2] = res[2]
+            pair_buf[s, 3] = res[3]
+            pair_buf[s, 4] = res[4]
+            pair_buf[s, 5] = res[5]
         force[i, 0] = fx
         force[i, 1] = fy
         force[i, 2] = fz

@@ -125,17 +125,19 @@ def tangential_history(sx, sy, sz, ux, uy, uz, nx, ny, nz, dt, kt, gamma_t, fric
     fx = -kt * sx - g_in_cap * ux
     fy = -kt * sy - g_in_cap * uy
     fz = -kt * sz - g_in_cap * uz
-    f_mag = math.sqrt(fx * fx + fy * fy + fz * fz)
-    if f_mag > cap:
-        if f_mag > 0.0:
-            ratio = cap / f_mag
+    # |F|^2 against cap^2: a sticking contact (most of a bed's) needs no square root
+    f_sq = fx * fx + fy * fy + fz * fz
+    if f_sq > cap * cap:
+        if f_sq > 0.0:
+            ratio = cap / math.sqrt(f_sq)
             fx *= ratio
             fy *= ratio
             fz *= ratio
             # sliding: the spring that gives the capped force
-            sx = -(fx + g_in_cap * ux) / kt
-            sy = -(fy + g_in_cap * uy) / kt
-            sz = -(fz + g_in_cap * uz) / kt
+            inv_kt = 1.0 / kt
+            sx = -(fx + g_in_cap * ux) * inv_kt
+            sy = -(fy + g_in_cap * uy) * inv_kt
+            sz = -(fz + g_in_cap * uz) * inv_kt
         else:
             fx = 0.0
             fy = 0.0
@@ -152,10 +154,10 @@ def tangential_no_history(ux, uy, uz, gamma_t, friction, fn):
     fx = -gamma_t * ux
     fy = -gamma_t * uy
     fz = -gamma_t * uz
-    f_mag = math.sqrt(fx * fx + fy * fy + fz * fz)
+    f_sq = fx * fx + fy * fy + fz * fz
     cap = friction * abs(fn)
-    if f_mag > cap and f_mag > 0.0:
-        ratio = cap / f_mag
+    if f_sq > cap * cap and f_sq > 0.0:
+        ratio = cap / math.sqrt(f_sq)
         fx *= ratio
         fy *= ratio
         fz *= ratio

@@ -180,17 +180,33 @@ def pair(a, b, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, sx, sy, sz):
     dy = x[b, 1] - x[a, 1]
     dz = x[b, 2] - x[a, 2]
     r2 = dx * dx + dy * dy + dz * dz
-    ra = radius[a]
-    rb = radius[b]
-    rsum = ra + rb
-    if r2 >= rsum * rsum:
+    rsum = radius[a] + radius[b]
+    if not r2 < rsum * rsum:    # a non-finite distance is no contact
         return (False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False)
     if r2 == 0.0:
         return (False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True)
+    res = overlap_pair(a, b, dx, dy, dz, r2, v, w, radius, mass, mat, e_tab, g_tab, prm, opt,
+                       sx, sy, sz)
+    return (True, res[0], res[1], res[2], res[3], res[4], res[5], res[6], res[7], res[8],
+            res[9], res[10], res[11], False)
+
+
+def overlap_pair(a, b, dx, dy, dz, r2, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, sx, sy,
+                 sz):
+    """The law of the pair (a, b), a having the lower global id, at separation (dx, dy, dz) =
+    x_b - x_a (m), r2 = |x_b - x_a|^2 with 0 < r2 < (R_a + R_b)^2 (the caller has tested it).
+    Returns :func:`laws.contact`'s (fx, fy, fz, tax, tay, taz, tbx, tby, tbz, sx, sy, sz).
+
+    One exit: the CPU pair pass, which tests the overlap itself, calls this rather than
+    :func:`pair`, whose three tuple-returning exits numba compiles into slower code."""
+    ra = radius[a]
+    rb = radius[b]
+    rsum = ra + rb
     r = math.sqrt(r2)
-    nx = dx / r
-    ny = dy / r
-    nz = dz / r
+    inv_r = 1.0 / r     # one division for the three components
+    nx = dx * inv_r
+    ny = dy * inv_r
+    nz = dz * inv_r
     delta = rsum - r
     r_star = ra * rb / rsum
     ma = mass[a]
@@ -198,15 +214,13 @@ def pair(a, b, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, sx, sy, sz):
     m_star = ma * mb / (ma + mb)
     ia = mat[a]
     ib = mat[b]
-    res = contact(
+    return contact(
         opt[O_LAW], e_tab[ia, ib], g_tab[ia, ib], r_star, m_star, prm[P_KN], prm[P_KT],
         prm[P_BETA], prm[P_MU], prm[P_MUR], opt[O_CLIP] != 0, opt[O_DAMP] != 0,
         opt[O_HISTORY] != 0, opt[O_UPDATE] != 0, opt[O_CAP_TOTAL] != 0, prm[P_DT],
         (nx, ny, nz), delta, ra - 0.5 * delta, rb - 0.5 * delta,
         (v[a, 0] - v[b, 0], v[a, 1] - v[b, 1], v[a, 2] - v[b, 2]),
         (w[a, 0], w[a, 1], w[a, 2]), (w[b, 0], w[b, 1], w[b, 2]), (sx, sy, sz))
-    return (True, res[0], res[1], res[2], res[3], res[4], res[5], res[6], res[7], res[8],
-            res[9], res[10], res[11], False)
 
 
 def clear_entry(k, history, spring, touching):
@@ -501,6 +515,6 @@ def guard_row(i, x, v, w, radius, gid, lo, hi, wall_point, wall_normal, offsets,
 
 
 ROW_FUNCTIONS = (cell_of, neighbours_of, sort_row, computed_pairs, entry_of, mirrors_of,
-                 remap_row, overlapping,
+                 remap_row, overlapping, overlap_pair,
                  pair, clear_entry, pair_at_entry, pair_pass_row, gather_pass_row, gather_contacts_row,
                  plane_distance, wall_row, guard_row)

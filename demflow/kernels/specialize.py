@@ -4,9 +4,10 @@ The law branches on options that stay fixed for a whole run (law, clip, damping,
 Coulomb cap, friction and rolling friction on or off). Read from the option array, they are
 run-time values: every pair pays for the branches and numba keeps code for every case. Bound
 as global constants instead, they fold away at compilation: the two-pass kernel's pair pass
-ran 8 % faster on a dense 256k bed (42.3 against 45.7 ms, 1 thread, same bits). Each option
-set is compiled once, under its own name in the kernel cache; whether time advances
-(``O_UPDATE``: not in the set-up force evaluation) stays a run-time option.
+ran 8 % faster on a dense 256k bed (42.3 against 45.7 ms, 1 thread, same bits), and 5 % more
+with the rank's ghosts (none on one rank) fixed too. Each option set is compiled once, under
+its own name in the kernel cache; whether time advances (``O_UPDATE``: not in the set-up
+force evaluation) stays a run-time option.
 """
 
 from __future__ import annotations
@@ -47,12 +48,16 @@ def options(opt: np.ndarray, prm: np.ndarray) -> tuple:
 
 
 @functools.lru_cache(maxsize=None)
-def pair_pass(law, clip, damp, history, cap_total, friction, rolling):
-    """:func:`cpu.pair_pass` for these options (a Kernel with the same arguments)."""
+def pair_pass(law, clip, damp, history, cap_total, friction, rolling, ghosts):
+    """:func:`cpu.pair_pass` for these options and for a rank with ghosts or without (a
+    Kernel with the same arguments; its ``ghosts`` argument is then ignored). A rank of a
+    single-rank run has no ghosts: its pass visits only the lower-id half of each row, with
+    no test of the other half's entries (2 ms of 43 at 256k particles)."""
     suffix = "__" + "".join(f"{int(v)}" for v in
-                            (law, clip, damp, history, cap_total, friction, rolling))
+                            (law, clip, damp, history, cap_total, friction, rolling, ghosts))
     contact = register_jitable(error_model="numpy", inline="always")(clone(
         _fixed_contact, suffix, _LAW=law, _CLIP=clip, _DAMP=damp, _HISTORY=history,
         _CAP_TOTAL=cap_total, _FRICTION=friction, _ROLLING=rolling))
-    pair = jit(clone(rows.pair, suffix, contact=contact), inline=True)
-    return parallel_kernel(clone(cpu.pair_pass.__wrapped__, suffix, _pair=pair))
+    overlap_pair = jit(clone(rows.overlap_pair, suffix, contact=contact), inline=True)
+    return parallel_kernel(clone(cpu.pair_pass.__wrapped__, suffix, _overlap_pair=overlap_pair,
+                                 _HISTORY=int(history), _GHOSTS=int(ghosts)))

@@ -30,7 +30,10 @@ class ContactForces(Stage):
         if ctx.scene.neighbour.kernel == "two_pass":
             from ..kernels import specialize
 
-            self.pair_pass = specialize.pair_pass(*specialize.options(self.opt, self.prm))
+            # ranks of a parallel run may have ghosts at any step: one compilation for all
+            self.with_ghosts = ctx.size > 1
+            self.pair_pass = specialize.pair_pass(*specialize.options(self.opt, self.prm),
+                                                  ghosts=self.with_ghosts)
 
     def run(self, state, ctx):
         p = state.particles
@@ -39,6 +42,8 @@ class ContactForces(Stage):
         opt = self.opt_setup if ctx.priming else self.opt
         if ctx.scene.neighbour.kernel == "two_pass":
             pb = state.pairs
+            if p.n_ghost and not self.with_ghosts:
+                raise RuntimeError("ghosts on a single-rank run: its pair pass skips them")
             self.pair_pass(nl.n_rows, p.gid, p.x, p.v, p.omega, p.radius, p.mass, p.material,
                            nl.offsets, nl.split, p.n_ghost > 0, nl.nbr, nl.slot,
                            t.e_star, t.g_star, self.prm, opt, nl.spring, pb.rows, nl.touching,

@@ -106,7 +106,11 @@ class ContactSearch(Stage):
             offsets, nbr, nbr_gid, split, n_comp = filled
             m = int(offsets[-1])
             self.one_pass_builds += 1
-        touching = np.zeros(m, dtype=np.int8)
+        # the two-pass kernel clears the spring and buffer row of an entry out of contact
+        # only where it was touching: on a new list (remapped springs, a new buffer) every
+        # entry counts as touching until the first pass
+        touching = (np.ones if ctx.scene.neighbour.kernel == "two_pass" else np.zeros)(
+            m, dtype=np.int8)
         # no CPU kernel reads an entry's mirror (the GPU's list keeps them)
         mirror = np.zeros(0, dtype=index)
         if ctx.scene.neighbour.kernel == "two_pass":
