@@ -177,9 +177,10 @@ class Pipeline:
             with ctx.timers.time("setup"):
                 for s in self.stages:
                     if s.key in keys:
-                        t0 = time.perf_counter()
+                        t0, c0 = time.perf_counter(), time.process_time()
                         self.run_stage(s, state, ctx)
                         ctx.prime_seconds[s.key] = time.perf_counter() - t0
+                        ctx.prime_cpu_seconds[s.key] = time.process_time() - c0
                 if state.device is None:
                     for s in self.stages:
                         s.warm(state, ctx)

@@ -285,6 +285,7 @@ class RunContext:
     lambda_log: list = field(default_factory=list)    # (step, lambda) at every check
     # seconds of each stage in the set-up force evaluation (Pipeline.prime), this rank
     prime_seconds: dict = field(default_factory=dict)
+    prime_cpu_seconds: dict = field(default_factory=dict)   # process CPU time
     resumed: bool = False          # continuing from a checkpoint
     device: str = "cpu"            # where this rank's kernels run: cpu or cuda:<i>
     stop_requested: bool = False   # a signal arrived: checkpoint (if configured) and stop

@@ -17,6 +17,8 @@ and repartitioning again pays off when that exceeds the time the last repartitio
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 FACTOR_LIMIT = 4.0
@@ -42,10 +44,15 @@ def new_weights(weights: np.ndarray, loads: np.ndarray, alpha: float) -> np.ndar
     return w / w.sum()
 
 
-def imbalance_due(loads: np.ndarray, level: float, last_cost: float, cost_aware: bool) -> bool:
+def imbalance_due(loads: np.ndarray, level: float, last_cost: float, cost_aware: bool,
+                  ahead: float = math.inf) -> bool:
     """Repartition for imbalance: lambda > ``level``, and (``cost_aware``) the time lost to
-    imbalance since the last repartition, L_max - L_avg (s), at least ``last_cost`` (s)."""
+    imbalance since the last repartition, L_max - L_avg (s), at least ``last_cost`` (s); and
+    at least ``last_cost`` again over the steps still to run, ``ahead`` times as many as
+    have run since the last repartition, if the imbalance stays: a repartition that the rest
+    of the run cannot repay (at its last step, say) is not made."""
     loads = np.asarray(loads, dtype=np.float64)
     if imbalance(loads) <= level:
         return False
-    return not cost_aware or float(loads.max() - loads.mean()) >= last_cost
+    lost = float(loads.max() - loads.mean())
+    return not cost_aware or (lost >= last_cost and lost * ahead >= last_cost)

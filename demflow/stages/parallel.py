@@ -7,6 +7,7 @@ takes the same branch and no collective can deadlock (DESIGN 2.4).
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -141,8 +142,12 @@ class DecideRepartition(Stage):
     than the last repartition did: until L_max - L_avg, the time each rank waited on average
     for the slowest since the last repartition, exceeds the wall time of the last
     repartition step's migration, ghost rebuild and contact search (slowest rank) -- the
-    rule of D. M. Nicol and J. H. Saltz, IEEE Trans. Comput. 37 (1988) 1073. Before the
-    first repartition the set-up's ghost exchange, list build and remap stand for its cost.
+    rule of D. M. Nicol and J. H. Saltz, IEEE Trans. Comput. 37 (1988) 1073 -- and while the
+    steps left to run would lose as much again if the imbalance stayed (none at the last
+    step). Before the first repartition the set-up's ghost exchange, list build and remap
+    stand for its cost. The cost is measured on the load clock, like the loads it is weighed
+    against: with ``load_clock: cpu`` the processes' CPU time, not wall time that includes
+    waiting for a core.
     """
 
     key = "decide_repartition"
@@ -168,6 +173,7 @@ class DecideRepartition(Stage):
         # (noise on equal ranks)
         self.local_cost = None
         self.cost_mark = None
+        self.since = state.step     # the step of the last repartition (or the start)
         # the initial partition knows nothing of the ranks' speeds: check early once, at the
         # threshold itself (the loads of a few steps are noisy on equal ranks)
         first = self.cfg.first_check
@@ -175,12 +181,14 @@ class DecideRepartition(Stage):
         state.repartition = False
 
     def _cost_clock(self, ctx) -> float:
-        return sum(ctx.timers.seconds.get(k, 0.0) for k in REPARTITION_KEYS)
+        seconds = ctx.timers.cpu_seconds if self.clock == "cpu" else ctx.timers.seconds
+        return sum(seconds.get(k, 0.0) for k in REPARTITION_KEYS)
 
     def run(self, state, ctx):
         cfg, step = self.cfg, state.step
         if self.local_cost is None:
-            self.local_cost = sum(ctx.prime_seconds.get(k, 0.0) for k in REPARTITION_KEYS)
+            prime = ctx.prime_cpu_seconds if self.clock == "cpu" else ctx.prime_seconds
+            self.local_cost = sum(prime.get(k, 0.0) for k in REPARTITION_KEYS)
         if self.cost_mark is not None:      # the repartition step has run since the mark
             self.local_cost = self._cost_clock(ctx) - self.cost_mark
             self.cost_mark = None
@@ -202,8 +210,11 @@ class DecideRepartition(Stage):
         # the work clock counts entries, not seconds: no repartition cost to weigh against
         level = (cfg.imbalance_threshold if self.balanced or step == self.first_check
                  else low)
+        run_so_far = step - self.since
+        ahead = (ctx.last_step - step) / run_so_far if run_so_far > 0 else math.inf
         due_lambda = cfg.weighted and imbalance_due(loads, level, self.cost,
-                                                    cfg.cost_aware and self.clock != "work")
+                                                    cfg.cost_aware and self.clock != "work",
+                                                    ahead)
         ctx.repartition_cost = self.cost
         if lam < low:
             self.balanced = True
@@ -216,6 +227,7 @@ class DecideRepartition(Stage):
         ctx.history_log.append((step, lam, loads.tolist(), ctx.weights.tolist()))
         ctx.load_base = kernel_seconds(ctx.timers, self.clock, ctx.work, ctx.spin)
         ctx.load = 0.0
+        self.since = step
         self.cost_mark = self._cost_clock(ctx)
         state.repartition = True
         state.rebuild = True

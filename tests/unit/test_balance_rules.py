@@ -27,3 +27,15 @@ def test_imbalance_trigger_waits_for_the_cost_of_the_last_repartition():
     assert imbalance_due(loads, 0.1, last_cost=1.6, cost_aware=False)
     # below the level nothing triggers, whatever the cost
     assert not imbalance_due(loads, 0.5, last_cost=0.0, cost_aware=False)
+
+
+def test_imbalance_trigger_waits_for_steps_that_repay_it():
+    """The rest of the run must lose as much again as the repartition costs: with the steps
+    still to run ``ahead`` times those since the last one, L_max - L_avg = 1.5 s repays a
+    cost of 0.75 s from ahead = 0.5 on, and never at the last step (ahead = 0)."""
+    loads = np.array([1.0, 1.0, 1.0, 3.0])
+    assert imbalance_due(loads, 0.1, last_cost=0.75, cost_aware=True, ahead=0.5)
+    assert not imbalance_due(loads, 0.1, last_cost=0.75, cost_aware=True, ahead=0.49)
+    assert not imbalance_due(loads, 0.1, last_cost=0.75, cost_aware=True, ahead=0.0)
+    # without the cost rule, the horizon does not matter either
+    assert imbalance_due(loads, 0.1, last_cost=0.75, cost_aware=False, ahead=0.0)
