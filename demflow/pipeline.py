@@ -14,7 +14,7 @@ One step, in the order of the published method (velocity Verlet split around the
     walls               kernel 4a planar walls
     gravity             kernel 4b body force
     integrate_final     kernel 5b v += F/m dt/2, omega += T/I dt/2
-    emulated_slowdown   (MPI test aid) slowed ranks sleep in proportion to their kernel time
+    emulated_slowdown   (MPI test aid) slowed ranks wait in proportion to their kernel time
     guards              every few steps: non-finite state, particles out, runaway overlaps
     snapshots           output (checkpoints and the rerun log have their own stages)
 

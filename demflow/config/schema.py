@@ -284,7 +284,8 @@ class Repartition(Strict):
     cost_aware: bool = Field(
         default=True, description="a repartition for lambda also waits until the time lost to "
                                   "imbalance since the last one, L_max - L_avg (s), exceeds "
-                                  "what the last repartition cost (Nicol and Saltz 1988)")
+                                  "what the last repartition cost (Nicol and Saltz 1988), "
+                                  "and until the steps left would lose as much again")
 
 
 class Parallel(Strict):
