@@ -155,6 +155,9 @@ class NeighbourList:
     slot: np.ndarray | None = None
     # and of each row, its first entry with a higher-id partner (cells.row_splits)
     split: np.ndarray | None = None
+    # and the end of the entries it computes: split[i] where no higher-id partner is a
+    # ghost, else the row's end (a ghost's pair is computed on both ranks)
+    compute_end: np.ndarray | None = None
     n_pairs: int = 0
     # the CPU two-pass kernel keeps one spring per pair, in row slot[k] of ``spring`` (the
     # lower-id particle's view, as both entries of a pair hold it otherwise): half the memory

@@ -57,8 +57,8 @@ _GHOSTS = -1
 
 
 @parallel_kernel
-def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, ghosts, nbr, slot, e_tab,
-              g_tab, prm, opt, spring, pair_buf, touching, status, force, torque):
+def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, compute_end, ghosts, nbr,
+              slot, e_tab, g_tab, prm, opt, spring, pair_buf, touching, status, force, torque):
     """Pass 1 of ``two_pass``: every pair once, at its computing entry k (the higher-id
     particle's, or the owned side of a pair with a ghost). Row i's entries below split[i]
     (its lower-id partners) come first in its ascending-id sum, so i adds its own side of
@@ -69,15 +69,17 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, ghosts, n
     zeros, so that the gather adds it without a test: x + 0.0 is x for every partial sum
     (which starts at +0.0 and so is never -0.0); a skipped term leaves i's sum as x - 0.0
     would. A pair out of contact at this pass and the last (touching[k] == 0) is left as it
-    is: its spring and buffer row are zero already. Entries from split[i] on are computed here only for ghost partners (``ghosts``:
-    the rank has some). The pair's tangential spring is kept in row slot[k] of ``spring``
+    is: its spring and buffer row are zero already. Entries from split[i] on are computed
+    here only for ghost partners (``ghosts``: the rank has some), and only up to
+    compute_end[i], the row's end where a higher-id partner is a ghost, else split[i]. The
+    pair's tangential spring is kept in row slot[k] of ``spring``
     (NeighbourList.pair_springs; the lower-id particle's view)."""
     # a specialisation (kernels/specialize.py) fixes both at compilation
     history = opt[O_HISTORY] != 0 if _HISTORY < 0 else _HISTORY == 1
     with_ghosts = ghosts if _GHOSTS < 0 else _GHOSTS == 1
     for i in prange(n_rows):
         mid = split[i]
-        last = offsets[i + 1] if with_ghosts else mid
+        last = compute_end[i] if with_ghosts else mid
         fx = 0.0
         fy = 0.0
         fz = 0.0

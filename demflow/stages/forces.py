@@ -45,9 +45,9 @@ class ContactForces(Stage):
             if p.n_ghost and not self.with_ghosts:
                 raise RuntimeError("ghosts on a single-rank run: its pair pass skips them")
             self.pair_pass(nl.n_rows, p.gid, p.x, p.v, p.omega, p.radius, p.mass, p.material,
-                           nl.offsets, nl.split, p.n_ghost > 0, nl.nbr, nl.slot,
-                           t.e_star, t.g_star, self.prm, opt, nl.spring, pb.rows, nl.touching,
-                           state.status, p.force, p.torque)
+                           nl.offsets, nl.split, nl.compute_end, p.n_ghost > 0, nl.nbr,
+                           nl.slot, t.e_star, t.g_star, self.prm, opt, nl.spring, pb.rows,
+                           nl.touching, state.status, p.force, p.torque)
             cpu.gather_pass(nl.n_rows, nl.offsets, nl.split, nl.slot, pb.rows, p.force,
                             p.torque)
         else:

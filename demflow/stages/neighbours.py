@@ -122,8 +122,12 @@ class ContactSearch(Stage):
                 n_comp = cells.pair_counts(n, offsets, split, nbr)
             n_pairs = cells.slots_from_counts(n, p.gid, offsets, nbr, nbr_gid, n_comp, slot)
             spring = np.zeros((n_pairs if ctx.history else 0, 3), dtype=p.real)
+            # a row computes its lower-id partners' pairs and those of its higher-id ghosts:
+            # where it has none of the latter, the pair pass stops at the split
+            compute_end = np.where(n_comp == split - offsets[:-1], split, offsets[1:])
             nl = NeighbourList(offsets, nbr, nbr_gid, mirror, touching, spring, n, self.skin,
-                               slot=slot, n_pairs=n_pairs, split=split, pair_springs=True)
+                               slot=slot, n_pairs=n_pairs, split=split, pair_springs=True,
+                               compute_end=compute_end)
             state.pairs = PairBuffer.sized(n_pairs, p.real)
         else:
             spring = np.zeros((m if ctx.history else 0, 3), dtype=p.real)
