@@ -281,6 +281,7 @@ class RunContext:
     load: float = 0.0
     load_base: float = 0.0
     work: float = 0.0           # the work clock's count (parallel.load_clock: work)
+    spin: bool = False          # slowed ranks spin (parallel.slow_wait: spin)
     lam: float = 0.0
     loads: np.ndarray = None
     boxes: np.ndarray = None

@@ -76,7 +76,6 @@ def clone(fn, suffix, **names):
     return g
 
 
-
 class Kernel:
     """A ``prange`` kernel whose first argument is its row count.
 

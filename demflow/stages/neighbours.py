@@ -106,14 +106,13 @@ class ContactSearch(Stage):
             offsets, nbr, nbr_gid, split, n_comp = filled
             m = int(offsets[-1])
             self.one_pass_builds += 1
-        # the two-pass kernel clears the spring and buffer row of an entry out of contact
-        # only where it was touching: on a new list (remapped springs, a new buffer) every
-        # entry counts as touching until the first pass
-        touching = (np.ones if ctx.scene.neighbour.kernel == "two_pass" else np.zeros)(
-            m, dtype=np.int8)
         # no CPU kernel reads an entry's mirror (the GPU's list keeps them)
         mirror = np.zeros(0, dtype=index)
         if ctx.scene.neighbour.kernel == "two_pass":
+            # the pair pass clears the spring and buffer row of an entry out of contact only
+            # where it was touching: on a new list (remapped springs, a new buffer) every
+            # entry counts as touching until the first pass
+            touching = np.ones(m, dtype=np.int8)
             # one buffer row and one spring per pair, not per entry: half the entries compute
             # no pair
             slot = np.empty(m, dtype=np.int32)
@@ -130,6 +129,7 @@ class ContactSearch(Stage):
                                compute_end=compute_end)
             state.pairs = PairBuffer.sized(n_pairs, p.real)
         else:
+            touching = np.zeros(m, dtype=np.int8)
             spring = np.zeros((m if ctx.history else 0, 3), dtype=p.real)
             nl = NeighbourList(offsets, nbr, nbr_gid, mirror, touching, spring, n, self.skin)
         state.neighbours = nl

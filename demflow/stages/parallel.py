@@ -21,11 +21,16 @@ COMPUTE_KEYS = ("integrate_first", "contact_search", "history_remap", "contact_f
                 "gravity", "integrate_final")
 
 
+def clock_seconds(timers, clock: str) -> dict:
+    """The timers' seconds per bucket on a load clock: process CPU time for ``cpu``, else
+    wall time."""
+    return timers.cpu_seconds if clock == "cpu" else timers.seconds
+
+
 def compute_seconds(timers, clock: str = "wall") -> float:
     """Seconds of the compute kernels alone (the emulated slowdown left out)."""
-    if clock == "cpu":
-        return sum(timers.cpu_seconds.get(k, 0.0) for k in COMPUTE_KEYS)
-    return sum(timers.seconds.get(k, 0.0) for k in COMPUTE_KEYS)
+    seconds = clock_seconds(timers, clock)
+    return sum(seconds.get(k, 0.0) for k in COMPUTE_KEYS)
 
 
 def kernel_seconds(timers, clock: str = "wall", work: float = 0.0, spin: bool = False) -> float:
@@ -36,7 +41,7 @@ def kernel_seconds(timers, clock: str = "wall", work: float = 0.0, spin: bool = 
     the rows and list entries the kernels have visited (see MeasureLoad)."""
     if clock == "work":
         return work
-    slowdown = timers.cpu_seconds if spin and clock == "cpu" else timers.seconds
+    slowdown = clock_seconds(timers, clock) if spin else timers.seconds
     return compute_seconds(timers, clock) + slowdown.get("emulated_slowdown", 0.0)
 
 
@@ -140,8 +145,8 @@ class DecideRepartition(Stage):
 
     With ``cost_aware`` a repartition for lambda also waits until the imbalance has cost more
     than the last repartition did: until L_max - L_avg, the time each rank waited on average
-    for the slowest since the last repartition, exceeds the wall time of the last
-    repartition step's migration, ghost rebuild and contact search (slowest rank) -- the
+    for the slowest since the last repartition, exceeds the time of the last repartition
+    step's migration, ghost rebuild and contact search (slowest rank) -- the
     rule of D. M. Nicol and J. H. Saltz, IEEE Trans. Comput. 37 (1988) 1073 -- and while the
     steps left to run would lose as much again if the imbalance stayed (none at the last
     step). Before the first repartition the set-up's ghost exchange, list build and remap
@@ -165,7 +170,7 @@ class DecideRepartition(Stage):
         # hysteresis since the last repartition) the lower level triggers; once balanced,
         # only lambda > threshold does, so noise near one level cannot make it oscillate
         self.balanced = False
-        self.cost = 0.0             # wall time of the last repartition step (s), all ranks
+        self.cost = 0.0             # time of the last repartition step (s), slowest rank
         # this rank's, measured the step after; before the first repartition, the set-up's
         # ghost exchange, list build and remap (known at the first step, after the set-up):
         # what any repartition costs at least, a migration coming on top, so that the first
@@ -181,7 +186,7 @@ class DecideRepartition(Stage):
         state.repartition = False
 
     def _cost_clock(self, ctx) -> float:
-        seconds = ctx.timers.cpu_seconds if self.clock == "cpu" else ctx.timers.seconds
+        seconds = clock_seconds(ctx.timers, self.clock)
         return sum(seconds.get(k, 0.0) for k in REPARTITION_KEYS)
 
     def run(self, state, ctx):
