@@ -343,13 +343,14 @@ def describe(scene_path):
         if comm is not None:
             counts = comm.gather(sim.state.particles.n_owned, root=0)
             r = scene.parallel.repartition
+            early = (f", and every step from {r.first_check} steps after the start until "
+                     f"the first repartition" if 0 < r.first_check < r.check_every else "")
             report += (f"\n\nMPI: {comm.size} ranks; initial weights "
                        f"{[round(float(w), 4) for w in sim.ctx.weights]}; owned particles "
                        f"{counts}; imbalance lambda = (L_max - L_avg)/L_max is measured while "
                        f"running; repartition {'weighted' if r.weighted else 'unweighted'} "
                        f"every {r.period} steps or when lambda > {r.imbalance_threshold} "
-                       f"(checked every {r.check_every} steps and {r.first_check} steps after "
-                       f"the start, hysteresis {r.hysteresis})")
+                       f"(checked every {r.check_every} steps{early}; hysteresis {r.hysteresis})")
         if comm is None or comm.rank == 0:
             click.echo(report)
     except DemflowError as exc:

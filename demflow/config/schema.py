@@ -275,8 +275,10 @@ class Repartition(Strict):
                                                      "imbalance checks")
     first_check: Annotated[int, Field(ge=0)] = Field(
         default=5, description="steps after the start of a run to the first imbalance check, "
-                               "when sooner than check_every: the initial partition knows "
-                               "nothing of the ranks' speeds; 0: none before check_every")
+                               "when sooner than check_every; from there lambda is checked "
+                               "every step until the first repartition, a balanced check or "
+                               "check_every: the initial partition knows nothing of the "
+                               "ranks' speeds; 0: none before check_every")
     on_rebuild: bool = Field(default=False, description="repartition whenever the skin is "
                                                         "used up")
     alpha: Annotated[float, Field(gt=0.0, le=1.0)] = Field(default=1.0,

@@ -140,8 +140,11 @@ REPARTITION_KEYS = ("rcb_migrate", "ghost_exchange", "contact_search", "history_
 class DecideRepartition(Stage):
     """Repartition when lambda exceeds the threshold (with hysteresis), at a fixed period, or
     (option) whenever the skin is used up; update the weights from the measured loads.
-    Lambda is checked every ``check_every`` steps, and once ``first_check`` steps after the
-    start, when that comes sooner.
+    Lambda is checked every ``check_every`` steps; and, when ``first_check`` comes sooner,
+    at every step from ``first_check`` steps after the start until the first repartition or
+    the first regular check: an imbalance the initial partition was made with (ranks of
+    unequal speeds) is then corrected at the first step its cost has repaid the repartition,
+    not up to ``check_every`` steps later.
 
     With ``cost_aware`` a repartition for lambda also waits until the imbalance has cost more
     than the last repartition did: until L_max - L_avg, the time each rank waited on average
@@ -179,10 +182,13 @@ class DecideRepartition(Stage):
         self.local_cost = None
         self.cost_mark = None
         self.since = state.step     # the step of the last repartition (or the start)
-        # the initial partition knows nothing of the ranks' speeds: check early once, at the
-        # threshold itself (the loads of a few steps are noisy on equal ranks)
+        # the initial partition knows nothing of the ranks' speeds: check early, at the
+        # threshold itself (the loads of a few steps are noisy on equal ranks), and every
+        # step after until the imbalance has cost what a repartition does; on equal ranks
+        # L_max - L_avg of noise grows only as the square root of the steps, so it does not
         first = self.cfg.first_check
         self.first_check = state.step + first if 0 < first < self.cfg.check_every else -1
+        self.early_end = state.step + self.cfg.check_every   # the early checks end before it
         state.repartition = False
 
     def _cost_clock(self, ctx) -> float:
@@ -200,8 +206,12 @@ class DecideRepartition(Stage):
         due_period = cfg.period > 0 and step % cfg.period == 0
         due_rebuild = cfg.on_rebuild and state.rebuild
         state.repartition = False
-        if not (due_period or due_rebuild or step % cfg.check_every == 0
-                or step == self.first_check):
+        # early: no repartition yet, lambda not yet below the lower level, and (after the
+        # first) only where a repartition for lambda can change the shares
+        early = (step == self.first_check
+                 or (0 <= self.first_check < step < self.early_end and cfg.weighted
+                     and self.since < self.first_check and not self.balanced))
+        if not (due_period or due_rebuild or step % cfg.check_every == 0 or early):
             return
         gathered = np.array(ctx.comm.allgather((ctx.load, self.local_cost)))
         loads = gathered[:, 0]
@@ -213,8 +223,7 @@ class DecideRepartition(Stage):
         # unweighted shares are equal whatever the loads: a repartition for lambda could not
         # change them, only migrate particles for nothing
         # the work clock counts entries, not seconds: no repartition cost to weigh against
-        level = (cfg.imbalance_threshold if self.balanced or step == self.first_check
-                 else low)
+        level = cfg.imbalance_threshold if self.balanced or early else low
         run_so_far = step - self.since
         ahead = (ctx.last_step - step) / run_so_far if run_so_far > 0 else math.inf
         due_lambda = cfg.weighted and imbalance_due(loads, level, self.cost,

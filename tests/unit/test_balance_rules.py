@@ -39,3 +39,61 @@ def test_imbalance_trigger_waits_for_steps_that_repay_it():
     assert not imbalance_due(loads, 0.1, last_cost=0.75, cost_aware=True, ahead=0.0)
     # without the cost rule, the horizon does not matter either
     assert imbalance_due(loads, 0.1, last_cost=0.75, cost_aware=False, ahead=0.0)
+
+
+class ScriptedRanks:
+    """Four ranks' gathered (load, cost) as a function of the step: rank i's load grows by
+    ``per_step[i]`` s a step, and every rank reports ``cost`` s as its repartition cost.
+    Only the decision is under test here; the collective itself is tested under mpiexec."""
+
+    def __init__(self, state, per_step, cost):
+        self.state, self.per_step, self.cost = state, per_step, cost
+
+    def allgather(self, _own):
+        return [(self.state.step * p, self.cost) for p in self.per_step]
+
+
+def _early_checks(per_step, cost=0.15, steps=30):
+    """Run DecideRepartition alone for ``steps`` steps (first_check 5, check_every 20) and
+    return the steps it checked lambda at and those it repartitioned at."""
+    from types import SimpleNamespace
+
+    from demflow.config.schema import Parallel
+    from demflow.stages.parallel import DecideRepartition
+    from demflow.state import Timers
+
+    parallel = Parallel(repartition={"check_every": 20, "first_check": 5, "period": 0},
+                        load_clock="cpu")
+    state = SimpleNamespace(step=0, rebuild=False, repartition=False)
+    ctx = SimpleNamespace(scene=SimpleNamespace(parallel=parallel), timers=Timers(),
+                          comm=ScriptedRanks(state, per_step, cost), load=0.0,
+                          lambda_log=[], history_log=[], last_step=steps, work=None,
+                          spin=False, weights=np.full(4, 0.25), prime_seconds={},
+                          prime_cpu_seconds={})
+    stage = DecideRepartition()
+    stage.setup(state, ctx)
+    repartitions = []
+    for step in range(1, steps + 1):
+        state.step = step
+        stage.run(state, ctx)
+        if state.repartition:
+            repartitions.append(step)
+            ctx.comm.per_step = [0.01] * 4     # balanced from here on
+    return [s for s, _ in ctx.lambda_log], repartitions
+
+
+def test_early_checks_repartition_once_the_imbalance_repays_the_cost():
+    """Speeds (1, 1, 1/2, 1/4): L_max - L_avg grows by 0.04 - 0.02 = 0.02 s a step and first
+    reaches the cost of 0.15 s at step 8 (0.16 s; at step 7, 0.14 s). Lambda is checked at
+    every step from first_check (5) to that repartition, then only at check_every (20)."""
+    checks, repartitions = _early_checks([0.01, 0.01, 0.02, 0.04])
+    assert repartitions == [8]
+    assert checks == [5, 6, 7, 8, 20]
+
+
+def test_early_checks_stop_on_a_balanced_partition():
+    """Equal loads: lambda is 0 at the first check, below the lower level, so the early
+    checks end there and the next comes at check_every."""
+    checks, repartitions = _early_checks([0.01] * 4)
+    assert repartitions == []
+    assert checks == [5, 20]
