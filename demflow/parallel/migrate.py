@@ -113,8 +113,14 @@ def history_as_list(gid: np.ndarray, real, hist: np.ndarray, history: bool,
     partner = hist[:, 1].astype(np.int64)
     by_gid = np.argsort(gid)
     row = by_gid[np.searchsorted(gid, owner_gid, sorter=by_gid)]
-    order = np.lexsort((partner, row))
-    row, partner, spring = row[order], partner[order], hist[order, 2:]
+    spring = hist[:, 2:]
+    # the staying rows keep their order and their history comes first, then each source's
+    # arrivals in its row order: the entries are usually in (row, partner) order already,
+    # which one pass checks; the sort is the fallback
+    later = row[1:] > row[:-1]
+    if not np.all(later | ((row[1:] == row[:-1]) & (partner[1:] > partner[:-1]))):
+        order = np.lexsort((partner, row))
+        row, partner, spring = row[order], partner[order], spring[order]
     offsets = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(np.bincount(row, minlength=n), out=offsets[1:])
     m = len(row)

@@ -1,0 +1,39 @@
+"""The migrated contact history laid out as the new owned rows' list: each row's entries in
+partner-id order, whatever order the entries arrive in."""
+
+import numpy as np
+import pytest
+
+from demflow.parallel.migrate import history_as_list
+
+
+def _history(rng, n=50, per_row=4):
+    """(gid of the owned rows, history rows (owner id, partner id, spring)) in row order,
+    partners ascending within a row, distinct partners per row."""
+    gid = rng.permutation(1000)[:n].astype(np.int64)
+    rows = []
+    for i in range(n):
+        for partner in np.sort(rng.choice(1000, per_row, replace=False)):
+            rows.append([gid[i], partner, *rng.standard_normal(3)])
+    return gid, np.array(rows)
+
+
+@pytest.mark.parametrize("shuffled", [False, True])
+def test_history_rows_in_any_order_give_one_list(shuffled):
+    """The entries in row order (the usual arrival order, taken without a sort) and shuffled
+    (sorted first) give the same offsets, partners and springs, exactly: the layout only
+    moves values."""
+    rng = np.random.default_rng(7)
+    gid, hist = _history(rng)
+    ordered = history_as_list(gid, np.float64, hist, True, 1e-3)
+    given = hist[rng.permutation(len(hist))] if shuffled else hist
+    nl = history_as_list(gid, np.float64, given, True, 1e-3)
+    assert np.array_equal(nl.offsets, ordered.offsets)
+    assert np.array_equal(nl.nbr_gid, ordered.nbr_gid)
+    assert np.array_equal(nl.spring, ordered.spring)
+    # each row holds its own entries, partners ascending
+    for i in range(len(gid)):
+        a, b = nl.offsets[i], nl.offsets[i + 1]
+        mine = hist[hist[:, 0] == gid[i]]
+        assert np.array_equal(nl.nbr_gid[a:b], mine[:, 1].astype(np.int64))
+        assert np.array_equal(nl.spring[a:b], mine[:, 2:])
