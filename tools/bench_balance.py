@@ -167,8 +167,8 @@ def main():
         runs.update(weighted_s=tw, unweighted_s=tu, logs=logs, slow_wait=wait)
         lines += [f"## Emulated unequal ranks: speeds (1, 1, 0.5, 0.25), 4 ranks on "
                   f"{os.cpu_count()} cores", "",
-                  f"{steps} steps of the dense 256k bed; imbalance checked 5 steps after the "
-                  "start, then every 20.", ""]
+                  f"{steps} steps of the dense 256k bed; imbalance checked at every step from "
+                  "5 steps after the start until the first repartition, then every 20.", ""]
         lines += _comparison(tw, tu, SPEEDS)
         lines += [_wait_note(len(SPEEDS), wait), ""]
     if "unequal2" in args.sections:
@@ -218,7 +218,9 @@ def _comparison(tw, tu, speeds):
             f"| weighted | {statistics.median(tw):.2f} s | {', '.join(f'{t:.2f}' for t in tw)} |",
             "", f"time saved by weighting: {100 * gain:.1f} %; ideal from the speeds "
             f"{100 * ideal:.1f} % (equal shares: N/P / s_min; weighted: N / sum s); achieved / "
-            f"ideal = {gain / ideal:.2f} (target 0.9)", ""]
+            f"ideal = {gain / ideal:.2f} (target 0.9)", "",
+            "achieved / ideal of each pair (a weighted run and the unweighted run after it): "
+            + ", ".join(f"{(1.0 - w / u) / ideal:.2f}" for w, u in zip(tw, tu)), ""]
 
 
 if __name__ == "__main__":
