@@ -141,8 +141,9 @@ class DecideRepartition(Stage):
     """Repartition when lambda exceeds the threshold (with hysteresis), at a fixed period, or
     (option) whenever the skin is used up; update the weights from the measured loads.
     Lambda is checked every ``check_every`` steps; and, when ``first_check`` comes sooner,
-    at every step from ``first_check`` steps after the start until the first repartition or
-    the first regular check: an imbalance the initial partition was made with (ranks of
+    at every step from ``first_check`` steps after the start until the first repartition, a
+    check that finds the ranks balanced, or the first regular check: an imbalance the
+    initial partition was made with (ranks of
     unequal speeds) is then corrected at the first step its cost has repaid the repartition,
     not up to ``check_every`` steps later.
 
@@ -185,7 +186,8 @@ class DecideRepartition(Stage):
         # the initial partition knows nothing of the ranks' speeds: check early, at the
         # threshold itself (the loads of a few steps are noisy on equal ranks), and every
         # step after until the imbalance has cost what a repartition does; on equal ranks
-        # L_max - L_avg of noise grows only as the square root of the steps, so it does not
+        # the L_max - L_avg of noise grows only as the square root of the steps, so it
+        # seldom reaches that cost
         first = self.cfg.first_check
         self.first_check = state.step + first if 0 < first < self.cfg.check_every else -1
         self.early_end = state.step + self.cfg.check_every   # the early checks end before it
