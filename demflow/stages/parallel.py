@@ -205,7 +205,9 @@ class DecideRepartition(Stage):
         if self.cost_mark is not None:      # the repartition step has run since the mark
             self.local_cost = self._cost_clock(ctx) - self.cost_mark
             self.cost_mark = None
-        due_period = cfg.period > 0 and step % cfg.period == 0
+        # none at the last step: the partition would serve no step (a resumed run makes its
+        # own for its ranks)
+        due_period = cfg.period > 0 and step % cfg.period == 0 and step < ctx.last_step
         due_rebuild = cfg.on_rebuild and state.rebuild
         state.repartition = False
         # early: no repartition yet, lambda not yet below the lower level, and (after the

@@ -53,17 +53,18 @@ class ScriptedRanks:
         return [(self.state.step * p, self.cost) for p in self.per_step]
 
 
-def _early_checks(per_step, cost=0.15, steps=30):
-    """Run DecideRepartition alone for ``steps`` steps (first_check 5, check_every 20) and
-    return the steps it checked lambda at and those it repartitioned at."""
+def _early_checks(per_step, cost=0.15, steps=30, **repartition):
+    """Run DecideRepartition alone for ``steps`` steps (first_check 5, check_every 20, no
+    period, unless ``repartition`` says otherwise) and return the steps it checked lambda at
+    and those it repartitioned at."""
     from types import SimpleNamespace
 
     from demflow.config.schema import Parallel
     from demflow.stages.parallel import DecideRepartition
     from demflow.state import Timers
 
-    parallel = Parallel(repartition={"check_every": 20, "first_check": 5, "period": 0},
-                        load_clock="cpu")
+    parallel = Parallel(repartition={"check_every": 20, "first_check": 5, "period": 0,
+                                     **repartition}, load_clock="cpu")
     state = SimpleNamespace(step=0, rebuild=False, repartition=False)
     ctx = SimpleNamespace(scene=SimpleNamespace(parallel=parallel), timers=Timers(),
                           comm=ScriptedRanks(state, per_step, cost), load=0.0,
@@ -97,3 +98,10 @@ def test_early_checks_stop_on_a_balanced_partition():
     checks, repartitions = _early_checks([0.01] * 4)
     assert repartitions == []
     assert checks == [5, 20]
+
+
+def test_no_period_repartition_at_the_last_step():
+    """Balanced ranks and a period of 10 in a run of 30 steps: repartitions at 10 and 20; at
+    30, the last step, the new partition would serve no step."""
+    _, repartitions = _early_checks([0.01] * 4, period=10)
+    assert repartitions == [10, 20]
