@@ -143,9 +143,8 @@ class DecideRepartition(Stage):
     Lambda is checked every ``check_every`` steps; and, when ``first_check`` comes sooner,
     at every step from ``first_check`` steps after the start until the first repartition, a
     check that finds the ranks balanced, or the first regular check: an imbalance the
-    initial partition was made with (ranks of
-    unequal speeds) is then corrected at the first step its cost has repaid the repartition,
-    not up to ``check_every`` steps later.
+    initial partition was made with (ranks of unequal speeds) is then corrected at the first
+    step its cost has repaid the repartition, not up to ``check_every`` steps later.
 
     With ``cost_aware`` a repartition for lambda also waits until the imbalance has cost more
     than the last repartition did: until L_max - L_avg, the time each rank waited on average
