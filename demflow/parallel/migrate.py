@@ -117,8 +117,7 @@ def history_as_list(gid: np.ndarray, real, hist: np.ndarray, history: bool,
     # the staying rows keep their order and their history comes first, then each source's
     # arrivals in its row order: the entries are usually in (row, partner) order already,
     # which one pass checks; the sort is the fallback
-    later = row[1:] > row[:-1]
-    if not np.all(later | ((row[1:] == row[:-1]) & (partner[1:] > partner[:-1]))):
+    if not np.all((row[1:] > row[:-1]) | ((row[1:] == row[:-1]) & (partner[1:] > partner[:-1]))):
         order = np.lexsort((partner, row))
         row, partner, spring = row[order], partner[order], spring[order]
     offsets = np.zeros(n + 1, dtype=np.int64)

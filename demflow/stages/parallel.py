@@ -204,10 +204,11 @@ class DecideRepartition(Stage):
         if self.cost_mark is not None:      # the repartition step has run since the mark
             self.local_cost = self._cost_clock(ctx) - self.cost_mark
             self.cost_mark = None
-        # none at the last step: the partition would serve no step (a resumed run makes its
-        # own for its ranks)
-        due_period = cfg.period > 0 and step % cfg.period == 0 and step < ctx.last_step
-        due_rebuild = cfg.on_rebuild and state.rebuild
+        # no repartition at the last step, for any cause: the partition would serve no step
+        # (a resumed run makes its own for its ranks; lambda's rule sees this as ahead = 0)
+        serves = step < ctx.last_step
+        due_period = serves and cfg.period > 0 and step % cfg.period == 0
+        due_rebuild = serves and cfg.on_rebuild and state.rebuild
         state.repartition = False
         # early: no repartition yet, lambda not yet below the lower level, and (after the
         # first) only where a repartition for lambda can change the shares
