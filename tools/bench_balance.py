@@ -82,16 +82,17 @@ def slow_wait_for(ranks, choice):
 def unequal(speeds, steps, pairs, suffix, wait):
     """Weighted against unweighted runs (alternating) of ranks with the given speeds."""
     slow = {i: 1.0 / s for i, s in enumerate(speeds) if s < 1.0}
-    tw, tu, logs = [], [], {}
+    tw, tu, logs, when = [], [], {}, []
     for _ in range(pairs):
         t, _, logs["weighted"] = run(len(speeds), scene(steps, True, slow, slow_wait=wait),
                                      "weighted" + suffix)
         tw.append(t)
+        when.append([r["step"] for r in logs["weighted"]["repartitions"]])
         t, _, logs["unweighted"] = run(len(speeds), scene(steps, False, slow, slow_wait=wait),
                                        "unweighted" + suffix)
         tu.append(t)
         print(f"speeds {speeds}: weighted {tw[-1]:.2f} s, unweighted {tu[-1]:.2f} s", flush=True)
-    return tw, tu, logs
+    return tw, tu, logs, when
 
 
 def ideal_gain(speeds):
@@ -163,18 +164,21 @@ def main():
     logs = None
     if "unequal4" in args.sections:
         wait = slow_wait_for(len(SPEEDS), args.slow_wait)
-        tw, tu, logs = unequal(SPEEDS, steps, args.pairs, "", wait)
-        runs.update(weighted_s=tw, unweighted_s=tu, logs=logs, slow_wait=wait)
+        tw, tu, logs, when = unequal(SPEEDS, steps, args.pairs, "", wait)
+        runs.update(weighted_s=tw, unweighted_s=tu, logs=logs, slow_wait=wait,
+                    repartition_steps=when)
         lines += [f"## Emulated unequal ranks: speeds (1, 1, 0.5, 0.25), 4 ranks on "
                   f"{os.cpu_count()} cores", "",
                   f"{steps} steps of the dense 256k bed; imbalance checked at every step from "
                   "5 steps after the start until the first repartition, then every 20.", ""]
         lines += _comparison(tw, tu, SPEEDS)
+        lines += ["steps of the repartitions in each weighted run: "
+                  + "; ".join(", ".join(map(str, s)) for s in when), ""]
         lines += [_wait_note(len(SPEEDS), wait), ""]
     if "unequal2" in args.sections:
         # the same with one core per rank on any machine of two cores or more
         wait2 = slow_wait_for(len(SPEEDS_2), args.slow_wait)
-        tw2, tu2, _ = unequal(SPEEDS_2, steps, args.pairs, "_2", wait2)
+        tw2, tu2, _, _ = unequal(SPEEDS_2, steps, args.pairs, "_2", wait2)
         runs.update(two_ranks_weighted_s=tw2, two_ranks_unweighted_s=tu2,
                     two_ranks_slow_wait=wait2)
         lines += ["## Emulated unequal ranks: speeds (1, 0.5), 2 ranks", "",

@@ -284,10 +284,13 @@ class Repartition(Strict):
     alpha: Annotated[float, Field(gt=0.0, le=1.0)] = Field(default=1.0,
                                                            description="damping exponent")
     cost_aware: bool = Field(
-        default=True, description="a repartition for lambda also waits until the time lost to "
-                                  "imbalance since the last one, L_max - L_avg (s), exceeds "
-                                  "what the last repartition cost (Nicol and Saltz 1988), "
-                                  "and until the steps left would lose as much again")
+        default=True, description="a repartition for lambda only where the time lost to "
+                                  "imbalance since the last one, L_max - L_avg (s), scaled "
+                                  "to the steps the new partition would serve (to the end "
+                                  "or the next period repartition), exceeds what the last "
+                                  "repartition cost; at the early checks and between the "
+                                  "levels of the hysteresis band, where lambda may be "
+                                  "noise, L_max - L_avg itself too (Nicol and Saltz 1988)")
 
 
 class Parallel(Strict):

@@ -9,10 +9,17 @@ with alpha in (0, 1] a damping exponent (alpha = 1 moves straight to the weights
 the measured speeds would balance). A rank's factor is limited to [1/4, 4] per update so that
 a rank with almost no load (an empty rank) cannot take the whole domain at once.
 
-A repartition for imbalance is worth its cost only once the imbalance has cost more: since
-the last repartition each rank has waited L_max - L_avg seconds on average for the slowest,
-and repartitioning again pays off when that exceeds the time the last repartition took
-(D. M. Nicol and J. H. Saltz, IEEE Trans. Comput. 37 (1988) 1073).
+A repartition for imbalance is worth its cost only if the imbalance would cost more. Since
+the last repartition each rank has waited L_max - L_avg seconds on average for the slowest;
+if the imbalance stays, the steps still to run (to the end of the run, or to the next
+repartition by period, which sets new weights anyway) lose that again ``ahead`` times,
+``ahead`` being their number over the steps run since the last repartition. That projected
+loss must exceed the time the last repartition took. Where the imbalance may still be
+noise -- loads of a few steps only, or lambda between threshold - hysteresis and the
+threshold -- the loss already suffered must exceed that time too (the rule of D. M. Nicol
+and J. H. Saltz, IEEE Trans. Comput. 37 (1988) 1073), which noise, growing only as the
+square root of the steps, seldom does. A lambda above the threshold over the steps of a
+regular check is taken as persistent, and corrected as soon as the projection repays it.
 """
 
 from __future__ import annotations
@@ -45,14 +52,17 @@ def new_weights(weights: np.ndarray, loads: np.ndarray, alpha: float) -> np.ndar
 
 
 def imbalance_due(loads: np.ndarray, level: float, last_cost: float, cost_aware: bool,
-                  ahead: float = math.inf) -> bool:
-    """Repartition for imbalance: lambda > ``level``, and (``cost_aware``) the time lost to
-    imbalance since the last repartition, L_max - L_avg (s), at least ``last_cost`` (s); and
-    at least ``last_cost`` again over the steps still to run, ``ahead`` times as many as
-    have run since the last repartition, if the imbalance stays: a repartition that the rest
-    of the run cannot repay (at its last step, say) is not made."""
+                  ahead: float = math.inf, persistent: bool = False) -> bool:
+    """Repartition for imbalance: lambda > ``level`` and, with ``cost_aware``, the time lost
+    to imbalance since the last repartition, L_max - L_avg (s), times ``ahead`` (the steps
+    a new partition would serve over those run since the last one) at least ``last_cost``
+    (s); unless the imbalance is ``persistent``, L_max - L_avg itself at least ``last_cost``
+    too. A repartition that the rest of the run cannot repay (at its last step, say) is not
+    made."""
     loads = np.asarray(loads, dtype=np.float64)
     if imbalance(loads) <= level:
         return False
+    if not cost_aware:
+        return True
     lost = float(loads.max() - loads.mean())
-    return not cost_aware or (lost >= last_cost and lost * ahead >= last_cost)
+    return lost * ahead >= last_cost and (persistent or lost >= last_cost)

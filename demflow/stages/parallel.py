@@ -146,16 +146,18 @@ class DecideRepartition(Stage):
     initial partition was made with (ranks of unequal speeds) is then corrected at the first
     step its cost has repaid the repartition, not up to ``check_every`` steps later.
 
-    With ``cost_aware`` a repartition for lambda also waits until the imbalance has cost more
-    than the last repartition did: until L_max - L_avg, the time each rank waited on average
-    for the slowest since the last repartition, exceeds the time of the last repartition
-    step's migration, ghost rebuild and contact search (slowest rank) -- the
-    rule of D. M. Nicol and J. H. Saltz, IEEE Trans. Comput. 37 (1988) 1073 -- and while the
-    steps left to run would lose as much again if the imbalance stayed (none at the last
-    step). Before the first repartition the set-up's ghost exchange, list build and remap
-    stand for its cost. The cost is measured on the load clock, like the loads it is weighed
-    against: with ``load_clock: cpu`` the processes' CPU time, not wall time that includes
-    waiting for a core.
+    With ``cost_aware`` a repartition for lambda is made only if the imbalance, should it
+    stay, would cost more than the last repartition did: L_max - L_avg, the time each rank
+    waited on average for the slowest since the last repartition, scaled to the steps the
+    new partition would serve (to the end of the run or the next period repartition; none
+    at the last step), must exceed the time of the last repartition step's migration, ghost
+    rebuild and contact search (slowest rank). At the early checks, and for lambda between
+    the lower level and the threshold, L_max - L_avg itself must exceed it too (D. M. Nicol
+    and J. H. Saltz, IEEE Trans. Comput. 37 (1988) 1073), so noise does not buy
+    repartitions: see ``demflow.parallel.balance``. Before the first repartition the
+    set-up's ghost exchange, list build and remap stand for its cost. The cost is measured
+    on the load clock, like the loads it is weighed against: with ``load_clock: cpu`` the
+    processes' CPU time, not wall time that includes waiting for a core.
     """
 
     key = "decide_repartition"
@@ -184,9 +186,9 @@ class DecideRepartition(Stage):
         self.since = state.step     # the step of the last repartition (or the start)
         # the initial partition knows nothing of the ranks' speeds: check early, at the
         # threshold itself (the loads of a few steps are noisy on equal ranks), and every
-        # step after until the imbalance has cost what a repartition does; on equal ranks
-        # the L_max - L_avg of noise grows only as the square root of the steps, so it
-        # seldom reaches that cost
+        # step after until the imbalance has cost what a repartition does (or a check finds
+        # the ranks balanced); on equal ranks the L_max - L_avg of noise grows only as the
+        # square root of the steps, so it seldom reaches that cost
         first = self.cfg.first_check
         self.first_check = state.step + first if 0 < first < self.cfg.check_every else -1
         self.early_end = state.step + self.cfg.check_every   # the early checks end before it
@@ -228,11 +230,20 @@ class DecideRepartition(Stage):
         # change them, only migrate particles for nothing
         # the work clock counts entries, not seconds: no repartition cost to weigh against
         level = cfg.imbalance_threshold if self.balanced or early else low
+        # the steps a new partition would serve: to the end of the run, or to the next
+        # period repartition (which makes its own); ahead of those run on the present one
+        horizon = ctx.last_step
+        if cfg.period > 0:
+            horizon = min(horizon, (step // cfg.period + 1) * cfg.period)
         run_so_far = step - self.since
-        ahead = (ctx.last_step - step) / run_so_far if run_so_far > 0 else math.inf
+        ahead = (horizon - step) / run_so_far if run_so_far > 0 else math.inf
+        # a regular check's steps above the threshold: an imbalance, not noise (the early
+        # checks' few steps of loads can be noise: 2 equal ranks on 2 cores showed 0.16
+        # after 5 steps in one run of 4)
+        persistent = not early and lam > cfg.imbalance_threshold
         due_lambda = cfg.weighted and imbalance_due(loads, level, self.cost,
                                                     cfg.cost_aware and self.clock != "work",
-                                                    ahead)
+                                                    ahead, persistent)
         ctx.repartition_cost = self.cost
         if lam < low:
             self.balanced = True

@@ -20,6 +20,8 @@ def test_weights_follow_the_measured_speeds():
 
 
 def test_imbalance_trigger_waits_for_the_cost_of_the_last_repartition():
+    """Where the imbalance may be noise, the 1.5 s lost so far must reach the cost (Nicol and
+    Saltz), however many steps are left."""
     loads = np.array([1.0, 1.0, 1.0, 3.0])      # lambda 0.5, L_max - L_avg = 1.5 s
     assert imbalance_due(loads, 0.1, last_cost=0.0, cost_aware=True)
     assert imbalance_due(loads, 0.1, last_cost=1.5, cost_aware=True)
@@ -30,33 +32,44 @@ def test_imbalance_trigger_waits_for_the_cost_of_the_last_repartition():
 
 
 def test_imbalance_trigger_waits_for_steps_that_repay_it():
-    """The rest of the run must lose as much again as the repartition costs: with the steps
-    still to run ``ahead`` times those since the last one, L_max - L_avg = 1.5 s repays a
-    cost of 0.75 s from ahead = 0.5 on, and never at the last step (ahead = 0)."""
+    """The steps a new partition would serve must lose as much again as the repartition
+    costs: with them ``ahead`` times those since the last one, L_max - L_avg = 1.5 s repays
+    a cost of 0.75 s from ahead = 0.5 on, and never at the last step (ahead = 0). A
+    persistent imbalance needs no more: a cost of 3 s, above the 1.5 s lost so far, is
+    repaid from ahead = 2 on."""
     loads = np.array([1.0, 1.0, 1.0, 3.0])
     assert imbalance_due(loads, 0.1, last_cost=0.75, cost_aware=True, ahead=0.5)
     assert not imbalance_due(loads, 0.1, last_cost=0.75, cost_aware=True, ahead=0.49)
     assert not imbalance_due(loads, 0.1, last_cost=0.75, cost_aware=True, ahead=0.0)
+    assert imbalance_due(loads, 0.1, last_cost=3.0, cost_aware=True, ahead=2.0,
+                         persistent=True)
+    assert not imbalance_due(loads, 0.1, last_cost=3.0, cost_aware=True, ahead=1.99,
+                             persistent=True)
+    assert not imbalance_due(loads, 0.1, last_cost=3.0, cost_aware=True, ahead=2.0)
+    assert not imbalance_due(loads, 0.1, last_cost=0.75, cost_aware=True, ahead=0.0,
+                             persistent=True)
     # without the cost rule, the horizon does not matter either
     assert imbalance_due(loads, 0.1, last_cost=0.75, cost_aware=False, ahead=0.0)
 
 
 class ScriptedRanks:
-    """Four ranks' gathered (load, cost) as a function of the step: rank i's load grows by
-    ``per_step[i]`` s a step, and every rank reports ``cost`` s as its repartition cost.
-    Only the decision is under test here; the collective itself is tested under mpiexec."""
+    """Four ranks' gathered (load, cost) as a function of the step: since the last
+    repartition (``since``) rank i's load has grown by ``per_step[i]`` s a step, and every
+    rank reports ``cost`` s as its repartition cost. Only the decision is under test here;
+    the collective itself is tested under mpiexec."""
 
     def __init__(self, state, per_step, cost):
-        self.state, self.per_step, self.cost = state, per_step, cost
+        self.state, self.per_step, self.cost, self.since = state, per_step, cost, 0
 
     def allgather(self, _own):
-        return [(self.state.step * p, self.cost) for p in self.per_step]
+        return [((self.state.step - self.since) * p, self.cost) for p in self.per_step]
 
 
-def _early_checks(per_step, cost=0.15, steps=30, **repartition):
+def _early_checks(per_step, cost=0.15, steps=30, after=(0.01,) * 4, **repartition):
     """Run DecideRepartition alone for ``steps`` steps (first_check 5, check_every 20, no
-    period, unless ``repartition`` says otherwise) and return the steps it checked lambda at
-    and those it repartitioned at."""
+    period, unless ``repartition`` says otherwise), the loads growing by ``per_step`` a step
+    until the first repartition and by ``after`` from there; return the steps it checked
+    lambda at and those it repartitioned at."""
     from types import SimpleNamespace
 
     from demflow.config.schema import Parallel
@@ -79,7 +92,7 @@ def _early_checks(per_step, cost=0.15, steps=30, **repartition):
         stage.run(state, ctx)
         if state.repartition:
             repartitions.append(step)
-            ctx.comm.per_step = [0.01] * 4     # balanced from here on
+            ctx.comm.per_step, ctx.comm.since = list(after), step
     return [s for s, _ in ctx.lambda_log], repartitions
 
 
@@ -90,6 +103,32 @@ def test_early_checks_repartition_once_the_imbalance_repays_the_cost():
     checks, repartitions = _early_checks([0.01, 0.01, 0.02, 0.04])
     assert repartitions == [8]
     assert checks == [5, 6, 7, 8, 20]
+
+
+def test_early_checks_on_a_short_run_do_not_repartition_for_nothing():
+    """The same ranks in a run of 10 steps: at step 8, where 0.16 s is lost, the 2 steps
+    left would lose 0.04 s, less than the cost; lambda is checked at every step from 5 on,
+    and no repartition is made."""
+    checks, repartitions = _early_checks([0.01, 0.01, 0.02, 0.04], steps=10)
+    assert repartitions == []
+    assert checks == [5, 6, 7, 8, 9, 10]
+
+
+def test_early_checks_look_only_to_the_next_period_repartition():
+    """The same ranks with a period of 10 in 30 steps: at step 8 a repartition would serve 2
+    steps (0.04 s < 0.15 s) before the period makes its own, so none comes before 10."""
+    _, repartitions = _early_checks([0.01, 0.01, 0.02, 0.04], period=10)
+    assert repartitions == [10, 20]
+
+
+def test_a_regular_check_corrects_a_persistent_imbalance_at_once():
+    """After the repartition at 8 the last rank stays 25 % slow (a first correction made from
+    noisy loads): lambda 0.15 above the threshold 0.1 at the check at 20, with 0.0225 s
+    lost over 12 steps; the 180 steps left would lose 0.34 s, above the cost of 0.15 s, so
+    the repartition comes there, not once the loss itself reaches the cost (at 100)."""
+    _, repartitions = _early_checks([0.01, 0.01, 0.02, 0.04], steps=200,
+                                    after=(0.01, 0.01, 0.01, 0.0125))
+    assert repartitions[:2] == [8, 20]
 
 
 def test_early_checks_stop_on_a_balanced_partition():
