@@ -113,8 +113,10 @@ def plot(data, path):
     ax[0].set(xlabel="step", ylabel="imbalance lambda", title="lambda = (Lmax - Lavg)/Lmax")
     ax[0].legend()
     w = data["weighted"]
-    steps = [0] + [r["step"] for r in w["repartitions"]]
+    # the weights hold from each repartition to the next, the last ones to the last check
+    steps = [0] + [r["step"] for r in w["repartitions"]] + [w["checks"][-1]["step"]]
     weights = [[0.25] * 4] + [r["weights"] for r in w["repartitions"]]
+    weights.append(weights[-1])
     for r in range(4):
         ax[1].step(steps, [x[r] for x in weights], where="post", label=f"rank {r} "
                    f"(speed {SPEEDS[r]:g})")
