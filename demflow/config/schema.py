@@ -288,9 +288,9 @@ class Repartition(Strict):
                                   "imbalance since the last one, L_max - L_avg (s), scaled "
                                   "to the steps the new partition would serve (to the end "
                                   "or the next period repartition), exceeds what the last "
-                                  "repartition cost; at the early checks and between the "
-                                  "levels of the hysteresis band, where lambda may be "
-                                  "noise, L_max - L_avg itself too (Nicol and Saltz 1988)")
+                                  "repartition cost; unless lambda is above the threshold "
+                                  "over a full check interval (else it may be noise), "
+                                  "L_max - L_avg itself too (Nicol and Saltz 1988)")
 
 
 class Parallel(Strict):

@@ -15,11 +15,12 @@ if the imbalance stays, the steps still to run (to the end of the run, or to the
 repartition by period, which sets new weights anyway) lose that again ``ahead`` times,
 ``ahead`` being their number over the steps run since the last repartition. That projected
 loss must exceed the time the last repartition took. Where the imbalance may still be
-noise -- loads of a few steps only, or lambda between threshold - hysteresis and the
-threshold -- the loss already suffered must exceed that time too (the rule of D. M. Nicol
-and J. H. Saltz, IEEE Trans. Comput. 37 (1988) 1073), which noise, growing only as the
-square root of the steps, seldom does. A lambda above the threshold over the steps of a
-regular check is taken as persistent, and corrected as soon as the projection repays it.
+noise -- loads of fewer steps than a check interval, or lambda between threshold -
+hysteresis and the threshold -- the loss already suffered must exceed that time too (the
+rule of D. M. Nicol and J. H. Saltz, IEEE Trans. Comput. 37 (1988) 1073), which noise,
+growing only as the square root of the steps, seldom does. A lambda above the threshold
+over a full check interval is taken as persistent, and corrected as soon as the
+projection repays it.
 """
 
 from __future__ import annotations

@@ -151,8 +151,8 @@ class DecideRepartition(Stage):
     waited on average for the slowest since the last repartition, scaled to the steps the
     new partition would serve (to the end of the run or the next period repartition; none
     at the last step), must exceed the time of the last repartition step's migration, ghost
-    rebuild and contact search (slowest rank). At the early checks, and for lambda between
-    the lower level and the threshold, L_max - L_avg itself must exceed it too (D. M. Nicol
+    rebuild and contact search (slowest rank). Unless lambda is above the threshold over at
+    least ``check_every`` steps, L_max - L_avg itself must exceed it too (D. M. Nicol
     and J. H. Saltz, IEEE Trans. Comput. 37 (1988) 1073), so noise does not buy
     repartitions: see ``demflow.parallel.balance``. Before the first repartition the
     set-up's ghost exchange, list build and remap stand for its cost. The cost is measured
@@ -237,10 +237,12 @@ class DecideRepartition(Stage):
             horizon = min(horizon, (step // cfg.period + 1) * cfg.period)
         run_so_far = step - self.since
         ahead = (horizon - step) / run_so_far if run_so_far > 0 else math.inf
-        # a regular check's steps above the threshold: an imbalance, not noise (the early
-        # checks' few steps of loads can be noise: 2 equal ranks on 2 cores showed 0.16
-        # after 5 steps in one run of 4)
-        persistent = not early and lam > cfg.imbalance_threshold
+        # above the threshold over a full check interval: an imbalance, not noise (loads of
+        # fewer steps can be: 2 equal ranks on 2 cores showed 0.16 after 5 steps in one run
+        # of 4, and 4 emulated unequal ranks 0.145 over the 14 steps after a good first
+        # correction)
+        persistent = (not early and lam > cfg.imbalance_threshold
+                      and run_so_far >= cfg.check_every)
         due_lambda = cfg.weighted and imbalance_due(loads, level, self.cost,
                                                     cfg.cost_aware and self.clock != "work",
                                                     ahead, persistent)

@@ -123,12 +123,14 @@ def test_early_checks_look_only_to_the_next_period_repartition():
 
 def test_a_regular_check_corrects_a_persistent_imbalance_at_once():
     """After the repartition at 8 the last rank stays 25 % slow (a first correction made from
-    noisy loads): lambda 0.15 above the threshold 0.1 at the check at 20, with 0.0225 s
-    lost over 12 steps; the 180 steps left would lose 0.34 s, above the cost of 0.15 s, so
-    the repartition comes there, not once the loss itself reaches the cost (at 100)."""
+    noisy loads): lambda 0.15, above the threshold 0.1. At the check at 20 its 12 steps of
+    loads (0.0225 s lost) may be noise and the loss must reach the cost; at 40 they span
+    32 steps, a full check interval, with 0.06 s lost, and the 160 steps left would lose
+    0.3 s, above the cost of 0.15 s: the repartition comes there, not once the loss itself
+    reaches the cost (at 100)."""
     _, repartitions = _early_checks([0.01, 0.01, 0.02, 0.04], steps=200,
                                     after=(0.01, 0.01, 0.01, 0.0125))
-    assert repartitions[:2] == [8, 20]
+    assert repartitions[:2] == [8, 40]
 
 
 def test_early_checks_stop_on_a_balanced_partition():
