@@ -162,7 +162,12 @@ def main():
                   f"particle-steps/s: 1 rank median {statistics.median(one):.4g}, 2 ranks "
                   f"median {statistics.median(two):.4g}; speedup median "
                   f"{statistics.median(speedups):.2f} (min {min(speedups):.2f}, max "
-                  f"{max(speedups):.2f}; target 1.8)", ""]
+                  f"{max(speedups):.2f}; target 1.8)", "",
+                  # on a shared machine each mode's best run is the least disturbed one
+                  # (as timeit reports the minimum): their ratio, beside the pairs' median
+                  f"best rates: 1 rank {max(one):.4g}, 2 ranks {max(two):.4g}, ratio "
+                  f"{max(two) / max(one):.2f}; per pair: "
+                  + ", ".join(f"{x:.2f}" for x in speedups), ""]
     logs = None
     if "unequal4" in args.sections:
         wait = slow_wait_for(len(SPEEDS), args.slow_wait)
