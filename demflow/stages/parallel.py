@@ -237,12 +237,11 @@ class DecideRepartition(Stage):
             horizon = min(horizon, (step // cfg.period + 1) * cfg.period)
         run_so_far = step - self.since
         ahead = (horizon - step) / run_so_far if run_so_far > 0 else math.inf
-        # above the threshold over a full check interval: an imbalance, not noise (loads of
-        # fewer steps can be: 2 equal ranks on 2 cores showed 0.16 after 5 steps in one run
-        # of 4, and 4 emulated unequal ranks 0.145 over the 14 steps after a good first
-        # correction)
-        persistent = (not early and lam > cfg.imbalance_threshold
-                      and run_so_far >= cfg.check_every)
+        # above the threshold over a full check interval (never at an early check): an
+        # imbalance, not noise; loads of fewer steps can be noise: 2 equal ranks on 2 cores
+        # showed 0.16 after 5 steps in one run of 4, and 4 emulated unequal ranks 0.145
+        # over the 14 steps after a good first correction
+        persistent = lam > cfg.imbalance_threshold and run_so_far >= cfg.check_every
         due_lambda = cfg.weighted and imbalance_due(loads, level, self.cost,
                                                     cfg.cost_aware and self.clock != "work",
                                                     ahead, persistent)
