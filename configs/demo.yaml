@@ -1,5 +1,6 @@
-# A small gravity packing that settles visibly: 2,000 glass-like spheres (soft modulus, so
-# that dt can be large) dropped from a lattice into a closed 10 cm box.
+# A small gravity packing that settles visibly: 3,072 glass-like spheres (soft modulus, so
+# that dt can be large) dropped from a lattice into a closed 10 cm box. dt: auto resolves
+# each contact in 30 steps at the fastest expected impact (free fall over the box).
 name: demo
 domain: {lo: [0.0, 0.0, 0.0], hi: [0.1, 0.1, 0.1]}
 materials:
@@ -11,7 +12,7 @@ contact:
   rolling_friction: 0.02
 walls: {box: true}
 gravity: [0.0, 0.0, -9.81]     # m/s^2
-time: {rayleigh_fraction: 0.2, end_time: 0.25}   # s
+time: {dt: auto, end_time: 0.25}   # s
 particles:
   - lattice:
       region: {lo: [0.0, 0.0, 0.02], hi: [0.1, 0.1, 0.1]}

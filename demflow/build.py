@@ -36,6 +36,8 @@ REGISTRY = {cls.key: cls for cls in (IntegrateFirst, RebuildCheck, MeasureLoad, 
                                      EmulatedSlowdown, Guards, Snapshots, Checkpoint, RerunLog)}
 
 FORCE_WRITERS = ("contact_forces", "walls", "gravity")
+# the stages that write into the output folder
+OUTPUT_KEYS = ("snapshots", "checkpoint", "rerun_log")
 
 # fields present before any stage runs
 INITIAL_FIELDS = ("gid", "x", "v", "omega", "radius", "mass", "inv_mass", "inv_inertia",
@@ -132,11 +134,27 @@ class Simulation:
     mine: np.ndarray = None       # the global ids this rank took from the initial state
 
     resumed: bool = False
+    claimed: bool = False         # the output folder is this run's (claim_output)
+
+    def claim_output(self, say=None) -> None:
+        """Collective: make the output folder this run's (:mod:`demflow.io.run_folder`)."""
+        from .io.run_folder import claim
+
+        ctx = self.ctx
+        claim(ctx.out_dir, ctx.run_id, continuing=self.resumed, overwrite=ctx.overwrite,
+              scene_name=ctx.scene.name, scene_path=ctx.scene_path, step=self.state.step,
+              comm=ctx.comm, say=say)
+        self.claimed = True
+
+    def writes_output(self) -> bool:
+        return any(k in self.pipeline for k in OUTPUT_KEYS)
 
     def start(self, n_steps: int) -> None:
         # the whole scene's initial arrays (about 100 B per particle, on every rank) serve
         # only the build and describe(): freed before the state's first list is built
         self.init = None
+        if not self.claimed and self.writes_output():
+            self.claim_output()
         self.ctx.last_step = self.state.step + n_steps
         if self.ctx.device != "cpu" and self.state.device is None:
             from .device import DeviceMirror, activate
@@ -157,7 +175,11 @@ class Simulation:
         self.pipeline.run(self.state, self.ctx, n_steps, progress)
 
     def close(self) -> None:
+        from .io.run_folder import release
+
         self.pipeline.teardown(self.state, self.ctx)
+        if self.claimed and self.ctx.rank == 0:
+            release(self.ctx.out_dir)
 
     def owned_sorted(self):
         """Owned particle arrays ordered by global id (for tests and output)."""
@@ -181,10 +203,18 @@ def initial_partition(scene: Scene, init: InitialParticles, size: int, weights) 
     return part.dest, part.boxes
 
 
+def _run_id(comm) -> str:
+    """A new run id, the same on every rank."""
+    from .io.run_folder import new_run_id
+
+    rid = new_run_id()
+    return comm.bcast(rid, root=0) if comm is not None and comm.size > 1 else rid
+
+
 def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
           out_dir: str | Path | None = None, init: InitialParticles | None = None,
           replace: dict | None = None, comm=None, weights=None,
-          device: str | None = None) -> Simulation:
+          device: str | None = None, overwrite: bool = False) -> Simulation:
     """Build the simulation of a validated scene on this rank of ``comm`` (None: one rank).
     ``replace`` maps stage keys to stage objects; ``device`` is cpu, cuda or auto (default:
     the scene's ``parallel.devices``, else cpu)."""
@@ -227,7 +257,8 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
                      wall_points=points, wall_normals=normals,
                      gravity=np.asarray(scene.gravity, dtype=np.float64), out_dir=out,
                      history=history, rotate=rotate, rank=rank, size=size, comm=comm,
-                     weights=weights, boxes=boxes, device=on)
+                     weights=weights, boxes=boxes, device=on, run_id=_run_id(comm),
+                     overwrite=overwrite)
     ctx.r_max = float(init.radius.max())
     ctx.n_particles = init.n
     ctx.skin = float(scene.neighbour.skin if scene.neighbour.skin is not None else 0.2 * ctx.r_max)
@@ -255,6 +286,30 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
     return sim
 
 
+# the stable and accurate fractions that run and describe warn beyond (DESIGN section 5)
+RAYLEIGH_LIMIT = 0.2
+MIN_STEPS_PER_CONTACT = 20.0
+
+
+def dt_warnings(scene: Scene, init: InitialParticles, dt: float) -> list[str]:
+    """What is wrong with dt against the Rayleigh time and the contact time, in words."""
+    out = []
+    t_r = min_rayleigh_time(scene, init)
+    if dt > RAYLEIGH_LIMIT * t_r:
+        out.append(f"dt = {dt:.3g} s is {dt / t_r:.2f} of the Rayleigh time T_R = {t_r:.3g} s; "
+                   f"above {RAYLEIGH_LIMIT} the packing may be inaccurate or unstable"
+                   + (" (above 1: unstable)" if dt > t_r else ""))
+    impact, _ = expected_impact_speed(
+        scene, init, scene.time.auto.impact_speed if scene.time.dt == "auto" else None)
+    if impact > 0.0:
+        t_c, _ = smallest_contact_time(scene, init, impact)
+        if dt > t_c / MIN_STEPS_PER_CONTACT:
+            out.append(f"dt = {dt:.3g} s resolves a contact (t_c = {t_c:.3g} s at {impact:.3g} "
+                       f"m/s) in only {t_c / dt:.1f} steps (fewer than "
+                       f"{MIN_STEPS_PER_CONTACT:g})")
+    return out
+
+
 def describe(sim: Simulation) -> str:
     """The assembled pipeline and the derived numbers of a scene, in SI units."""
     scene, init, p = sim.ctx.scene, sim.init, sim.state.particles
@@ -280,16 +335,11 @@ def describe(sim: Simulation) -> str:
               f"  time step dt         {dt:.6g} s ({sim.steps:,} steps, {sim.steps * dt:.6g} s)"
               + (f" [{how}]" if how else ""),
               f"  Rayleigh time T_R    {t_r:.6g} s (dt = {dt / t_r:.3g} T_R)"]
-    warnings = []
-    if dt > 0.2 * t_r:
-        warnings.append(f"dt is {dt / t_r:.2f} of the Rayleigh time; above 0.2 the packing may "
-                        f"be inaccurate or unstable")
+    warnings = dt_warnings(scene, init, dt)
     if impact > 0.0:
         t_c, name = smallest_contact_time(scene, init, impact)
         lines.append(f"  contact time t_c     {t_c:.6g} s at {impact:.3g} m/s ({impact_note}; "
                      f"smallest '{name}' particles) (dt = {dt / t_c:.3g} t_c)")
-        if dt > t_c / 20.0:
-            warnings.append(f"dt resolves a contact in only {t_c / dt:.1f} steps (fewer than 20)")
     n_entries_est = 14 * init.n
     per_particle = sum(a.itemsize * (a.size // max(p.n_owned, 1))
                        for a in p.per_particle_arrays().values())

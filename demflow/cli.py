@@ -15,8 +15,7 @@ from .errors import DemflowError, PhysicsError
 
 
 def _fail(exc: DemflowError):
-    click.echo(f"demflow: error: {exc}" if "\n" not in str(exc) else
-               "demflow: error:\n  " + str(exc).replace("\n", "\n  "), err=True)
+    _echo_error(str(exc))
     sys.exit(exc.exit_status)
 
 
@@ -49,26 +48,63 @@ def _say(rank):
 
 
 def _rank_threads(scene, threads, comm):
+    """(threads of this rank, where the number came from)."""
     if threads is None and scene.parallel.threads is not None and comm is not None:
         if len(scene.parallel.threads) != comm.size:
             from .errors import ConfigError
 
             raise ConfigError(f"in key 'parallel.threads': expected {comm.size} entries (one "
                               f"per rank), got {len(scene.parallel.threads)}")
-        threads = scene.parallel.threads[comm.rank]
-    return threads
+        return scene.parallel.threads[comm.rank], f"key 'parallel.threads[{comm.rank}]'"
+    return threads, "--threads"
 
 
-def _set_threads(threads):
+def _set_threads(threads, source="--threads"):
     if threads is None:
         return
     import numba
 
+    from .errors import ConfigError
+
     limit = numba.config.NUMBA_NUM_THREADS
     if threads < 1 or threads > limit:
-        raise click.BadParameter(f"expected 1..{limit} (NUMBA_NUM_THREADS), got {threads}",
-                                 param_hint="--threads")
+        raise ConfigError(f"in {source}: expected 1 .. {limit} threads (NUMBA_NUM_THREADS, "
+                          f"the cores numba sees), got {threads}")
     numba.set_num_threads(threads)
+
+
+def _agree(comm, fn):
+    """Run ``fn`` (which holds no collective call) on every rank; if it fails on any rank,
+    every rank learns it and all exit together with the failing rank's status, rank 0
+    printing that rank's message: an error seen by one rank alone never leaves the others
+    waiting. Returns fn's result."""
+    import traceback
+
+    try:
+        result, failure = fn(), None
+    except DemflowError as exc:
+        result, failure = None, (exc.exit_status, str(exc))
+    except Exception as exc:
+        if comm is None:
+            raise
+        result, failure = None, (1, "unhandled exception:\n" + "".join(
+            traceback.format_exception(type(exc), exc, exc.__traceback__)).rstrip())
+    failures = [failure] if comm is None else comm.allgather(failure)
+    bad = [(r, f) for r, f in enumerate(failures) if f is not None]
+    if not bad:
+        return result
+    first_rank, (status, message) = bad[0]
+    everywhere = len(bad) == len(failures) and all(f == bad[0][1] for _, f in bad)
+    if comm is None or comm.rank == 0:
+        where = "" if everywhere or comm is None else f" on rank {first_rank}"
+        _echo_error(message, where)
+    sys.exit(status)
+
+
+def _echo_error(message: str, where: str = "") -> None:
+    head = f"demflow: error{where}:"
+    click.echo(f"{head} {message}" if "\n" not in message else
+               f"{head}\n  " + message.replace("\n", "\n  "), err=True)
 
 
 class Progress:
@@ -120,29 +156,37 @@ def cli():
 @cli.command()
 @click.argument("scene_path", metavar="SCENE.yaml", type=click.Path(dir_okay=False))
 @click.option("--steps", type=click.IntRange(min=0), help="steps to run (default: the scene's)")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), help="output folder")
+@click.option("--out", "out_dir", type=click.Path(), help="output folder")
 @click.option("--threads", type=int, help="numba threads of this process")
 @click.option("--quiet", is_flag=True, help="no progress bar")
 @click.option("--device", type=click.Choice(["cpu", "cuda", "auto"]),
               help="where the kernels run, for every rank (default: the scene's "
                    "parallel.devices, else cpu); auto: local rank i takes GPU i if present")
-def run(scene_path, steps, out_dir, threads, quiet, device):
+@click.option("--overwrite", is_flag=True,
+              help="replace another run's output in the output folder (only the files a "
+                   "demflow run writes are removed)")
+def run(scene_path, steps, out_dir, threads, quiet, device, overwrite):
     """Run a scene."""
     comm = _world()
     rank = comm.rank if comm is not None else 0
     say = _say(rank)
 
-    try:
+    def load():
+        from pathlib import Path
+
+        from .scenes import generate
+
         scene, text = _load(scene_path)
-        _set_threads(_rank_threads(scene, threads, comm))
-    except DemflowError as exc:      # the same on every rank: rank 0 reports, all exit
-        if rank == 0:
-            _fail(exc)
-        sys.exit(exc.exit_status)
+        _set_threads(*_rank_threads(scene, threads, comm))
+        return scene, text, generate(scene, Path(scene_path).parent, scene_path)
+
+    # the scene and its particles are read and checked by every rank alone (no collective)
+    scene, text, init = _agree(comm, load)
     # from here on an error may be local to one rank: under MPI the abort hook ends all ranks
     from .build import build
 
-    _execute(lambda: build(scene, text, scene_path, out_dir=out_dir, comm=comm, device=device),
+    _execute(lambda: build(scene, text, scene_path, out_dir=out_dir, init=init, comm=comm,
+                           device=device, overwrite=overwrite),
              steps, quiet, comm, say)
 
 
@@ -156,23 +200,28 @@ def run(scene_path, steps, out_dir, threads, quiet, device):
 @click.option("--quiet", is_flag=True, help="no progress bar")
 @click.option("--device", type=click.Choice(["cpu", "cuda", "auto"]),
               help="where the kernels run (default: the scene's parallel.devices, else cpu)")
-def resume(checkpoint, steps, out_dir, threads, quiet, device):
+@click.option("--overwrite", is_flag=True,
+              help="with --out: replace another run's output in that folder")
+def resume(checkpoint, steps, out_dir, threads, quiet, device, overwrite):
     """Continue a run from a checkpoint, on any number of ranks."""
     comm = _world()
     rank = comm.rank if comm is not None else 0
     say = _say(rank)
 
+    from .io.checkpoint import read_checkpoint
     from .resume import resume as resume_sim
 
-    try:
-        _set_threads(threads)
-        sim = resume_sim(checkpoint, comm=comm, out_dir=out_dir, steps=steps, device=device)
-    except DemflowError as exc:      # bad files are seen alike by every rank
-        if rank == 0:
-            _fail(exc)
-        sys.exit(exc.exit_status)
-    say(f"resuming {checkpoint} at step {sim.state.step:,} (t = {sim.state.time:.6g} s)")
-    _execute(lambda: sim, None, quiet, comm, say)
+    # the file is read and checked by every rank alone, before any collective call
+    ck = _agree(comm, lambda: (_set_threads(threads), read_checkpoint(checkpoint))[1])
+
+    def make():
+        sim = resume_sim(checkpoint, comm=comm, out_dir=out_dir, steps=steps, device=device,
+                         checkpoint=ck)
+        sim.ctx.overwrite = overwrite
+        say(f"resuming {checkpoint} at step {sim.state.step:,} (t = {sim.state.time:.6g} s)")
+        return sim
+
+    _execute(make, None, quiet, comm, say)
 
 
 def _execute(make_sim, steps, quiet, comm, say):
@@ -189,6 +238,12 @@ def _execute(make_sim, steps, quiet, comm, say):
         say(f"demflow {__version__}: {n_all:,} particles, {n:,} steps of dt = "
             f"{sim.state.dt:.4g} s ({sim.ctx.scene.precision}); stages: "
             f"{', '.join(sim.pipeline.keys)}")
+        from .build import dt_warnings
+
+        for w in dt_warnings(sim.ctx.scene, sim.init, sim.state.dt):
+            say(f"warning: {w}")
+        sim.claim_output(say=say)
+        say(f"output folder: {sim.ctx.out_dir} (run {sim.ctx.run_id[:8]})")
         devices = [sim.ctx.device] if comm is None else comm.allgather(sim.ctx.device)
         if any(d != "cpu" for d in devices):
             say("devices: " + ", ".join(f"rank {r} {d}" for r, d in enumerate(devices)))
@@ -203,8 +258,13 @@ def _execute(make_sim, steps, quiet, comm, say):
                             enabled=not quiet and rank == 0, extra=extra)
         try:
             sim.run(n, progress)
-        finally:
-            sim.close()
+        except BaseException:
+            try:
+                sim.close()
+            except Exception:     # the error in flight is the one to report
+                pass
+            raise
+        sim.close()
         loop = sim.ctx.timers.seconds["loop"]
         if comm is not None:
             from mpi4py import MPI
@@ -232,11 +292,13 @@ def _execute(make_sim, steps, quiet, comm, say):
         if sim.ctx.stop_requested:
             sys.exit(130)
     except PhysicsError as exc:
-        if comm is None and sim is not None:
-            _failure_checkpoint(sim, say)
-        if comm is not None:
-            raise
-        _fail(exc)
+        if comm is not None and not exc.collective:
+            raise                     # one rank's error: the abort hook ends every rank
+        if sim is not None and sim.claimed:
+            _failure_checkpoint(sim, say)      # collective under MPI
+        if rank == 0:
+            _echo_error(str(exc))
+        sys.exit(exc.exit_status)
     except DemflowError as exc:
         if comm is not None:
             raise

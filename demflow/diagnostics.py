@@ -25,8 +25,8 @@ def pair_contacts(state) -> int:
     p, nl = state.particles, state.neighbours
     if nl is None or not nl.n_entries:
         return 0
-    return int(cpu.count_touching(nl.n_rows, p.gid, nl.offsets, nl.nbr, nl.nbr_gid,
-                                  nl.touching, nl.pair_springs))
+    return int(cpu.count_overlapping(nl.n_rows, p.gid, p.x, p.radius, nl.offsets, nl.nbr,
+                                     nl.nbr_gid))
 
 
 def totals(state, ctx) -> dict:

@@ -1,4 +1,8 @@
-"""How the process hands memory back to the operating system.
+"""How much memory there is, and how the process hands memory back to the operating system.
+
+:func:`machine_memory` is the physical memory, or the container's limit where lower (cgroup
+v2 ``memory.max``, v1 ``memory.limit_in_bytes``): a scene that cannot fit is refused before
+its arrays are allocated.
 
 glibc's malloc serves a block below its mmap threshold from the heap, and raises that
 threshold (up to 32 MiB) each time a larger mmapped block is freed. A run's big arrays (the
@@ -14,6 +18,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import os
 import sys
 
 M_MMAP_THRESHOLD = -3    # mallopt parameter (glibc malloc.h)
@@ -31,3 +36,19 @@ def return_large_blocks() -> bool:
         return False
     mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
     return bool(mallopt(M_MMAP_THRESHOLD, THRESHOLD))
+
+
+def machine_memory() -> int | None:
+    """Bytes this process may use at most: physical memory or the cgroup limit, or None."""
+    try:
+        total = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        total = None
+    for limit_file in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+        try:
+            text = open(limit_file).read().strip()
+        except OSError:
+            continue
+        if text.isdigit() and int(text) < (total or 2**62):
+            total = int(text)
+    return total

@@ -29,6 +29,7 @@ is recorded in the timer bucket of its key.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from typing import Callable
 
@@ -40,6 +41,10 @@ STEP_ORDER = (
     "ghost_exchange", "contact_search", "history_remap", "contact_forces", "walls", "gravity",
     "integrate_final", "emulated_slowdown", "guards", "snapshots", "checkpoint", "rerun_log",
 )
+
+# the stages that write files: an OSError of theirs (a full disk, a folder made read-only)
+# becomes an OutputError naming the folder (status 4)
+OUTPUT_STAGES = ("snapshots", "checkpoint", "rerun_log")
 
 # the stages that make up the force evaluation, re-run by prime()
 FORCE_KEYS = ("ghost_exchange", "contact_search", "history_remap", "contact_forces", "walls",
@@ -116,6 +121,21 @@ class Stage:
         return f"<stage {self.key}>"
 
 
+@contextlib.contextmanager
+def _output_errors(stage, ctx):
+    """An output stage's OSError as an OutputError that names the folder and the reason."""
+    if stage.key not in OUTPUT_STAGES:
+        yield
+        return
+    try:
+        yield
+    except OSError as exc:
+        from .errors import OutputError
+
+        raise OutputError.from_os(f"write the {stage.key} output in", ctx.out_dir,
+                                  exc) from None
+
+
 class DataFlowError(RuntimeError):
     pass
 
@@ -165,7 +185,8 @@ class Pipeline:
 
     def setup(self, state, ctx) -> None:
         for s in self.stages:
-            s.setup(state, ctx)
+            with _output_errors(s, ctx):
+                s.setup(state, ctx)
 
     def prime(self, state, ctx, forces: bool = True) -> None:
         """Build the neighbour list and evaluate the forces at the initial state. A resumed
@@ -213,12 +234,13 @@ class Pipeline:
     def run_stage(s, state, ctx) -> None:
         """Run one stage; with a device, move data to the side the stage runs on first."""
         device = state.device
-        if device is None:
+        with _output_errors(s, ctx):
+            if device is None:
+                s.run(state, ctx)
+                return
+            device.before(s, state)
             s.run(state, ctx)
-            return
-        device.before(s, state)
-        s.run(state, ctx)
-        device.after(s, state)
+            device.after(s, state)
 
     def run(self, state, ctx, n_steps: int, progress: Callable[[int], None] | None = None) -> None:
         ctx.last_step = state.step + n_steps
@@ -239,5 +261,13 @@ class Pipeline:
             state.device.download(state)
 
     def teardown(self, state, ctx) -> None:
+        """Tear every stage down, even when one fails (its error is raised at the end)."""
+        first = None
         for s in self.stages:
-            s.teardown(state, ctx)
+            try:
+                with _output_errors(s, ctx):
+                    s.teardown(state, ctx)
+            except Exception as exc:
+                first = first or exc
+        if first is not None:
+            raise first

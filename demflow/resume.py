@@ -20,20 +20,86 @@ from .parallel.migrate import HISTORY_WIDTH, history_as_list
 from .scenes import InitialParticles
 
 
-def resume(path, comm=None, out_dir=None, steps: int | None = None, device=None) -> Simulation:
-    ck = read_checkpoint(path)
-    scene = parse_scene(ck.scene_text, f"{path} (its scene)")
+def run_folder_of(path, ck) -> Path:
+    """Where a resumed run writes by default: the run folder that holds the checkpoint in its
+    ``ckpt/``, when that folder's run.json names the checkpoint's run."""
+    from .io.run_folder import CKPT_DIR, read_run_file
+
+    here = Path(path).resolve().parent
+    owner = read_run_file(here.parent) if here.name == CKPT_DIR else None
+    if owner is not None and ck.run_id and owner.get("run_id") == ck.run_id:
+        return here.parent
+    raise ConfigError(f"{path}: this checkpoint does not lie in the ckpt/ folder of its own run "
+                      f"(no run.json of run {ck.run_id[:8] or '?'} beside it); say where the "
+                      f"resumed run writes with --out")
+
+
+def check_state(path, ck, scene) -> None:
+    """Refuse particle data that no run of ``scene`` could have written (ConfigError naming
+    the file and the dataset)."""
+    from .physics import needs_history
+    from .scenes import wall_planes
+
     P = ck.particles
-    ids = P["id"].astype(np.int64)
-    if not np.array_equal(ids, np.arange(ids.shape[0])):
-        raise ConfigError(f"{path}: particle ids are not 0 .. N-1 in order: the file is corrupted")
-    n = ids.shape[0]
+    n = P["id"].shape[0]
+
+    def refuse(name, what, rows):
+        k = int(np.nonzero(rows)[0][0])
+        raise ConfigError(f"{path}: dataset '{name}': {what} (row {k}, particle id "
+                          f"{int(P['id'][k])}); the file is damaged")
+
+    if not np.array_equal(P["id"], np.arange(n)):
+        raise ConfigError(f"{path}: dataset 'particles/id': particle ids are not 0 .. N-1 in "
+                          f"order: the file is corrupted")
+    if n == 0:
+        raise ConfigError(f"{path}: the checkpoint holds no particle")
+    n_mat = len(scene.materials)
+    bad = (P["material"] < 0) | (P["material"] >= n_mat)
+    if bad.any():
+        refuse("particles/material", f"a material index outside 0 .. {n_mat - 1}", bad)
+    bad = ~(P["radius"] > 0.0)
+    if bad.any():
+        refuse("particles/radius", "a radius that is not > 0 m", bad)
+    lo, hi = np.asarray(scene.domain.lo), np.asarray(scene.domain.hi)
+    bad = ((P["x"] < lo) | (P["x"] > hi)).any(axis=1)
+    if bad.any():
+        refuse("particles/x", f"a position outside the scene's domain [{list(lo)}, {list(hi)}]",
+               bad)
+    walls = wall_planes(scene)[0].shape[0] if needs_history(scene) else 0
+    if P["wall_spring"].shape[1] != walls:
+        raise ConfigError(f"{path}: dataset 'particles/wall_spring' has "
+                          f"{P['wall_spring'].shape[1]} wall slots; the scene needs {walls}")
+    owner, partner, _ = ck.contacts
+    for name, ids in (("contacts/owner", owner), ("contacts/partner", partner)):
+        bad = (ids < 0) | (ids >= n)
+        if bad.any():
+            k = int(np.nonzero(bad)[0][0])
+            raise ConfigError(f"{path}: dataset '{name}': particle id {int(ids[k])} (entry {k}) "
+                              f"does not exist (ids are 0 .. {n - 1}); the file is damaged")
+    bad = owner == partner
+    if bad.any():
+        k = int(np.nonzero(bad)[0][0])
+        raise ConfigError(f"{path}: dataset 'contacts/partner': entry {k} pairs particle "
+                          f"{int(owner[k])} with itself; the file is damaged")
+    if not np.isclose(ck.time, ck.step * ck.dt, rtol=1e-9, atol=0.0):
+        raise ConfigError(f"{path}: attribute 'time' = {ck.time!r} s does not match step "
+                          f"{ck.step} x dt {ck.dt!r} s; the file is damaged")
+
+
+def resume(path, comm=None, out_dir=None, steps: int | None = None, device=None,
+           checkpoint=None) -> Simulation:
+    """The simulation of checkpoint ``path`` (already read: ``checkpoint``), ready to run."""
+    ck = read_checkpoint(path) if checkpoint is None else checkpoint
+    scene = parse_scene(ck.scene_text, f"{path} (its scene)")
+    check_state(path, ck, scene)
+    P = ck.particles
+    n = P["id"].shape[0]
     init = InitialParticles(P["x"].astype(np.float64), P["v"].astype(np.float64),
                             P["omega"].astype(np.float64), P["radius"].astype(np.float64),
                             P["material"].astype(np.int64), np.zeros(n, np.int64),
                             np.arange(n))
     size = comm.size if comm is not None else 1
-    out = Path(out_dir) if out_dir is not None else Path(path).resolve().parent.parent
+    out = Path(out_dir) if out_dir is not None else run_folder_of(path, ck)
     sim = build(scene, ck.scene_text, ck.scene_path, out_dir=out, init=init, comm=comm,
                 weights=ck.weights if size == ck.n_ranks else None, device=device)
     if sim.state.dt != ck.dt:
@@ -56,4 +122,5 @@ def resume(path, comm=None, out_dir=None, steps: int | None = None, device=None)
     sim.steps = max(total - ck.step, 0) if steps is None else steps
     sim.resumed = True
     sim.ctx.resumed = True
+    sim.ctx.run_id = ck.run_id or sim.ctx.run_id
     return sim

@@ -291,5 +291,7 @@ class RunContext:
     prime_seconds: dict = field(default_factory=dict)
     prime_cpu_seconds: dict = field(default_factory=dict)   # process CPU time
     resumed: bool = False          # continuing from a checkpoint
+    run_id: str = ""               # the run this state belongs to (run.json, checkpoints)
+    overwrite: bool = False        # the run may replace another run's output in out_dir
     device: str = "cpu"            # where this rank's kernels run: cpu or cuda:<i>
     stop_requested: bool = False   # a signal arrived: checkpoint (if configured) and stop

@@ -62,7 +62,7 @@ def damaged(good, tmp_path, how):
 CASES = {
     "truncated": "not a readable HDF5 checkpoint (truncated or corrupted?)",
     "garbage": "not a readable HDF5 checkpoint",
-    "corrupted": "does not match the recorded",
+    "corrupted": "does not match its checksum",
     "schema": "checkpoint schema version 99",
     "newer": "written by demflow 99.0.0, newer than this demflow",
     "scene": "contact.friction",
@@ -89,7 +89,7 @@ def test_missing_checkpoint(tmp_path):
 
 def test_checkpoint_holds_the_whole_state(good):
     with h5py.File(good) as f:
-        assert f.attrs["step"] == 10 and f.attrs["schema_version"] == 1
+        assert f.attrs["step"] == 10 and f.attrs["schema_version"] == 2
         assert "friction: 0.3" in f.attrs["scene"]
         for k in ("id", "x", "v", "omega", "force", "torque", "radius", "material",
                   "wall_spring", "wall_touch"):

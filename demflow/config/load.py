@@ -17,6 +17,7 @@ from pydantic import BaseModel, ValidationError
 
 from ..errors import ConfigError
 from .schema import Scene
+from .yaml_safe import compose_bounded, construct, decode_scene
 
 
 def format_path(loc) -> str:
@@ -29,27 +30,26 @@ def format_path(loc) -> str:
     return out or "<top level>"
 
 
-def _line_index(text: str) -> dict[tuple, int]:
-    """Map each key path of the YAML document to its 1-based line number."""
+def _line_index(root) -> dict[tuple, int]:
+    """Map each key path of a composed YAML document to its 1-based line number. A node
+    reached again through an alias is not walked again (its keys keep their first lines)."""
     index: dict[tuple, int] = {}
-    try:
-        root = yaml.compose(text)
-    except yaml.YAMLError:
-        return index
-
-    def walk(node, path):
+    seen: set[int] = set()
+    stack = [(root, ())] if root is not None else []
+    while stack:
+        node, path = stack.pop()
         index.setdefault(path, node.start_mark.line + 1)
+        if id(node) in seen:
+            continue
+        seen.add(id(node))
         if isinstance(node, yaml.MappingNode):
             for key, value in node.value:
                 p = path + (key.value,)
                 index[p] = key.start_mark.line + 1
-                walk(value, p)
+                stack.append((value, p))
         elif isinstance(node, yaml.SequenceNode):
             for i, item in enumerate(node.value):
-                walk(item, path + (i,))
-
-    if root is not None:
-        walk(root, ())
+                stack.append((item, path + (i,)))
     return index
 
 
@@ -118,7 +118,8 @@ def _describe_error(err: dict) -> tuple[tuple, str]:
 def parse_scene(text: str, source: str = "<scene>") -> Scene:
     """Validate scene text; raise ConfigError listing every problem."""
     try:
-        data = yaml.safe_load(text)
+        root = compose_bounded(text, source)
+        data = construct(root, source)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f":{mark.line + 1}" if mark else ""
@@ -126,7 +127,7 @@ def parse_scene(text: str, source: str = "<scene>") -> Scene:
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: expected a mapping of scene keys at the top level; "
                           f"got {type(data).__name__}")
-    lines = _line_index(text)
+    lines = _line_index(root)
     try:
         scene = Scene.model_validate(data)
     except ValidationError as exc:
@@ -176,9 +177,12 @@ def load_scene(path: str | Path) -> tuple[Scene, str]:
     """Read and validate a scene file; return the scene and its text."""
     path = Path(path)
     try:
-        text = path.read_text()
+        raw = path.read_bytes()
     except FileNotFoundError:
         raise ConfigError(f"{path}: scene file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder, not a scene file") from None
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read the scene file: {exc.strerror}") from None
+    text = decode_scene(raw, str(path))
     return parse_scene(text, str(path)), text

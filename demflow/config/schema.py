@@ -9,13 +9,21 @@ from __future__ import annotations
 import math
 from typing import Annotated, List, Literal, Optional, Union
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, Strict as _Exact, field_validator, \
+    model_validator
 
-Vec3 = tuple[float, float, float]
-PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
-NonNegativeFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+# scalars as YAML gives them, never converted: "100" or true is not a number, 1 is not a
+# boolean; every real number finite (.inf and .nan are refused wherever a number is expected)
+Real = Annotated[float, _Exact(), Field(allow_inf_nan=False)]
+Int = Annotated[int, _Exact()]
+Bool = Annotated[bool, _Exact()]
+Text = Annotated[str, _Exact(), Field(min_length=1)]
+PositiveFloat = Annotated[Real, Field(gt=0.0)]
+NonNegativeFloat = Annotated[Real, Field(ge=0.0)]
+FiniteFloat = Real
 FiniteVec3 = tuple[FiniteFloat, FiniteFloat, FiniteFloat]
+# a scene name becomes a folder name under out/: one plain path component
+SceneName = Annotated[str, _Exact(), Field(pattern=r"^[A-Za-z0-9_][A-Za-z0-9_.+-]{0,127}$")]
 
 
 class Strict(BaseModel):
@@ -41,7 +49,7 @@ class Material(Strict):
 
     density: PositiveFloat = Field(description="kg/m^3")
     youngs_modulus: PositiveFloat = Field(description="Pa")
-    poisson_ratio: Annotated[float, Field(ge=0.0, lt=0.5)] = Field(description="dimensionless, [0, 0.5)")
+    poisson_ratio: Annotated[Real, Field(ge=0.0, lt=0.5)] = Field(description="dimensionless, [0, 0.5)")
 
 
 class LinearStiffness(Strict):
@@ -61,13 +69,13 @@ class Contact(Strict):
     """
 
     law: Literal["hertz_mindlin", "linear"] = "hertz_mindlin"
-    restitution: Annotated[float, Field(gt=0.0, le=1.0)] = 0.5
+    restitution: Annotated[Real, Field(gt=0.0, le=1.0)] = 0.5
     friction: NonNegativeFloat = 0.5
     rolling_friction: NonNegativeFloat = 0.0
     tangential: Literal["history", "no_history"] = "history"
-    clip_attraction: bool = Field(
+    clip_attraction: Bool = Field(
         default=True, description="clip the normal force to be repulsive (LIGGGHTS limitForce)")
-    tangential_damping: bool = True
+    tangential_damping: Bool = True
     coulomb_cap: Literal["total", "elastic"] = Field(
         default="total",
         description="total: |elastic + damping| <= mu |Fn| (LAMMPS granular); "
@@ -106,9 +114,9 @@ class Walls(Strict):
     infinite sphere of that material.
     """
 
-    box: bool = False
+    box: Bool = False
     planes: list[Plane] = Field(default_factory=list)
-    material: Optional[str] = None
+    material: Optional[Text] = None
 
     @model_validator(mode="after")
     def _at_most_64(self):
@@ -123,8 +131,8 @@ class AutoStep(Strict):
     ``benchmarks/tradeoff.md``): dt = min(rayleigh_fraction T_R, t_c / steps_per_contact), with
     t_c the Hertz contact time of the smallest particles at ``impact_speed``."""
 
-    rayleigh_fraction: Annotated[float, Field(gt=0.0, le=1.0)] = 0.15
-    steps_per_contact: Annotated[float, Field(ge=5.0)] = 30.0
+    rayleigh_fraction: Annotated[Real, Field(gt=0.0, le=1.0)] = 0.15
+    steps_per_contact: Annotated[Real, Field(ge=5.0)] = 30.0
     impact_speed: Optional[PositiveFloat] = Field(
         default=None, description="m/s; default: the larger of twice the fastest initial speed "
                                   "and the free-fall speed over the domain height")
@@ -135,9 +143,9 @@ class Time(Strict):
     length in steps or seconds."""
 
     dt: Optional[Union[PositiveFloat, Literal["auto"]]] = Field(default=None, description="s")
-    rayleigh_fraction: Optional[Annotated[float, Field(gt=0.0, le=1.0)]] = None
+    rayleigh_fraction: Optional[Annotated[Real, Field(gt=0.0, le=1.0)]] = None
     auto: AutoStep = Field(default_factory=AutoStep)
-    steps: Optional[Annotated[int, Field(ge=0)]] = None
+    steps: Optional[Annotated[Int, Field(ge=0)]] = None
     end_time: Optional[PositiveFloat] = Field(default=None, description="s")
 
     @model_validator(mode="after")
@@ -168,11 +176,11 @@ class Lattice(Strict):
     """
 
     region: Box
-    cells: tuple[Annotated[int, Field(ge=1)], Annotated[int, Field(ge=1)], Annotated[int, Field(ge=1)]]
-    diameter_fraction: Annotated[float, Field(gt=0.0, le=1.0)] = 0.9
+    cells: tuple[Annotated[Int, Field(ge=1)], Annotated[Int, Field(ge=1)], Annotated[Int, Field(ge=1)]]
+    diameter_fraction: Annotated[Real, Field(gt=0.0, le=1.0)] = 0.9
     speed: tuple[NonNegativeFloat, NonNegativeFloat] = (0.0, 0.0)
-    seed: Annotated[int, Field(ge=0)] = 0
-    material: str
+    seed: Annotated[Int, Field(ge=0)] = 0
+    material: Text
 
     @field_validator("speed")
     @classmethod
@@ -187,15 +195,15 @@ class ExplicitParticle(Strict):
     velocity: FiniteVec3 = (0.0, 0.0, 0.0)
     angular_velocity: FiniteVec3 = (0.0, 0.0, 0.0)
     radius: PositiveFloat
-    material: str
+    material: Text
 
 
 class ParticleFile(Strict):
     """Particles from an HDF5 (datasets x, radius, optional v, omega) or CSV file."""
 
-    path: str
-    material: str
-    group: Optional[str] = Field(default=None, description="HDF5 group holding the datasets")
+    path: Text
+    material: Text
+    group: Optional[Text] = Field(default=None, description="HDF5 group holding the datasets")
 
 
 class ParticleSource(Strict):
@@ -217,15 +225,15 @@ class ParticleSource(Strict):
 class Snapshots(Strict):
     """HDF5 snapshots every ``every`` steps (plus the first and the last step)."""
 
-    every: Annotated[int, Field(ge=1)]
+    every: Annotated[Int, Field(ge=1)]
 
 
 class Checkpoints(Strict):
     """Checkpoints every ``every`` steps (0: only at the end and on SIGINT/SIGTERM); the last
     ``keep`` are kept."""
 
-    every: Annotated[int, Field(ge=0)] = 0
-    keep: Annotated[int, Field(ge=1)] = 2
+    every: Annotated[Int, Field(ge=0)] = 0
+    keep: Annotated[Int, Field(ge=1)] = 2
 
 
 class Rerun(Strict):
@@ -234,19 +242,19 @@ class Rerun(Strict):
     repartition, the walls, and per-rank timings, load, weights and counts; the same series
     go to ``timings.h5`` for ``demflow plot``."""
 
-    every: Annotated[int, Field(ge=1)] = 100
-    points: Annotated[int, Field(ge=0)] = 200_000
+    every: Annotated[Int, Field(ge=1)] = 100
+    points: Annotated[Int, Field(ge=0)] = 200_000
     colour: Literal["rank", "speed"] = "rank"
     ranks: Literal["gather", "merge"] = Field(
         default="gather", description="gather: rank 0 logs every rank's points; merge: each "
                                       "rank writes its own file, merged into run.rrd at the end")
-    recording: bool = Field(
+    recording: Bool = Field(
         default=True, description="false: only timings.h5 (no rerun-sdk needed), for "
                                   "machines without it; demflow plot reads it")
 
 
 class Output(Strict):
-    dir: Optional[str] = Field(default=None, description="default: out/<scene name>")
+    dir: Optional[Text] = Field(default=None, description="default: out/<scene name>")
     snapshots: Optional[Snapshots] = None
     checkpoints: Optional[Checkpoints] = None
     rerun: Optional[Rerun] = None
@@ -255,35 +263,35 @@ class Output(Strict):
 class Guards(Strict):
     """Run guards (cheap checks that stop a run gone wrong with exit status 3)."""
 
-    every: Annotated[int, Field(ge=1)] = Field(default=10, description="steps between checks")
-    max_overlap: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
+    every: Annotated[Int, Field(ge=1)] = Field(default=10, description="steps between checks")
+    max_overlap: Annotated[Real, Field(gt=0.0, le=1.0)] = Field(
         default=0.2, description="largest overlap allowed, as a fraction of the smaller radius")
 
 
 class Repartition(Strict):
     """When and how MPI ranks repartition (DESIGN section 6)."""
 
-    weighted: bool = Field(default=True, description="weights follow measured rank loads")
-    period: Annotated[int, Field(ge=0)] = Field(
+    weighted: Bool = Field(default=True, description="weights follow measured rank loads")
+    period: Annotated[Int, Field(ge=0)] = Field(
         default=1000, description="steps between repartitions; 0: never by period")
-    imbalance_threshold: Annotated[float, Field(gt=0.0, lt=1.0)] = Field(
+    imbalance_threshold: Annotated[Real, Field(gt=0.0, lt=1.0)] = Field(
         default=0.1, description="repartition when lambda = (L_max - L_avg)/L_max exceeds this")
-    hysteresis: Annotated[float, Field(ge=0.0, lt=1.0)] = Field(
+    hysteresis: Annotated[Real, Field(ge=0.0, lt=1.0)] = Field(
         default=0.05, description="after an imbalance repartition, lambda must fall below "
                                   "threshold - hysteresis before it can trigger again")
-    check_every: Annotated[int, Field(ge=1)] = Field(default=100, description="steps between "
+    check_every: Annotated[Int, Field(ge=1)] = Field(default=100, description="steps between "
                                                      "imbalance checks")
-    first_check: Annotated[int, Field(ge=0)] = Field(
+    first_check: Annotated[Int, Field(ge=0)] = Field(
         default=5, description="steps after the start of a run to the first imbalance check, "
                                "when sooner than check_every; from there lambda is checked "
                                "every step until the first repartition, a balanced check or "
                                "check_every: the initial partition knows nothing of the "
                                "ranks' speeds; 0: none before check_every")
-    on_rebuild: bool = Field(default=False, description="repartition whenever the skin is "
+    on_rebuild: Bool = Field(default=False, description="repartition whenever the skin is "
                                                         "used up")
-    alpha: Annotated[float, Field(gt=0.0, le=1.0)] = Field(default=1.0,
+    alpha: Annotated[Real, Field(gt=0.0, le=1.0)] = Field(default=1.0,
                                                            description="damping exponent")
-    cost_aware: bool = Field(
+    cost_aware: Bool = Field(
         default=True, description="a repartition for lambda only where the time lost to "
                                   "imbalance since the last one, L_max - L_avg (s), scaled "
                                   "to the steps the new partition would serve (to the end "
@@ -297,12 +305,12 @@ class Parallel(Strict):
     """MPI settings; ignored on one rank."""
 
     repartition: Repartition = Field(default_factory=Repartition)
-    threads: Optional[List[Annotated[int, Field(ge=1)]]] = Field(
+    threads: Optional[List[Annotated[Int, Field(ge=1)]]] = Field(
         default=None, description="numba threads of each rank (rank order)")
     devices: Optional[List[Literal["cpu", "cuda", "auto"]]] = Field(
         default=None, description="the device of each rank (rank order); auto: local rank i "
                                   "takes GPU i when there is one, else the CPU")
-    slow: dict[int, Annotated[float, Field(ge=1.0)]] = Field(
+    slow: dict[Int, Annotated[Real, Field(ge=1.0)]] = Field(
         default_factory=dict, description="test aid: rank -> factor by which it is slowed")
     slow_wait: Literal["sleep", "spin"] = Field(
         default="sleep", description="how a slowed rank spends its extra time: sleep frees "
@@ -320,13 +328,13 @@ class Parallel(Strict):
 class Checks(Strict):
     """Tolerances of the load-time checks, as fractions of the smaller radius."""
 
-    max_initial_overlap: Annotated[float, Field(ge=0.0, lt=1.0)] = 1e-3
+    max_initial_overlap: Annotated[Real, Field(ge=0.0, lt=1.0)] = 1e-3
 
 
 class Scene(Strict):
     """A whole scene. Units: SI throughout."""
 
-    name: str = "scene"
+    name: SceneName = "scene"
     domain: Box
     materials: dict[str, Material]
     contact: Contact = Field(default_factory=Contact)

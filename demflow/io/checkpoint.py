@@ -1,14 +1,19 @@
 """Checkpoints: the whole state in one HDF5 file, written so that a crash never leaves half a
 checkpoint, read back on any number of ranks.
 
-Layout (schema 1, SI units; particle rows ordered by global id)::
+Layout (schema 2, SI units; particle rows ordered by global id)::
 
-    /                   attrs schema_version, demflow_version, step, time, dt, scene (YAML),
-                        weights (the MPI rank weights), n_ranks, random_state, particle_count,
-                        id_sum, id_xor
+    /                   attrs schema_version, demflow_version, run_id, step, time, dt, scene
+                        (YAML), weights (the MPI rank weights), n_ranks, random_state,
+                        particle_count, id_sum, id_xor
     /particles/         id, x, v, omega, force, torque, radius, material, wall_spring,
                         wall_touch
     /contacts/          owner (id), partner (id), spring (M, 3): the tangential history
+
+Every dataset carries ``checksum`` (:mod:`demflow.io.checksum`) and ``units``; a file whose
+data no longer match their checksums is refused, as is any dataset of the wrong type or
+shape, a link to another file, or a value no run could have written (:func:`read_checkpoint`
+and :func:`demflow.resume.resume`). Schema 1 files (no run id, no checksums) are still read.
 
 Forces and torques are part of the state: velocity Verlet's first half-step uses the forces
 of the previous step, and recomputing them from the saved velocities would not reproduce them.
@@ -29,12 +34,27 @@ import h5py
 import numpy as np
 
 from .. import __version__
-from ..errors import ConfigError
+from ..errors import ConfigError, OutputError
+from .checksum import combine, slab_checksum
 from .slabs import backend, by_id_range, id_slab
+from .space import ensure_room, shortfall
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+READABLE_SCHEMAS = (1, 2)
 PARTICLE_KEYS = ("id", "x", "v", "omega", "force", "torque", "radius", "material",
                  "wall_spring", "wall_touch")
+CONTACT_KEYS = ("owner", "partner", "spring")
+# dtype kind and trailing shape of every dataset (None: any length, checked by resume)
+LAYOUT = {"particles/id": ("i", ()), "particles/x": ("f", (3,)), "particles/v": ("f", (3,)),
+          "particles/omega": ("f", (3,)), "particles/force": ("f", (3,)),
+          "particles/torque": ("f", (3,)), "particles/radius": ("f", ()),
+          "particles/material": ("i", ()), "particles/wall_spring": ("f", (None, 3)),
+          "particles/wall_touch": ("i", ()), "contacts/owner": ("i", ()),
+          "contacts/partner": ("i", ()), "contacts/spring": ("f", (3,))}
+UNITS = {"id": "1", "x": "m", "v": "m/s", "omega": "rad/s", "force": "N", "torque": "N m",
+         "radius": "m", "material": "1 (index into the scene's materials)",
+         "wall_spring": "m", "wall_touch": "1 (bit q: touching wall q)",
+         "owner": "1 (particle id)", "partner": "1 (particle id)", "spring": "m"}
 # a test hook, "STEP:SECONDS": pause with the temporary file of that step half written
 PAUSE_ENV = "DEMFLOW_TEST_CHECKPOINT_PAUSE"
 
@@ -73,10 +93,12 @@ def write_checkpoint(path: Path, state, ctx) -> Path | None:
             return None
         cols = {k: np.concatenate([c[k] for c, _ in parts]) for k in PARTICLE_KEYS}
         hist = tuple(np.concatenate([h[i] for _, h in parts]) for i in range(3))
-    order = np.argsort(cols["id"], kind="stable")
-    hist_order = np.lexsort((hist[1], hist[0]))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    ensure_room(path.parent, _data_bytes(cols, hist), "the checkpoint",
+                extra=len(ctx.scene_text.encode()))
+    order = np.argsort(cols["id"], kind="stable")
+    hist_order = np.lexsort((hist[1], hist[0]))
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
         with h5py.File(tmp, "w") as f:
@@ -85,20 +107,41 @@ def write_checkpoint(path: Path, state, ctx) -> Path | None:
                                         int(np.bitwise_xor.reduce(ids)) if ids.size else 0))
             g = f.create_group("particles")
             for k in PARTICLE_KEYS:
-                g.create_dataset(k, data=cols[k][order])
+                data = cols[k][order]
+                _dataset(g, k, data, slab_checksum(data))
                 if k == "x":
                     _test_pause(f, state)
             c = f.create_group("contacts")
-            c.create_dataset("owner", data=hist[0][hist_order])
-            c.create_dataset("partner", data=hist[1][hist_order])
-            c.create_dataset("spring", data=hist[2][hist_order])
+            for k, arr in zip(CONTACT_KEYS, hist):
+                data = arr[hist_order]
+                _dataset(c, k, data, slab_checksum(data))
             f.attrs["complete"] = True
             f.flush()
         _commit(tmp, path)
+    except OSError as exc:
+        raise OutputError.from_os("write the checkpoint", path, exc) from None
     finally:
-        if tmp.exists():
+        try:
             tmp.unlink()
+        except FileNotFoundError:
+            pass
     return path
+
+
+def _dataset(group, name, data, checksum, shape=None):
+    """A dataset with its checksum and units; with ``shape`` only created (collective)."""
+    if shape is None:
+        ds = group.create_dataset(name, data=data)
+    else:
+        ds = group.create_dataset(name, shape=shape, dtype=data.dtype)
+    ds.attrs["checksum"] = np.uint64(checksum)
+    ds.attrs["units"] = UNITS[name]
+    return ds
+
+
+def _data_bytes(cols: dict, hist) -> int:
+    return sum(np.asarray(a).nbytes for a in cols.values()) + sum(np.asarray(a).nbytes
+                                                                for a in hist)
 
 
 def _test_pause(f, state) -> None:
@@ -114,6 +157,7 @@ def _attributes(f, state, ctx, checksum) -> None:
     a = f.attrs
     a["schema_version"] = SCHEMA_VERSION
     a["demflow_version"] = __version__
+    a["run_id"] = str(getattr(ctx, "run_id", "") or "")
     a["step"] = state.step
     a["time"] = state.time
     a["dt"] = state.dt
@@ -156,22 +200,33 @@ def _write_mpio(path: Path, state, ctx, cols, hist) -> Path:
     m_start = 0 if rank == 0 else int(m_start)
     m_total = comm.allreduce(m_local)
     n_local = mine["id"].shape[0]
-    path.parent.mkdir(parents=True, exist_ok=True)
+    # every rank adds its slab's terms: the attribute (collective metadata) is the same on all
+    parts = comm.allgather([slab_checksum(mine[k], start) for k in PARTICLE_KEYS]
+                           + [slab_checksum(a, m_start) for a in (h_owner, h_partner, h_spring)])
+    sums = [combine(column) for column in zip(*parts)]
+    total_bytes = comm.allreduce(_data_bytes(mine, (h_owner, h_partner, h_spring)))
+    if rank == 0:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    short = comm.bcast(shortfall(path.parent, total_bytes, len(ctx.scene_text.encode()))
+                       if rank == 0 else None, root=0)
+    if short is not None:
+        raise OutputError(f"cannot write the checkpoint in '{path.parent}': {short}")
     tmp = path.with_name(f".{path.name}.tmp-{comm.bcast(os.getpid(), root=0)}")
     try:
         with h5py.File(tmp, "w", driver="mpio", comm=comm) as f:
             _attributes(f, state, ctx, checksum)
             g = f.create_group("particles")
-            for k in PARTICLE_KEYS:
+            for k, total in zip(PARTICLE_KEYS, sums):
                 arr = mine[k]
-                ds = g.create_dataset(k, shape=(n_total,) + arr.shape[1:], dtype=arr.dtype)
+                ds = _dataset(g, k, arr, total, shape=(n_total,) + arr.shape[1:])
                 with ds.collective:
                     ds[start:start + n_local] = arr
                 if k == "x":
                     _test_pause(f, state)
             c = f.create_group("contacts")
-            for name, arr in (("owner", h_owner), ("partner", h_partner), ("spring", h_spring)):
-                ds = c.create_dataset(name, shape=(m_total,) + arr.shape[1:], dtype=arr.dtype)
+            for name, arr, total in zip(CONTACT_KEYS, (h_owner, h_partner, h_spring),
+                                        sums[len(PARTICLE_KEYS):]):
+                ds = _dataset(c, name, arr, total, shape=(m_total,) + arr.shape[1:])
                 with ds.collective:
                     ds[m_start:m_start + m_local] = arr
             f.attrs["complete"] = True
@@ -179,17 +234,24 @@ def _write_mpio(path: Path, state, ctx, cols, hist) -> Path:
         if rank == 0:
             _commit(tmp, path)
         comm.Barrier()
+    except OSError as exc:
+        raise OutputError.from_os("write the checkpoint", path, exc) from None
     finally:
         if rank == 0 and tmp.exists():
             tmp.unlink()
     return path if rank == 0 else None
 
 
-def prune(folder: Path, keep: int) -> None:
-    """Keep the newest ``keep`` step_*.h5 checkpoints of a folder."""
-    files = sorted(Path(folder).glob("step_*.h5"))
-    for old in files[:-keep] if keep > 0 else []:
-        old.unlink()
+def prune(files: list, keep: int) -> list:
+    """Delete all but the last ``keep`` of ``files`` (this run's checkpoints, oldest first);
+    return those kept. Files of other runs are never in the list."""
+    drop, kept = (files[:-keep], files[-keep:]) if keep > 0 else ([], files)
+    for old in drop:
+        try:
+            Path(old).unlink()
+        except FileNotFoundError:
+            pass
+    return list(kept)
 
 
 @dataclass
@@ -204,10 +266,86 @@ class Checkpoint:
     n_ranks: int
     particles: dict
     contacts: tuple
+    run_id: str = ""
+
+
+def _refuse(path, what):
+    raise ConfigError(f"{path}: {what}")
+
+
+def _attr(path, a, name, kind):
+    """Root attribute ``name`` as a Python value of ``kind`` (int, float, str), checked."""
+    if name not in a:
+        _refuse(path, f"attribute '{name}' is missing: the file is damaged")
+    v = a[name]
+    if isinstance(v, np.ndarray):
+        if v.shape != ():
+            _refuse(path, f"attribute '{name}' has shape {v.shape}; expected a single value")
+        v = v[()]
+    if kind is str:
+        if isinstance(v, bytes):
+            try:
+                v = v.decode("utf-8")
+            except UnicodeDecodeError:
+                _refuse(path, f"attribute '{name}' is not UTF-8 text")
+        if not isinstance(v, str):
+            _refuse(path, f"attribute '{name}' is {type(v).__name__}; expected text")
+        return v
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer,
+                                                             np.floating)):
+        _refuse(path, f"attribute '{name}' = {v!r}; expected a number")
+    if kind is int:
+        if not isinstance(v, (int, np.integer)):
+            _refuse(path, f"attribute '{name}' = {v!r}; expected a whole number")
+        return int(v)
+    v = float(v)
+    if not np.isfinite(v):
+        _refuse(path, f"attribute '{name}' = {v!r}; expected a finite number")
+    return v
+
+
+def _read_dataset(path, f, name, n_rows, verify):
+    """Dataset ``name`` (LAYOUT's kind and shape, ``n_rows`` rows), read and checked."""
+    kind, tail = LAYOUT[name]
+    group, _, leaf = name.partition("/")
+    link = f[group].get(leaf, getlink=True) if group in f else None
+    if link is None:
+        _refuse(path, f"dataset '{name}' is missing: the file is damaged")
+    if not isinstance(link, h5py.HardLink):
+        _refuse(path, f"'{name}' is a {type(link).__name__}; a checkpoint holds its data "
+                      f"itself (links to other files are refused)")
+    ds = f[name]
+    if not isinstance(ds, h5py.Dataset):
+        _refuse(path, f"'{name}' is not a dataset")
+    if ds.is_virtual or ds.external:
+        _refuse(path, f"dataset '{name}' keeps its data outside the file; refused")
+    if ds.dtype.names is not None or ds.dtype.kind != kind or ds.dtype.itemsize not in (4, 8):
+        want = "integers" if kind == "i" else "floating-point numbers"
+        _refuse(path, f"dataset '{name}' has type {ds.dtype}; expected {want}")
+    shape = ds.shape
+    ok = len(shape) == 1 + len(tail) and (n_rows is None or shape[0] == n_rows) and all(
+        t is None or t == s for t, s in zip(tail, shape[1:]))
+    if not ok:
+        want = "(" + ", ".join(["N" if n_rows is None else str(n_rows)]
+                               + ["W" if t is None else str(t) for t in tail]) + ("," if not tail else "") + ")"
+        _refuse(path, f"dataset '{name}' has shape {shape}; expected {want}")
+    data = ds[()]
+    if verify:
+        if "checksum" not in ds.attrs:
+            _refuse(path, f"dataset '{name}' has no checksum")
+        if int(ds.attrs["checksum"]) != slab_checksum(data):
+            _refuse(path, f"dataset '{name}' does not match its checksum: the file was "
+                          f"damaged after it was written (flipped bits?); resume from an "
+                          f"earlier checkpoint")
+    if kind == "f" and not np.isfinite(data).all():
+        bad = int(np.argwhere(~np.isfinite(data.reshape(data.shape[0], -1)))[0][0])
+        _refuse(path, f"dataset '{name}' holds a non-finite value (row {bad})")
+    return data
 
 
 def read_checkpoint(path) -> Checkpoint:
-    """Read and verify a checkpoint; every problem is a ConfigError naming the file."""
+    """Read and verify a checkpoint; every problem is a ConfigError naming the file and the
+    dataset or attribute."""
     path = Path(path)
     if not path.exists():
         raise ConfigError(f"{path}: checkpoint file not found")
@@ -221,33 +359,58 @@ def read_checkpoint(path) -> Checkpoint:
             a = f.attrs
             if "schema_version" not in a:
                 raise ConfigError(f"{path}: not a demflow checkpoint (no schema_version)")
-            schema = int(a["schema_version"])
-            if schema != SCHEMA_VERSION:
+            schema = _attr(path, a, "schema_version", int)
+            if schema not in READABLE_SCHEMAS:
                 raise ConfigError(f"{path}: checkpoint schema version {schema}; this demflow "
-                                  f"{__version__} reads schema {SCHEMA_VERSION}")
-            written_by = str(a.get("demflow_version", "0"))
+                                  f"{__version__} reads schemas {READABLE_SCHEMAS}")
+            written_by = _attr(path, a, "demflow_version", str)
             if _version_tuple(written_by) > _version_tuple(__version__):
                 raise ConfigError(f"{path}: written by demflow {written_by}, newer than this "
                                   f"demflow {__version__}; upgrade demflow to resume it")
-            if not a.get("complete", False):
+            if a.get("complete", False) is not True and not (
+                    isinstance(a.get("complete"), np.bool_) and a.get("complete")):
                 raise ConfigError(f"{path}: the checkpoint is incomplete")
-            try:
-                parts = {k: f["particles"][k][()] for k in PARTICLE_KEYS}
-                contacts = (f["contacts/owner"][()], f["contacts/partner"][()],
-                            f["contacts/spring"][()])
-            except (KeyError, OSError) as exc:
-                raise ConfigError(f"{path}: the checkpoint is damaged ({exc})") from None
+            for group in ("particles", "contacts"):
+                link = f.get(group, getlink=True)
+                if not isinstance(link, h5py.HardLink) or not isinstance(f[group], h5py.Group):
+                    _refuse(path, f"group '{group}' is missing or not stored in the file")
+            verify = schema >= 2
+            n = f["particles/id"].shape[0] if isinstance(f["particles"].get("id"),
+                                                         h5py.Dataset) and f["particles/id"].ndim else None
+            parts = {k: _read_dataset(path, f, f"particles/{k}", n, verify) for k in PARTICLE_KEYS}
+            m = f["contacts/owner"].shape[0] if isinstance(f["contacts"].get("owner"),
+                                                           h5py.Dataset) and f["contacts/owner"].ndim else None
+            contacts = tuple(_read_dataset(path, f, f"contacts/{k}", m, verify)
+                             for k in CONTACT_KEYS)
             ids = parts["id"].astype(np.int64)
             found = (ids.shape[0], int(ids.sum()),
                      int(np.bitwise_xor.reduce(ids)) if ids.size else 0)
-            expected = (int(a["particle_count"]), int(a["id_sum"]), int(a["id_xor"]))
+            expected = tuple(_attr(path, a, k, int) for k in ("particle_count", "id_sum", "id_xor"))
             if found != expected:
                 raise ConfigError(f"{path}: particle count/id checksum {found} does not match "
                                   f"the recorded {expected}: the file is corrupted")
-            return Checkpoint(path, int(a["step"]), float(a["time"]), float(a["dt"]),
-                              str(a["scene"]), str(a.get("scene_path", "<checkpoint>")),
-                              np.asarray(a["weights"], dtype=np.float64), int(a["n_ranks"]),
-                              parts, contacts)
+            step = _attr(path, a, "step", int)
+            time_ = _attr(path, a, "time", float)
+            dt = _attr(path, a, "dt", float)
+            n_ranks = _attr(path, a, "n_ranks", int)
+            if step < 0:
+                _refuse(path, f"attribute 'step' = {step}; expected a step >= 0")
+            if not dt > 0.0:
+                _refuse(path, f"attribute 'dt' = {dt!r} s; expected dt > 0")
+            if time_ < 0.0:
+                _refuse(path, f"attribute 'time' = {time_!r} s; expected a time >= 0")
+            if n_ranks < 1:
+                _refuse(path, f"attribute 'n_ranks' = {n_ranks}; expected at least 1")
+            weights = np.asarray(a.get("weights", np.zeros(0)))
+            if (weights.dtype.kind not in "fiu" or weights.shape != (n_ranks,)
+                    or not np.isfinite(weights).all() or not (weights > 0).all()):
+                _refuse(path, f"attribute 'weights' = {weights!r}; expected {n_ranks} positive "
+                              f"numbers (one per rank)")
+            return Checkpoint(path, step, time_, dt, _attr(path, a, "scene", str),
+                              _attr(path, a, "scene_path", str) if "scene_path" in a
+                              else "<checkpoint>", weights.astype(np.float64), n_ranks,
+                              parts, contacts,
+                              _attr(path, a, "run_id", str) if "run_id" in a else "")
     except ConfigError:
         raise
     except Exception as exc:      # h5py raises many kinds on damaged files

@@ -16,6 +16,7 @@ collectively (``mpio``); otherwise the rows are gathered to rank 0, which writes
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import h5py
@@ -41,6 +42,7 @@ class SnapshotWriter:
         self.xdmf = self.path.with_suffix(".xdmf")
         self.comm = comm
         self.entries: list[tuple[str, float, int]] = []
+        self._xdmf_end = None      # byte offset of the XDMF file's closing tags
         exists = self.path.exists()
         if comm is not None:      # every rank must take the same branch
             exists = comm.bcast(exists, root=0)
@@ -82,6 +84,7 @@ class SnapshotWriter:
         """One snapshot: this process's rows (all of them, gathered, or with ``comm`` this
         rank's own) and the global totals."""
         name = f"{step:010d}"
+        self._ensure_room(gid, x, v, omega, radius)
         g = self.file["snapshots"].create_group(name)
         columns = {"id": gid, "x": x, "v": v, "omega": omega, "radius": radius}
         if self.comm is None:
@@ -110,12 +113,25 @@ class SnapshotWriter:
         if self.writes_sidecar:
             self._write_xdmf(x.dtype.itemsize)
 
-    def _write_xdmf(self, precision: int) -> None:
-        h5 = self.path.name
-        grids = []
-        for name, time, n in self.entries:
-            base = f"{h5}:/snapshots/{name}"
-            grids.append(f"""      <Grid Name="step {int(name)}" GridType="Uniform">
+    def _ensure_room(self, *columns) -> None:
+        """Refuse the snapshot before HDF5 touches the file when the disk cannot hold it
+        (:mod:`demflow.io.space`); with ``comm``, rank 0 decides for all."""
+        from .space import shortfall
+
+        data = sum(np.asarray(c).nbytes for c in columns) + 2048    # the XDMF grid
+        if self.comm is not None:
+            data = self.comm.allreduce(data)
+        short = shortfall(self.path.parent, data) if self.writes_sidecar else None
+        if self.comm is not None:
+            short = self.comm.bcast(short, root=0)
+        if short is not None:
+            from ..errors import OutputError
+
+            raise OutputError(f"cannot write the next snapshot into '{self.path}': {short}")
+
+    def _grid(self, name: str, time: float, n: int, precision: int) -> str:
+        base = f"{self.path.name}:/snapshots/{name}"
+        return f"""      <Grid Name="step {int(name)}" GridType="Uniform">
         <Time Value="{time!r}"/>
         <Topology TopologyType="Polyvertex" NumberOfElements="{n}"/>
         <Geometry GeometryType="XYZ">
@@ -133,13 +149,35 @@ class SnapshotWriter:
         <Attribute Name="angular_velocity" AttributeType="Vector" Center="Node">
           <DataItem Dimensions="{n} 3" NumberType="Float" Precision="{precision}" Format="HDF">{base}/omega</DataItem>
         </Attribute>
-      </Grid>""")
-        text = ('<?xml version="1.0" ?>\n<Xdmf Version="3.0">\n  <Domain>\n'
-                '    <Grid Name="particles" GridType="Collection" CollectionType="Temporal">\n'
-                + "\n".join(grids) + "\n    </Grid>\n  </Domain>\n</Xdmf>\n")
-        tmp = self.xdmf.with_suffix(".xdmf.tmp")
-        tmp.write_text(text)
-        tmp.replace(self.xdmf)
+      </Grid>
+"""
+
+    _XDMF_HEAD = ('<?xml version="1.0" ?>\n<Xdmf Version="3.0">\n  <Domain>\n'
+                  '    <Grid Name="particles" GridType="Collection" CollectionType="Temporal">\n')
+    _XDMF_TAIL = "    </Grid>\n  </Domain>\n</Xdmf>\n"
+
+    def _write_xdmf(self, precision: int) -> None:
+        """Append the newest snapshot's grid: the file's closing tags are overwritten by the
+        new grid and written again after it, so each snapshot costs the same whatever the
+        count before it. The whole file is written (under a temporary name, then renamed)
+        only for the first snapshot of this writer."""
+        tail = self._XDMF_TAIL.encode()
+        if self._xdmf_end is None:
+            body = "".join(self._grid(name, t, n, precision) for name, t, n in self.entries)
+            head = (self._XDMF_HEAD + body).encode()
+            tmp = self.xdmf.with_suffix(".xdmf.tmp")
+            with open(tmp, "wb") as fh:
+                fh.write(head + tail)
+            os.replace(tmp, self.xdmf)
+            self._xdmf_end = len(head)
+            return
+        name, t, n = self.entries[-1]
+        grid = self._grid(name, t, n, precision).encode()
+        with open(self.xdmf, "r+b") as fh:
+            fh.seek(self._xdmf_end)
+            fh.write(grid + tail)
+            fh.truncate()
+        self._xdmf_end += len(grid)
 
     def close(self) -> None:
         if self.file:

@@ -52,13 +52,20 @@ def grid_for_bounds(lo, hi, n, cell_size):
         return np.zeros(3), np.ones(3), np.ones(3, dtype=np.int64)
     lo = np.asarray(lo, dtype=np.float64)
     extent = np.maximum(np.asarray(hi, dtype=np.float64) - lo, 0.0)
+    # a non-finite bound (a NaN or infinite position, reported by the guards) gives one
+    # cell along that axis rather than no grid at all
+    extent = np.where(np.isfinite(extent), extent, 0.0)
+    lo = np.where(np.isfinite(lo), lo, 0.0)
     budget = 4 * n + 64
     size = float(cell_size)
     while True:
-        dims = np.floor(extent / size).astype(np.int64) + 1
-        if int(np.prod(dims)) <= budget:
+        # counted in floats first: an extent of 1e200 m (an unstable step) must give a
+        # coarse grid, not an int64 overflow
+        per_axis = np.floor(extent / size) + 1.0
+        if float(np.prod(per_axis)) <= budget:
+            dims = per_axis.astype(np.int64)
             break
-        size *= 1.26
+        size *= 1.26 if float(np.prod(per_axis)) < 1e30 else float(np.prod(per_axis)) ** (1 / 3)
     inv_h = 1.0 / size * np.ones(3)
     return lo, inv_h, dims
 

@@ -411,20 +411,24 @@ def verlet_final(n, v, w, force, torque, inv_mass, inv_inertia, dt, rotate):
 
 
 @jit
-def count_touching(n_rows, gid, offsets, nbr, nbr_gid, touching, at_higher):
-    """Number of touching pairs, each counted on the rank that owns its lower id.
-    ``at_higher``: an owned pair's flag is at its higher-id entry (the CPU two-pass list),
-    else at its lower-id entry; a pair with a ghost is flagged at its owned entry."""
+def count_overlapping(n_rows, gid, x, radius, offsets, nbr, nbr_gid):
+    """Number of overlapping pairs (0 < |x_j - x_i|^2 < (R_i + R_j)^2, the pair pass's own
+    test), each counted on the rank that owns its lower id. From the positions alone, so it
+    holds before any force pass (a resumed run's first snapshot) as after one."""
     c = 0
     for i in range(n_rows):
         gi = gid[i]
         for k in range(offsets[i], offsets[i + 1]):
-            lower = gi < nbr_gid[k]     # each pair once over all ranks: by its lower id
-            if nbr[k] >= n_rows:
-                if lower:
-                    c += touching[k]
-            elif lower != at_higher:
-                c += touching[k]
+            if gi > nbr_gid[k]:
+                continue
+            j = nbr[k]
+            dx = x[j, 0] - x[i, 0]
+            dy = x[j, 1] - x[i, 1]
+            dz = x[j, 2] - x[i, 2]
+            r2 = dx * dx + dy * dy + dz * dz
+            rsum = radius[i] + radius[j]
+            if r2 < rsum * rsum and r2 != 0.0:
+                c += 1
     return c
 
 

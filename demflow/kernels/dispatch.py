@@ -4,6 +4,8 @@
   (``$DEMFLOW_CACHE_DIR``, default ``~/.cache/demflow/``): kernels call the law functions of
   ``laws.py`` through ``register_jitable``, and numba's own cache would not notice a change
   there. Processes started by tests and by ``mpiexec`` share it, so each kernel compiles once.
+  numba loads cached kernels with pickle, so whoever can write the folder can run code in
+  every later run: it is created private to the user (mode 0700).
 * A ``prange`` kernel launches threads even for a handful of particles, which costs more than
   the work below a few thousand particles; :class:`Kernel` then calls a serial compilation of
   the same source. Results are identical either way (no sum depends on the thread count).
@@ -37,6 +39,24 @@ def _source_hash() -> str:
 CACHE_DIR = os.environ.get("DEMFLOW_CACHE_DIR") or str(
     Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "demflow"
     / f"numba-{numba.__version__}-{_source_hash()}")
+
+
+def _private_cache() -> None:
+    """Create the cache folder (and, by default, its demflow parent) with mode 0700, and
+    take group and other permissions away from folders of this user's that have them."""
+    path = Path(CACHE_DIR)
+    mine = [path] if os.environ.get("DEMFLOW_CACHE_DIR") else [path.parent, path]
+    for p in mine:
+        try:
+            p.mkdir(mode=0o700, parents=True, exist_ok=True)
+            st = p.stat()
+            if st.st_uid == os.getuid() and st.st_mode & 0o077:
+                p.chmod(st.st_mode & 0o700)
+        except OSError:
+            pass        # numba reports an unusable cache itself and compiles in memory
+
+
+_private_cache()
 
 
 @contextlib.contextmanager

@@ -7,12 +7,16 @@ Every migration and checkpoint verifies that the global particle count and the i
 from __future__ import annotations
 
 import sys
+import time
 import traceback
 
 import numpy as np
 from mpi4py import MPI
 
 from ..errors import DemflowError
+
+
+ABORT_GRACE_S = 0.5     # s between printing a rank's error and aborting the job
 
 
 class ParticlesLost(DemflowError):
@@ -40,7 +44,9 @@ def verify_checksum(comm, gid, expected, where: str, step: int) -> None:
 def install_abort_hook(comm) -> None:
     """On an unhandled exception in any rank: print it with the rank, then abort every rank.
 
-    A DemflowError prints its message only; its exit status is passed to MPI_Abort.
+    A DemflowError prints its message only; its exit status is passed to MPI_Abort. The
+    message is flushed and given a moment to travel through the launcher's output forwarding
+    before the abort tears the job down (without it, 3 of 17 two-rank runs lost it).
     """
     if comm.size == 1:
         return
@@ -54,6 +60,7 @@ def install_abort_hook(comm) -> None:
             traceback.print_exception(kind, value, tb)
             status = 1
         sys.stderr.flush()
+        time.sleep(ABORT_GRACE_S)
         comm.Abort(status)
 
     sys.excepthook = hook

@@ -55,8 +55,48 @@ def wall_planes(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     return np.array(pts, dtype=np.float64).reshape(-1, 3), np.array(nrm, dtype=np.float64).reshape(-1, 3)
 
 
+# bytes per particle that exist whatever the contacts: the initial arrays every rank holds
+# while it builds (x, v, omega, radius, material, source, local) and the state's own
+# per-particle fields (22 reals and 3 int64; demflow.state.PARTICLE_FIELDS)
+INITIAL_BYTES = 9 * 8 + 4 * 8
+STATE_BYTES = {"float64": 22 * 8 + 3 * 8, "float32": 22 * 4 + 3 * 8}
+
+
+def generated_count(scene: Scene) -> int | None:
+    """Particles the lattices and lists of the scene make (None where a file is read)."""
+    n = 0
+    for src in scene.particles:
+        if src.lattice is not None:
+            c = src.lattice.cells
+            n += int(c[0]) * int(c[1]) * int(c[2])     # Python ints: no overflow
+        elif src.list is not None:
+            n += len(src.list)
+        else:
+            return None
+    return n
+
+
+def refuse_oversized(scene: Scene, source_name: str, n: int) -> None:
+    """ConfigError when even the particle arrays of ``n`` particles cannot fit in memory
+    (a lower bound: the neighbour list comes on top)."""
+    from ..memory import machine_memory
+
+    per = INITIAL_BYTES + STATE_BYTES[scene.precision]
+    need = n * per
+    have = machine_memory()
+    if have is not None and need > have:
+        raise ConfigError(
+            f"{source_name}: in key 'particles': the scene makes {n:,} particles, which need "
+            f"at least {need / 2**30:,.1f} GiB ({per} B per particle before any contact "
+            f"list; {scene.precision}), more than this machine's {have / 2**30:,.1f} GiB; use "
+            f"fewer cells, or run on more machines")
+
+
 def generate(scene: Scene, base_dir: Path, source_name: str) -> InitialParticles:
     """Build all particles of the scene (global ids in source order) and check them."""
+    n = generated_count(scene)
+    if n is not None:
+        refuse_oversized(scene, source_name, n)
     names = list(scene.materials)
     parts = []
     for s, src in enumerate(scene.particles):

@@ -38,12 +38,19 @@ class Checkpoint(Stage):
         self.written = []
 
     def setup(self, state, ctx):
+        from ..io.run_folder import run_checkpoints
+
         self.folder = ctx.out_dir / "ckpt"
+        # only this run's checkpoints are ever pruned: those it wrote before it was resumed,
+        # then the new ones (another run's files in the folder are never touched)
+        self.written = run_checkpoints(self.folder, ctx.run_id) if (
+            ctx.rank == 0 and ctx.resumed and ctx.run_id) else []
 
     def run(self, state, ctx):
         from ..io.checkpoint import prune, write_checkpoint
 
         path = write_checkpoint(self.folder / f"step_{state.step:010d}.h5", state, ctx)
         if path is not None:
-            self.written.append(path)
-            prune(self.folder, self.keep)
+            if path in self.written:
+                self.written.remove(path)
+            self.written = prune(self.written + [path], self.keep)

@@ -15,7 +15,7 @@ from ..errors import PhysicsError
 from ..kernels import cpu
 from ..kernels import cuda as k
 from .forces import ContactForces
-from .guards import Guards
+from .guards import Guards, raise_agreed
 from .integrate import IntegrateFinal, IntegrateFirst
 from .neighbours import ContactSearch, HistoryRemap, RebuildCheck
 from .walls import Gravity, Walls
@@ -44,6 +44,11 @@ class CudaIntegrateFirst(_OnDevice, IntegrateFirst):
         d.synchronize()
 
 
+@cuda.reduce
+def _device_sum(a, b):
+    return a + b
+
+
 class CudaRebuildCheck(_OnDevice, RebuildCheck):
     writes = ()       # it changes no device data
 
@@ -51,6 +56,21 @@ class CudaRebuildCheck(_OnDevice, RebuildCheck):
         d = state.device
         state.moved_sq = float(d.moved.copy_to_host(d.host_moved)[0])
         RebuildCheck.run(self, state, ctx)
+
+    @staticmethod
+    def _positions_inside(state, ctx) -> bool:
+        """The sum of the owned coordinates on the device is finite when every one is (a
+        false alarm needs coordinates near 1e308; the scan then finds nothing). A finite
+        position outside the domain is left to the guards (the grid copes with it)."""
+        d = state.device
+        n = d.n_owned
+        if n == 0:
+            return True
+        return bool(np.isfinite(_device_sum(d.arrays["x"][:n].ravel())))
+
+    @staticmethod
+    def _host_state(state) -> None:
+        state.device.download(state)
 
 
 class CudaContactSearch(_OnDevice, ContactSearch):
@@ -241,19 +261,21 @@ class CudaGuards(_OnDevice, Guards):
         d = state.device
         a, nl = d.arrays, d.neighbours
         n = d.n_owned
-        if n == 0:
-            return
-        d.guard_out.copy_to_device(d.zeros)
-        if not hasattr(self, "d_lo"):
-                self.d_lo, self.d_hi = cuda.to_device(self.lo), cuda.to_device(self.hi)
-        k.guard_scan[k.blocks(n), k.THREADS](n, a["x"], a["v"], a["omega"], a["radius"],
-                                             a["gid"], self.d_lo, self.d_hi, d.wall_points,
-                                             d.wall_normals, nl.offsets, nl.nbr, nl.nbr_gid,
-                                             d.guard_out)
-        code, ratio = d.guard_out.copy_to_host(d.host_guard)
-        if code > 0 or not ratio <= self.limit:
-            d.download(state)
-            Guards.run(self, state, ctx)
+        failure = None
+        if n:
+            d.guard_out.copy_to_device(d.zeros)
+            scan = self.scanner
+            if not hasattr(self, "d_lo"):
+                self.d_lo, self.d_hi = cuda.to_device(scan.lo), cuda.to_device(scan.hi)
+            k.guard_scan[k.blocks(n), k.THREADS](n, a["x"], a["v"], a["omega"], a["radius"],
+                                                 a["gid"], self.d_lo, self.d_hi, d.wall_points,
+                                                 d.wall_normals, nl.offsets, nl.nbr,
+                                                 nl.nbr_gid, d.guard_out)
+            code, ratio = d.guard_out.copy_to_host(d.host_guard)
+            if code > 0 or not ratio <= scan.limit:
+                d.download(state)
+                failure = scan.failure(state, ctx)
+        raise_agreed(ctx, failure)
 
 
 CUDA_STAGES = {cls.key: cls for cls in (

@@ -56,15 +56,25 @@ class Guards(Stage):
                       f"overlaps beyond {g.max_overlap:g} of the smaller radius")
 
     def setup(self, state, ctx):
+        self.scanner = StateScan(ctx)
+
+    def warm(self, state, ctx):
+        self.scanner.warm(state, ctx)
+
+    def run(self, state, ctx):
+        raise_agreed(ctx, self.scanner.failure(state, ctx))
+
+
+class StateScan:
+    """The guards' scan of this rank's owned particles; :meth:`failure` says what is wrong
+    with the first offending particle, as the arguments of a PhysicsError."""
+
+    def __init__(self, ctx):
         self.lo = np.asarray(ctx.scene.domain.lo)
         self.hi = np.asarray(ctx.scene.domain.hi)
         self.limit = ctx.scene.guards.max_overlap
         self.code = np.zeros(0, dtype=np.int8)
         self.ratio = np.zeros(0)
-
-    def _fail(self, state, ctx, what, gid, cause, fix):
-        raise PhysicsError(what, step=state.step, particle=int(gid), rank=ctx.rank, cause=cause,
-                           fix=fix)
 
     def _args(self, state, ctx):
         p, nl = state.particles, state.neighbours
@@ -74,29 +84,69 @@ class Guards(Stage):
     def warm(self, state, ctx):
         _scan.warm(state.particles.n_owned, *self._args(state, ctx))
 
-    def run(self, state, ctx):
+    def failure(self, state, ctx) -> dict | None:
         p = state.particles
         n = p.n_owned
         if self.code.shape[0] != n:
             self.code = np.zeros(n, dtype=np.int8)
             self.ratio = np.zeros(n)
         _scan(n, *self._args(state, ctx))
-        dt_note = f"dt = {state.dt:.3g} s"
-        if n and self.code.max() == 1:
+        if not n:
+            return None
+        where = dict(step=state.step, rank=ctx.rank)
+        if self.code.max() == 1:
             i = int(np.argmax(self.code == 1))
-            self._fail(state, ctx, f"the state became non-finite (x {p.x[i].tolist()}, v "
-                       f"{p.v[i].tolist()})", p.gid[i], f"the integration is unstable "
-                       f"({dt_note} too large for the contact stiffness)",
-                       "lower time.dt or time.rayleigh_fraction")
-        if n and self.code.max() == 2:
+            return dict(where, message=f"the state became non-finite (x {p.x[i].tolist()}, v "
+                        f"{p.v[i].tolist()})", particle=int(p.gid[i]),
+                        cause=f"the integration is unstable: {stability_note(state, ctx)}",
+                        fix="lower time.dt or time.rayleigh_fraction")
+        if self.code.max() == 2:
             i = int(np.argmax(self.code == 2))
-            self._fail(state, ctx, f"a particle left the domain (position {p.x[i].tolist()} m)",
-                       p.gid[i], "no wall holds it in, or it passed through a wall in one step "
-                       f"({dt_note})", "add walls (walls.box: true), enlarge the domain, or "
-                       "lower time.dt")
-        if n and self.ratio.max() > self.limit:
+            return dict(where, message=f"a particle left the domain (position "
+                        f"{p.x[i].tolist()} m)", particle=int(p.gid[i]),
+                        cause="no wall holds it in, or it passed through a wall in one step "
+                        f"({stability_note(state, ctx)})", fix="add walls (walls.box: true), "
+                        "enlarge the domain, or lower time.dt")
+        if self.ratio.max() > self.limit:
             i = int(np.argmax(self.ratio))
-            self._fail(state, ctx, f"an overlap reached {self.ratio[i]:.3g} of the smaller "
-                       f"radius (limit {self.limit:g}, guards.max_overlap)", p.gid[i],
-                       f"contacts too stiff for {dt_note}, or impacts too fast for the "
-                       "material", "lower time.dt, or check the Young's modulus and speeds")
+            return dict(where, message=f"an overlap reached {self.ratio[i]:.3g} of the smaller "
+                        f"radius (limit {self.limit:g}, guards.max_overlap)",
+                        particle=int(p.gid[i]), cause=f"contacts too stiff for dt, or impacts "
+                        f"too fast for the material: {stability_note(state, ctx)}",
+                        fix="lower time.dt, or check the Young's modulus and speeds")
+        return None
+
+
+def stability_note(state, ctx) -> str:
+    """dt against the Rayleigh time of the smallest particle, in words."""
+    from .. import physics
+
+    p = state.particles
+    names = list(ctx.scene.materials)
+    n = p.n_owned
+    t_r = np.inf
+    for k, name in enumerate(names):
+        sel = p.material[:n] == k
+        if sel.any():
+            m = ctx.scene.materials[name]
+            r = float(np.min(p.radius[:n][sel]))
+            t_r = min(t_r, physics.rayleigh_time(r, m.density, m.youngs_modulus,
+                                                 m.poisson_ratio))
+    if not np.isfinite(t_r):
+        return f"dt = {state.dt:.3g} s"
+    return (f"dt = {state.dt:.3g} s is {state.dt / t_r:.3g} of the Rayleigh time "
+            f"T_R = {t_r:.3g} s (stable below about 0.2)")
+
+
+def raise_agreed(ctx, failure: dict | None) -> None:
+    """Collective: if any rank found a failure, every rank raises the first failing rank's
+    PhysicsError, so that all ranks end together and rank 0 reports it (no MPI_Abort, whose
+    teardown can swallow the message). One reduction of a flag when nothing is wrong."""
+    if ctx.size > 1:
+        from mpi4py import MPI
+
+        if not ctx.comm.allreduce(failure is not None, op=MPI.LOR):
+            return
+        failure = next(f for f in ctx.comm.allgather(failure) if f is not None)
+    if failure is not None:
+        raise PhysicsError(collective=True, **failure)

@@ -8,6 +8,8 @@ cell for memory locality; the order never changes a result (sums run in partner-
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 
@@ -25,11 +27,44 @@ class RebuildCheck(Stage):
     def run(self, state, ctx):
         half = 0.5 * state.neighbours.skin
         moved = float(state.moved_sq)
+        if not math.isfinite(moved):
+            moved = math.inf       # NaN would compare false everywhere, also in MPI_MAX
         if ctx.size > 1:      # a collective decision: every rank rebuilds together
             from mpi4py import MPI
 
             moved = ctx.comm.allreduce(moved, op=MPI.MAX)
         state.rebuild = moved > half * half
+        if state.rebuild:
+            self._check_finite(state, ctx)
+
+    def _check_finite(self, state, ctx):
+        """A rebuild sorts particles into a grid over their bounding box and may migrate
+        them: a position that is not finite, or far outside the domain after an unstable
+        step, would make a degenerate grid there, not a guard's report. So the guards' scan
+        runs now when any rank holds a particle outside the domain (collective; one
+        reduction)."""
+        from .guards import StateScan, raise_agreed
+
+        bad = not self._positions_inside(state, ctx)
+        if ctx.size > 1:
+            from mpi4py import MPI
+
+            bad = ctx.comm.allreduce(bad, op=MPI.LOR)
+        if bad:
+            self._host_state(state)
+            raise_agreed(ctx, StateScan(ctx).failure(state, ctx))
+
+    @staticmethod
+    def _positions_inside(state, ctx) -> bool:
+        """Every owned position finite and inside the domain (NaN compares false)."""
+        p = state.particles
+        x = p.x[:p.n_owned]
+        lo, hi = ctx.scene.domain.lo, ctx.scene.domain.hi
+        return bool(((x >= np.asarray(lo, dtype=x.dtype)) & (x <= np.asarray(hi, dtype=x.dtype))).all())
+
+    @staticmethod
+    def _host_state(state) -> None:
+        """Make the host arrays current for the scan (a device rank downloads)."""
 
 
 class ContactSearch(Stage):
