@@ -64,3 +64,13 @@ def by_gid(sim, name):
     n = p.n_owned
     order = np.argsort(p.gid[:n])
     return getattr(p, name)[:n][order].copy()
+
+
+def reseal_attributes(f):
+    """Recompute a checkpoint's attributes checksum after a test changed an attribute on
+    purpose (as a crafted file would), so that the change itself is what gets judged."""
+    from demflow.io.checkpoint import attributes_checksum
+
+    a = f.attrs
+    a["attributes_checksum"] = np.uint64(attributes_checksum(
+        a["run_id"], a["step"], a["time"], a["dt"], a["scene"], a["weights"], a["n_ranks"]))

@@ -10,7 +10,7 @@ import yaml
 from click.testing import CliRunner
 
 from demflow.cli import cli
-from helpers import particle, scene_dict
+from helpers import particle, reseal_attributes, scene_dict
 
 SCENE = scene_dict(domain={"lo": [0, 0, 0], "hi": [0.1, 0.1, 0.1]}, walls={"box": True},
                    gravity=[0, 0, -9.81], contact={"friction": 0.3},
@@ -54,6 +54,7 @@ def damaged(good, tmp_path, how):
     elif how == "scene":
         with h5py.File(bad, "a") as f:
             f.attrs["scene"] = f.attrs["scene"].replace("friction: 0.3", "friction: -1.0")
+            reseal_attributes(f)
     elif how == "garbage":
         bad.write_bytes(b"not an hdf5 file at all" * 100)
     return bad

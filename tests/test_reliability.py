@@ -25,7 +25,7 @@ import yaml
 from click.testing import CliRunner
 
 from demflow.cli import cli
-from helpers import particle, scene_dict
+from helpers import particle, reseal_attributes, scene_dict
 
 # a small settling bed with contacts, walls, friction: checkpoints and snapshots every 10
 BED = scene_dict(
@@ -165,6 +165,7 @@ def test_a_bomb_in_a_checkpoints_scene_is_refused(tmp_path):
     shutil.copy(tmp_path / "r" / "ckpt" / "step_0000000040.h5", bad)
     with h5py.File(bad, "a") as f:
         f.attrs["scene"] = _bomb() + f.attrs["scene"]
+        reseal_attributes(f)
     res = invoke("resume", bad, "--out", tmp_path / "o")
     assert res.exit_code == 2 and "expands to more than" in res.output, res.output
     assert not (tmp_path / "o").exists()
@@ -251,6 +252,8 @@ def _edit(name):
         "nan time": set_attr("time", np.nan),
         "zero dt": set_attr("dt", 0.0),
         "weights": set_attr("weights", np.array([-1.0])),
+        "scene changed": lambda f: f.attrs.__setitem__(
+            "scene", f.attrs["scene"].replace("friction: 0.4", "friction: 0.5")),
         "external link": external,
         "flipped bit": flip,
         "missing group": lambda f: f.__delitem__("contacts"),
@@ -271,6 +274,7 @@ RESUME_CASES = {"x shape": "particles/x", "x dtype": "particles/x",
                 "spring shape": "contacts/spring", "negative step": "'step'",
                 "fractional step": "'step'", "nan time": "'time'", "zero dt": "'dt'",
                 "weights": "'weights'", "external link": "particles/x",
+                "scene changed": "attributes_checksum",
                 "flipped bit": "checksum", "missing group": "'contacts'",
                 "string radius": "particles/radius"}
 

@@ -25,6 +25,7 @@ the last ``keep`` checkpoints are kept.
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from dataclasses import dataclass
@@ -167,6 +168,18 @@ def _attributes(f, state, ctx, checksum) -> None:
     a["n_ranks"] = ctx.size
     a["random_state"] = "none: random numbers are drawn only by the initial lattice"
     a["particle_count"], a["id_sum"], a["id_xor"] = checksum
+    a["attributes_checksum"] = np.uint64(attributes_checksum(
+        a["run_id"], state.step, state.time, state.dt, ctx.scene_text, a["weights"], ctx.size))
+
+
+def attributes_checksum(run_id, step, time_, dt, scene, weights, n_ranks) -> int:
+    """The checksum of the attributes that a resumed run uses (the scene text above all:
+    a flipped bit there could change a material silently)."""
+    text = json.dumps([str(run_id), int(step), float(time_).hex(), float(dt).hex(), str(scene),
+                       [float(w).hex() for w in np.asarray(weights).ravel()], int(n_ranks)])
+    raw = text.encode("utf-8")
+    raw += b"\0" * (-len(raw) % 4)
+    return slab_checksum(np.frombuffer(raw, dtype=np.uint8).reshape(-1, 4))
 
 
 def _commit(tmp: Path, path: Path) -> None:
@@ -406,11 +419,17 @@ def read_checkpoint(path) -> Checkpoint:
                     or not np.isfinite(weights).all() or not (weights > 0).all()):
                 _refuse(path, f"attribute 'weights' = {weights!r}; expected {n_ranks} positive "
                               f"numbers (one per rank)")
-            return Checkpoint(path, step, time_, dt, _attr(path, a, "scene", str),
+            scene = _attr(path, a, "scene", str)
+            run_id = _attr(path, a, "run_id", str) if "run_id" in a else ""
+            if verify and (_attr(path, a, "attributes_checksum", int) != attributes_checksum(
+                    run_id, step, time_, dt, scene, weights, n_ranks)):
+                _refuse(path, "the attributes (scene, step, time, dt, weights) do not match "
+                              "their checksum 'attributes_checksum': the file was damaged "
+                              "after it was written")
+            return Checkpoint(path, step, time_, dt, scene,
                               _attr(path, a, "scene_path", str) if "scene_path" in a
                               else "<checkpoint>", weights.astype(np.float64), n_ranks,
-                              parts, contacts,
-                              _attr(path, a, "run_id", str) if "run_id" in a else "")
+                              parts, contacts, run_id)
     except ConfigError:
         raise
     except Exception as exc:      # h5py raises many kinds on damaged files

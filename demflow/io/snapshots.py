@@ -25,6 +25,7 @@ import numpy as np
 from .. import __version__
 from .slabs import id_slab
 
+MDC_BYTES = 2 * 2**20       # the metadata cache of the snapshot file, at most
 TOTAL_KEYS = ("step", "time", "ke_trans", "ke_rot", "pe_grav", "pe_elastic", "contacts",
               "wall_contacts")
 
@@ -73,8 +74,18 @@ class SnapshotWriter:
 
     def _open(self, mode: str):
         if self.comm is None:
-            return h5py.File(self.path, mode)
-        return h5py.File(self.path, mode, driver="mpio", comm=self.comm)
+            f = h5py.File(self.path, mode)
+        else:
+            f = h5py.File(self.path, mode, driver="mpio", comm=self.comm)
+        # HDF5's metadata cache grows with the objects written (one group per snapshot) up
+        # to 32 MiB by default: a long run's memory then grows with its snapshot count
+        cfg = f.id.get_mdc_config()
+        cfg.set_initial_size = True
+        cfg.initial_size = MDC_BYTES // 2
+        cfg.min_size = MDC_BYTES // 4
+        cfg.max_size = MDC_BYTES
+        f.id.set_mdc_config(cfg)
+        return f
 
     @property
     def writes_sidecar(self) -> bool:
@@ -109,7 +120,8 @@ class SnapshotWriter:
             if self.writes_sidecar:       # one writer for the one new element
                 ds[-1] = row[k]
         self.file.flush()
-        self.entries.append((name, time, n_total))
+        if self.writes_sidecar:
+            self.entries.append((name, time, n_total))
         if self.writes_sidecar:
             self._write_xdmf(x.dtype.itemsize)
 
@@ -170,8 +182,9 @@ class SnapshotWriter:
                 fh.write(head + tail)
             os.replace(tmp, self.xdmf)
             self._xdmf_end = len(head)
+            del self.entries[:-1]        # the file holds them; only the newest is kept
             return
-        name, t, n = self.entries[-1]
+        name, t, n = self.entries.pop()
         grid = self._grid(name, t, n, precision).encode()
         with open(self.xdmf, "r+b") as fh:
             fh.seek(self._xdmf_end)
