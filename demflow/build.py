@@ -26,6 +26,7 @@ from .stages.parallel import (DecideRepartition, EmulatedSlowdown, GhostExchange
                               RcbMigrate)
 from .stages.rerun_log import RerunLog
 from .stages.snapshots import Snapshots
+from .stages.thermo import Thermo
 from .stages.walls import Gravity, Walls
 from .state import NeighbourList, Particles, RunContext, SimState
 
@@ -33,7 +34,8 @@ from .state import NeighbourList, Particles, RunContext, SimState
 REGISTRY = {cls.key: cls for cls in (IntegrateFirst, RebuildCheck, MeasureLoad, DecideRepartition,
                                      RcbMigrate, GhostExchange, ContactSearch, HistoryRemap,
                                      ContactForces, Walls, Gravity, IntegrateFinal,
-                                     EmulatedSlowdown, Guards, Snapshots, Checkpoint, RerunLog)}
+                                     EmulatedSlowdown, Guards, Thermo, Snapshots, Checkpoint,
+                                     RerunLog)}
 
 FORCE_WRITERS = ("contact_forces", "walls", "gravity")
 # the stages that write into the output folder
@@ -55,6 +57,8 @@ def _make_stage(cls, scene: Scene):
     if cls is Checkpoint:
         c = scene.output.checkpoints
         return Checkpoint(c.every, c.keep)
+    if cls is Thermo:
+        return Thermo(scene.output.thermo)
     return cls()
 
 

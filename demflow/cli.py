@@ -5,6 +5,7 @@ Heavy imports (numba, h5py) happen inside the commands so that ``--help`` is ins
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 
@@ -27,14 +28,34 @@ def _load(path):
 
 
 def _world():
-    """COMM_WORLD when started under mpiexec with more than one rank, else None."""
-    from mpi4py import MPI
+    """COMM_WORLD when started under mpiexec with more than one rank, else None. A launcher
+    of another MPI is refused (status 2) before MPI_Init where it would abort, else as soon
+    as the world is seen to hold one rank where the launcher started several."""
+    import mpi4py
 
-    from .parallel.comm import install_abort_hook
+    from .parallel import launcher
 
-    comm = MPI.COMM_WORLD
+    try:
+        if "mpi4py.MPI" not in sys.modules:
+            mpi4py.rc.initialize = False      # MPI_Init of the wrong family aborts
+            mpi4py.rc.finalize = True
+            from mpi4py import MPI
+
+            launcher.check_before_init(MPI)
+            MPI.Init_thread(MPI.THREAD_MULTIPLE)
+        from mpi4py import MPI
+
+        comm = MPI.COMM_WORLD
+        launcher.check_after_init(comm, MPI)
+    except DemflowError as exc:
+        # every process of the launch sees the same: the first of the launcher's ranks says it
+        if os.environ.get("OMPI_COMM_WORLD_RANK", os.environ.get("PMI_RANK", "0")) == "0":
+            _echo_error(str(exc))
+        sys.exit(exc.exit_status)
     if comm.size == 1:
         return None
+    from .parallel.comm import install_abort_hook
+
     install_abort_hook(comm)
     return comm
 
@@ -125,9 +146,11 @@ class Progress:
             return
         now = time.perf_counter()
         if step == self.first + 1:
-            # the first step may load or compile kernels: measure the rate from here on
+            # the first step may load or compile kernels: measure the rate from here on;
+            # off a terminal the first line waits as long as the others (a rate over half a
+            # second of a short run is noise: it showed "ETA 806 s" for a 7 s run)
             self.t0, self.first_timed = now, step
-            self.next = now + 0.5
+            self.next = now + (0.5 if self.tty else 10.0)
             return
         if now < self.next and step != self.last:
             return
@@ -225,10 +248,14 @@ def resume(checkpoint, steps, out_dir, threads, quiet, device, overwrite):
 
 
 def _execute(make_sim, steps, quiet, comm, say):
-    """Build (or take) the simulation, run it with a progress bar, report."""
+    """Build (or take) the simulation, run it with a progress bar, report; everything said
+    goes to the run's log.txt as well (:class:`demflow.io.log.RunLog`)."""
     from . import signals
+    from .io.log import RunLog
 
     rank = comm.rank if comm is not None else 0
+    log = RunLog(lambda text: click.echo(text, err=True), rank)
+    say = log.say
     sim = None
     signals.install()
     try:
@@ -243,10 +270,11 @@ def _execute(make_sim, steps, quiet, comm, say):
         for w in dt_warnings(sim.ctx.scene, sim.init, sim.state.dt):
             say(f"warning: {w}")
         sim.claim_output(say=say)
-        say(f"output folder: {sim.ctx.out_dir} (run {sim.ctx.run_id[:8]})")
-        devices = [sim.ctx.device] if comm is None else comm.allgather(sim.ctx.device)
-        if any(d != "cpu" for d in devices):
-            say("devices: " + ", ".join(f"rank {r} {d}" for r, d in enumerate(devices)))
+        layout = _layout(sim, comm)
+        _agree(comm, lambda: _open_log(log, sim, layout))
+        say(f"output folder: {sim.ctx.out_dir} (run {sim.ctx.run_id[:8]}; log.txt)")
+        say(layout)
+        sim.ctx.echo = _thermo_echo(log, quiet)
         if comm is not None:
             _announce_ranks(sim.ctx.scene, comm, say)
         t0 = time.perf_counter()
@@ -289,6 +317,7 @@ def _execute(make_sim, steps, quiet, comm, say):
             _report_device(sim, comm, say)     # collective under MPI
         if comm is not None:
             _report_balance(sim, comm, say)
+        say(f"output folder: {sim.ctx.out_dir}")
         if sim.ctx.stop_requested:
             sys.exit(130)
     except PhysicsError as exc:
@@ -298,13 +327,49 @@ def _execute(make_sim, steps, quiet, comm, say):
             _failure_checkpoint(sim, say)      # collective under MPI
         if rank == 0:
             _echo_error(str(exc))
+            log.keep(f"demflow: error: {exc}")
         sys.exit(exc.exit_status)
     except DemflowError as exc:
+        log.keep(f"demflow: error: {exc}")
         if comm is not None:
             raise
         _fail(exc)
     finally:
+        log.close()
         signals.restore()
+
+
+def _open_log(log, sim, layout) -> None:
+    from .errors import OutputError
+
+    try:
+        log.open(sim.ctx.out_dir, sim.ctx.scene_text, layout, sim.resumed)
+    except OSError as exc:
+        raise OutputError.from_os("write the log", sim.ctx.out_dir / "log.txt", exc) from None
+
+
+def _layout(sim, comm) -> str:
+    """Ranks, threads and devices of the run, in one line (collective under MPI)."""
+    import numba
+
+    mine = (numba.get_num_threads(), sim.ctx.device)
+    every = [mine] if comm is None else comm.allgather(mine)
+    if len(set(every)) == 1:
+        threads, device = every[0]
+        return (f"layout: {len(every)} rank{'s' if len(every) > 1 else ''} x {threads} "
+                f"thread{'s' if threads > 1 else ''}, device {device}")
+    return "layout: " + ", ".join(f"rank {r} {t} thread{'s' if t > 1 else ''} on {d}"
+                                  for r, (t, d) in enumerate(every))
+
+
+def _thermo_echo(log, quiet):
+    """How thermo lines are shown: above the progress bar on a terminal, and in the log."""
+    tty = sys.stderr.isatty() and not quiet
+
+    def echo(line):
+        click.echo(("\r" + line.ljust(100)) if tty else line, err=True)
+        log.keep(line)
+    return echo
 
 
 def _failure_checkpoint(sim, say):

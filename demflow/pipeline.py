@@ -16,6 +16,7 @@ One step, in the order of the published method (velocity Verlet split around the
     integrate_final     kernel 5b v += F/m dt/2, omega += T/I dt/2
     emulated_slowdown   (MPI test aid) slowed ranks wait in proportion to their kernel time
     guards              every few steps: non-finite state, particles out, runaway overlaps
+    thermo              every N steps: a line of energies, contacts, overlap, rate (log.txt)
     snapshots           output (checkpoints and the rerun log have their own stages)
 
 Before the first step, :meth:`Pipeline.prime` builds the neighbour list and evaluates the
@@ -39,7 +40,8 @@ from . import signals
 STEP_ORDER = (
     "integrate_first", "rebuild_check", "measure_load", "decide_repartition", "rcb_migrate",
     "ghost_exchange", "contact_search", "history_remap", "contact_forces", "walls", "gravity",
-    "integrate_final", "emulated_slowdown", "guards", "snapshots", "checkpoint", "rerun_log",
+    "integrate_final", "emulated_slowdown", "guards", "thermo", "snapshots", "checkpoint",
+    "rerun_log",
 )
 
 # the stages that write files: an OSError of theirs (a full disk, a folder made read-only)

@@ -299,7 +299,10 @@ def plot(results: list[Result], png: Path, title: str) -> bool:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
-        return False
+        from .errors import ConfigError
+
+        raise ConfigError(f"cannot draw {png}: matplotlib is missing (pip install "
+                          f"matplotlib); tradeoff.csv and tradeoff.md are written") from None
     keys = [k for k in METRIC_KEYS if any(k in r.errors for r in results)]
     fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 4.0), squeeze=False)
     colours = {"dt": "tab:blue", "precision": "tab:orange", "skin": "tab:green",

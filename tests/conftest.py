@@ -1,3 +1,4 @@
+import subprocess
 import sys
 from pathlib import Path
 
@@ -22,6 +23,24 @@ def pytest_terminal_summary(terminalreporter):
         return
     tr = terminalreporter
     tr.section("physics: measured against reference")
-    tr.write_line(f"{'quantity':<52} {'value':>14} {'reference':>14} {'rel. error':>11} {'tol':>8}")
+    tr.write_line("error: relative to the reference, or absolute where the reference is 0")
+    tr.write_line(f"{'quantity':<52} {'value':>14} {'reference':>14} {'error':>11} {'tol':>8}"
+                  f"  result")
     for name, v, ref, err, tol in _REPORT:
-        tr.write_line(f"{name:<52} {v:>14.7g} {ref:>14.7g} {err:>11.2e} {tol:>8.1e}")
+        verdict = "pass" if err <= tol else "FAIL"
+        tr.write_line(f"{name:<52} {v:>14.7g} {ref:>14.7g} {err:>11.2e} {tol:>8.1e}  {verdict}")
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A real file system of 1 MiB (tmpfs) for runs that fill their disk."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    res = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(disk)],
+                         capture_output=True, text=True)
+    if res.returncode != 0:
+        pytest.skip(f"a small tmpfs cannot be mounted here (needs root): {res.stderr.strip()}")
+    try:
+        yield disk
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], check=False)

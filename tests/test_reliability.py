@@ -361,21 +361,6 @@ def test_an_output_folder_that_cannot_be_created(tmp_path, monkeypatch):
     assert res.exit_code == 4 and "read-only" in res.output, res.output
 
 
-@pytest.fixture
-def small_disk(tmp_path):
-    """A real file system of 1 MiB (tmpfs) that fills up during the run."""
-    disk = tmp_path / "disk"
-    disk.mkdir()
-    res = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(disk)],
-                         capture_output=True, text=True)
-    if res.returncode != 0:
-        pytest.skip(f"a small tmpfs cannot be mounted here (needs root): {res.stderr.strip()}")
-    try:
-        yield disk
-    finally:
-        subprocess.run(["umount", "-l", str(disk)], check=False)
-
-
 def _run(scene, out):
     cmd = [sys.executable, "-m", "demflow", "run", str(scene), "--out", str(out), "--quiet"]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=300)

@@ -255,6 +255,9 @@ class Rerun(Strict):
 
 class Output(Strict):
     dir: Optional[Text] = Field(default=None, description="default: out/<scene name>")
+    thermo: Optional[Annotated[Int, Field(ge=1)]] = Field(
+        default=None, description="steps between thermo lines (console and log.txt); "
+                                  "default: a tenth of the run")
     snapshots: Optional[Snapshots] = None
     checkpoints: Optional[Checkpoints] = None
     rerun: Optional[Rerun] = None

@@ -421,12 +421,7 @@ def count_overlapping(n_rows, gid, x, radius, offsets, nbr, nbr_gid):
         for k in range(offsets[i], offsets[i + 1]):
             if gi > nbr_gid[k]:
                 continue
-            j = nbr[k]
-            dx = x[j, 0] - x[i, 0]
-            dy = x[j, 1] - x[i, 1]
-            dz = x[j, 2] - x[i, 2]
-            r2 = dx * dx + dy * dy + dz * dz
-            rsum = radius[i] + radius[j]
+            r2, rsum = rows.separation_sq(i, nbr[k], x, radius)
             if r2 < rsum * rsum and r2 != 0.0:
                 c += 1
     return c

@@ -504,17 +504,22 @@ def guard_row(i, x, v, w, radius, gid, lo, hi, wall_point, wall_normal, offsets,
         if gi > nbr_gid[k]:
             continue
         j = nbr[k]
-        dx = x[j, 0] - x[i, 0]
-        dy = x[j, 1] - x[i, 1]
-        dz = x[j, 2] - x[i, 2]
-        rs = ri + radius[j]
-        r2 = dx * dx + dy * dy + dz * dz
+        r2, rs = separation_sq(i, j, x, radius)
         if r2 < rs * rs:
             best = max(best, (rs - math.sqrt(r2)) / min(ri, radius[j]))
     return c, best
 
 
+def separation_sq(i, j, x, radius):
+    """(|x_j - x_i|^2, R_i + R_j) of rows i and j (m^2, m): the pair overlaps when the first
+    is below the square of the second (and not zero: coincident centres have no normal)."""
+    dx = x[j, 0] - x[i, 0]
+    dy = x[j, 1] - x[i, 1]
+    dz = x[j, 2] - x[i, 2]
+    return dx * dx + dy * dy + dz * dz, radius[i] + radius[j]
+
+
 ROW_FUNCTIONS = (cell_of, neighbours_of, sort_row, computed_pairs, entry_of, mirrors_of,
                  remap_row, overlapping, overlap_pair,
                  pair, clear_entry, pair_at_entry, pair_pass_row, gather_pass_row, gather_contacts_row,
-                 plane_distance, wall_row, guard_row)
+                 plane_distance, wall_row, separation_sq, guard_row)

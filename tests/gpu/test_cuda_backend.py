@@ -82,7 +82,8 @@ def test_cuda_float32_error_within_float32_precision(compare, report):
     for k in ("v", "omega", "force"):
         assert r[k] <= 1e-2, (k, r[k])
     for k in ("x", "v", "omega", "force"):
-        report(f"cuda float32 against cpu float64: {k} (rel. to max)", r[k], 0.0, 0.0)
+        report(f"cuda float32 against cpu float64: {k} (rel. to max)", r[k], 0.0,
+               1e-5 if k == "x" else 1e-2)
         # the two backends' float32 runs share their error to within the same bounds
         assert abs(r[k] - compare["cpu_float32"][k]) <= (1e-5 if k == "x" else 1e-2)
 

@@ -135,11 +135,14 @@ def test_back_ends_write_the_same_file(reference, tmp_path):
         files[backend] = out / "ckpt" / "step_0000000100.h5"
     _same_datasets(files["gather"], files["auto"])
     with h5py.File(files["gather"]) as a, h5py.File(files["auto"]) as b:
-        # the rank weights follow measured times, which differ between two runs
-        attrs = [{k: str(v) for k, v in f.attrs.items() if k != "weights"} for f in (a, b)]
+        # the rank weights follow measured times, which differ between two runs, and each run
+        # has its own id; the attributes' checksum covers both
+        own = ("weights", "run_id", "attributes_checksum")
+        attrs = [{k: str(v) for k, v in f.attrs.items() if k not in own} for f in (a, b)]
         assert attrs[0] == attrs[1]
         assert a.attrs["weights"].shape == b.attrs["weights"].shape == (3,)
     assert read_checkpoint(files["auto"]).step == 100
+    assert read_checkpoint(files["gather"]).step == 100     # both pass their checksums
     # the snapshots go through the same two back ends
     snaps = {k: f.parent.parent / "snapshots.h5" for k, f in files.items()}
     # the totals are sums over ranks, whose partitions follow measured times: their order of

@@ -3,7 +3,6 @@ on the terminal and the right status: a config error seen by one rank alone (sta
 physics error (status 3, decided by all ranks: the message is never lost), and a full disk
 on the rank that writes (status 4)."""
 
-import subprocess
 import time
 
 import pytest
@@ -50,18 +49,9 @@ def test_a_physics_error_always_reaches_the_terminal(tmp_path, ranks, trial):
     assert list((tmp_path / "o" / "ckpt").glob("failure_step_*.h5")), "failure checkpoint"
 
 
-def test_a_full_disk_on_the_writing_rank_ends_every_rank(tmp_path):
-    disk = tmp_path / "disk"
-    disk.mkdir()
-    mount = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(disk)],
-                           capture_output=True, text=True)
-    if mount.returncode != 0:
-        pytest.skip(f"a small tmpfs cannot be mounted here (needs root): {mount.stderr}")
-    try:
-        d = dict(SCENE, time={"dt": 2e-5, "steps": 2000}, output={"snapshots": {"every": 2}})
-        scene = write_scene(tmp_path / "s.yaml", d)
-        res = mpiexec(2, "run", scene, "--out", disk / "o", "--quiet", timeout=120)
-        assert res.returncode == 4, res.stderr[-2000:]
-        assert "the disk is full" in res.stderr and "Traceback" not in res.stderr
-    finally:
-        subprocess.run(["umount", "-l", str(disk)], check=False)
+def test_a_full_disk_on_the_writing_rank_ends_every_rank(tmp_path, small_disk):
+    d = dict(SCENE, time={"dt": 2e-5, "steps": 2000}, output={"snapshots": {"every": 2}})
+    scene = write_scene(tmp_path / "s.yaml", d)
+    res = mpiexec(2, "run", scene, "--out", small_disk / "o", "--quiet", timeout=120)
+    assert res.returncode == 4, res.stderr[-2000:]
+    assert "the disk is full" in res.stderr and "Traceback" not in res.stderr

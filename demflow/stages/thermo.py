@@ -1,0 +1,93 @@
+"""Output: thermo lines, as LAMMPS' ``thermo`` prints them, to the console and the run's log.
+
+Every ``output.thermo`` steps (default: a tenth of the run) and at the end, one line::
+
+    step  time (s)  E_kin trans (J)  E_kin rot (J)  contacts  max overlap  [lambda]  particle-steps/s
+
+E_kin = sum 1/2 m v^2 and sum 1/2 I omega^2 over all particles; contacts counts each
+touching particle pair once; max overlap is the largest overlap of a pair or with a wall, as
+a fraction of the smaller radius (the guards' measure); lambda = (L_max - L_avg)/L_max is the
+imbalance of the ranks' loads (MPI); particle-steps/s is the rate since the previous line.
+The numbers are reduced over all ranks (collective); rank 0 prints them.
+"""
+
+from __future__ import annotations
+
+import time
+
+from ..pipeline import Stage, Trigger
+
+COLUMNS = ("step", "time/s", "ke_trans/J", "ke_rot/J", "contacts", "max_overlap", "lambda",
+           "particle-steps/s")
+
+
+class ThermoDue(Trigger):
+    def __init__(self, every: int | None):
+        self.auto = every is None
+        self.every = every or 1
+
+    def __call__(self, state, ctx):
+        return state.step % self.every == 0 or state.step == ctx.last_step
+
+    def __repr__(self):
+        return ("every tenth of the run" if self.auto else f"every {self.every} steps") + \
+            " and at the end"
+
+
+class Thermo(Stage):
+    key = "thermo"
+    reads = ("x", "v", "omega", "radius", "neighbours")
+    writes = ()
+
+    @classmethod
+    def needed(cls, scene, ctx):
+        every = scene.output.thermo
+        return True, (f"every {every} steps" if every else "every tenth of the run") + \
+            " -> console and log.txt"
+
+    def __init__(self, every: int | None):
+        self.every = every
+        self.trigger = ThermoDue(every)
+
+    def setup(self, state, ctx):
+        from .guards import StateScan
+
+        # the default interval: a tenth of the steps this run makes (known at setup)
+        self.trigger.every = self.every or max(1, (ctx.last_step - state.step) // 10)
+        self.scan = StateScan(ctx)
+        self.mpi = ctx.size > 1
+        self.last = (state.step, time.perf_counter())
+        self.header_done = False
+
+    def values(self, state, ctx) -> dict:
+        """The line's numbers (collective under MPI)."""
+        from ..diagnostics import totals
+
+        sums = totals(state, ctx)
+        p = state.particles
+        self.scan.failure(state, ctx)        # fills the overlap ratios of the owned rows
+        worst = float(self.scan.ratio[:p.n_owned].max()) if p.n_owned else 0.0
+        if self.mpi:
+            from mpi4py import MPI
+
+            worst = ctx.comm.allreduce(worst, op=MPI.MAX)
+        step0, t0 = self.last
+        now = time.perf_counter()
+        rate = (state.step - step0) * ctx.n_particles / (now - t0) if now > t0 else 0.0
+        self.last = (state.step, now)
+        return {"step": state.step, "time/s": state.time, "ke_trans/J": sums["ke_trans"],
+                "ke_rot/J": sums["ke_rot"], "contacts": sums["contacts"],
+                "max_overlap": max(worst, 0.0), "lambda": ctx.lam,
+                "particle-steps/s": rate if state.step > step0 else float("nan")}
+
+    def run(self, state, ctx):
+        row = self.values(state, ctx)
+        echo = getattr(ctx, "echo", None)
+        if ctx.rank != 0 or echo is None:
+            return
+        cols = [c for c in COLUMNS if c != "lambda" or self.mpi]
+        if not self.header_done:
+            echo("thermo: " + "  ".join(f"{c:>13}" for c in cols))
+            self.header_done = True
+        fmt = {"step": "{:>13,d}", "contacts": "{:>13,d}"}
+        echo("thermo: " + "  ".join(fmt.get(c, "{:>13.6g}").format(row[c]) for c in cols))
