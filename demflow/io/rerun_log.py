@@ -154,6 +154,16 @@ def rerun_executable() -> str:
 
     from ..errors import ConfigError
 
+    # rerun-sdk's binary itself: its `rerun` script is a Python launcher that runs the binary
+    # as a child, which a signal to the launcher would leave running
+    try:
+        import rerun_cli
+
+        binary = Path(rerun_cli.__file__).parent / "rerun"
+        if binary.exists():
+            return str(binary)
+    except ImportError:
+        pass
     exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
     if not Path(exe).exists():
         raise ConfigError("the rerun viewer is not installed: pip install rerun-sdk")
