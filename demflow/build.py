@@ -7,6 +7,7 @@ and says why; :func:`describe` prints the result.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,7 +17,7 @@ from . import physics
 from .kernels import laws
 from .config.schema import Scene
 from .pipeline import STEP_ORDER, Pipeline
-from .scenes import InitialParticles, generate, wall_planes
+from .scenes import INITIAL_BYTES, InitialParticles, generate, wall_planes
 from .stages.forces import ContactForces
 from .stages.checkpoint import Checkpoint
 from .stages.guards import Guards
@@ -139,6 +140,7 @@ class Simulation:
 
     resumed: bool = False
     claimed: bool = False         # the output folder is this run's (claim_output)
+    process_bytes: int = 0        # resident memory before the scene's arrays (build)
 
     def claim_output(self, say=None) -> None:
         """Collective: make the output folder this run's (:mod:`demflow.io.run_folder`)."""
@@ -226,6 +228,7 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
     from .memory import return_large_blocks
 
     return_large_blocks()
+    before = resident_bytes()           # the process before the scene's arrays exist
     base = Path(scene_path).parent if scene_path and not scene_path.startswith("<") else Path(".")
     size = comm.size if comm is not None else 1
     rank = comm.rank if comm is not None else 0
@@ -287,7 +290,74 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
     pipeline = Pipeline(stages, INITIAL_FIELDS)
     sim = Simulation(pipeline, state, ctx, reasons, n_steps(scene, dt), init)
     sim.mine = mine
+    sim.process_bytes = before
     return sim
+
+
+def resident_bytes() -> int:
+    """This process's resident memory now (bytes; 0 where /proc is missing)."""
+    try:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return 0
+
+
+# compiled kernels loaded by a run beyond what describe's process holds (measured: a run of
+# 8,000 particles peaks at 183 MiB, its build starts at about 150 MiB)
+KERNEL_BYTES = 30 * 2**20
+
+
+def memory_estimate(sim: Simulation) -> dict:
+    """The peak resident memory of running ``sim`` on this rank (bytes), from what it holds:
+
+    * the process itself (interpreter, numpy, numba, h5py: its resident memory now);
+    * per particle, the state's arrays (the wall springs for the particles that start near a
+      wall: the others' pages are never written); then the larger of the initial arrays (104 B, held
+      by the build and freed before the first list) and a list build: the cell grid
+      (cell, order, permutation, cell starts) and the entries;
+    * per neighbour-list entry, counted at the initial positions (cutoff r_i + r_j + skin):
+      the index (4 B, 8 past 2^31 rows), the partner id (8), the touching flag (1), with
+      history the spring (3 reals, and the old springs again while a rebuild remaps them),
+      with the two-pass kernel the pair slot (4) and half a pair-buffer row (4.5 reals).
+    Checked against measured peaks in tests/test_memory_estimate.py (within 30 %)."""
+    from .kernels import cells
+
+    init, p, ctx = sim.init, sim.state.particles, sim.ctx
+    real = p.real.itemsize
+    n = init.n
+    arrays = p.per_particle_arrays()
+    per_particle = sum(a.itemsize * (a.size // max(p.n_owned, 1))
+                       for k, a in arrays.items() if k != "wall_spring")
+    # the wall springs are zeroed pages that only the rows touching a wall ever write: count
+    # them for the particles that start within a cell of a wall
+    wall_row = arrays["wall_spring"].itemsize * (arrays["wall_spring"].size // max(p.n_owned, 1))
+    if wall_row:
+        reach = init.radius + 2.0 * ctx.r_max + ctx.skin
+        near = np.zeros(n, dtype=bool)
+        for point, normal in zip(ctx.wall_points, ctx.wall_normals):
+            near |= (init.x - point) @ normal < reach
+        per_particle += wall_row * float(near.mean()) if n else 0
+    per_particle = int(round(per_particle))
+    grid = 8 + 8 + 8 + 4 * 8
+    lo, inv_h, dims = cells.grid_for(init.x, n, 2.0 * ctx.r_max + ctx.skin)
+    cell = cells.cell_index(n, init.x, lo, inv_h, dims)
+    start, order = cells.bin_by_cell(cell, int(np.prod(dims)))
+    entries = int(cells.count_neighbours(n, init.x, init.radius, ctx.skin, cell, start, order,
+                                         dims).sum())
+    per_entry = (4 if n < 2**31 else 8) + 8 + 1
+    if ctx.history:
+        per_entry += 3 * real * 2
+    if ctx.scene.neighbour.kernel == "two_pass":
+        per_entry += 4 + 4.5 * real
+    base = sim.process_bytes + KERNEL_BYTES
+    # the initial arrays are freed before the first list is built: the peak is the larger
+    # of the build (state + initial arrays) and a list build (state + grid + list)
+    data = n * per_particle + max(n * INITIAL_BYTES, n * grid + entries * per_entry)
+    return {"total": base + data, "note": f"{base / 2**20:.0f} MiB the process, "
+            f"{per_particle} B/particle, then the larger of {INITIAL_BYTES} B/particle of "
+            f"initial arrays and a list build: {grid} B/particle of grid + "
+            f"{entries / max(n, 1):.1f} entries/particle x {per_entry:g} B"}
 
 
 # the stable and accurate fractions that run and describe warn beyond (DESIGN section 5)
@@ -344,14 +414,8 @@ def describe(sim: Simulation) -> str:
         t_c, name = smallest_contact_time(scene, init, impact)
         lines.append(f"  contact time t_c     {t_c:.6g} s at {impact:.3g} m/s ({impact_note}; "
                      f"smallest '{name}' particles) (dt = {dt / t_c:.3g} t_c)")
-    n_entries_est = 14 * init.n
-    per_particle = sum(a.itemsize * (a.size // max(p.n_owned, 1))
-                       for a in p.per_particle_arrays().values())
-    per_entry = 8 + 8 + 8 + 1 + (3 * p.real.itemsize if sim.ctx.history else 0) + \
-        (9 * p.real.itemsize if scene.neighbour.kernel == "two_pass" else 0)
-    est = init.n * per_particle + n_entries_est * per_entry
-    lines.append(f"  memory estimate      {est / 2**20:.1f} MiB ({per_particle} B/particle + "
-                 f"~14 list entries x {per_entry} B)")
+    est = memory_estimate(sim)
+    lines.append(f"  memory estimate      {est['total'] / 2**20:.1f} MiB peak ({est['note']})")
     lines.append(f"  precision            {scene.precision}")
     if warnings:
         lines += ["", "warnings:"] + [f"  ! {w}" for w in warnings]

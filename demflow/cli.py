@@ -208,8 +208,10 @@ def run(scene_path, steps, out_dir, threads, quiet, device, overwrite):
     # from here on an error may be local to one rank: under MPI the abort hook ends all ranks
     from .build import build
 
-    _execute(lambda: build(scene, text, scene_path, out_dir=out_dir, init=init, comm=comm,
-                           device=device, overwrite=overwrite),
+    held = {"init": init}     # handed over, not kept: the run frees the initial arrays
+    del init
+    _execute(lambda: build(scene, text, scene_path, out_dir=out_dir, init=held.pop("init"),
+                           comm=comm, device=device, overwrite=overwrite),
              steps, quiet, comm, say)
 
 
