@@ -360,8 +360,8 @@ def _layout(sim, comm) -> str:
         threads, device = every[0]
         return (f"layout: {len(every)} rank{'s' if len(every) > 1 else ''} x {threads} "
                 f"thread{'s' if threads > 1 else ''}, device {device}")
-    return "layout: " + ", ".join(f"rank {r} {t} thread{'s' if t > 1 else ''} on {d}"
-                                  for r, (t, d) in enumerate(every))
+    return f"layout: {len(every)} ranks: " + ", ".join(
+        f"rank {r} {d} ({t} thread{'s' if t > 1 else ''})" for r, (t, d) in enumerate(every))
 
 
 def _thermo_echo(log, quiet):
@@ -496,7 +496,7 @@ def describe(scene_path):
 def tradeoff(scene_path, out_dir, threads):
     """Run SCENE.yaml over a grid of dt, precision, skin and contact law; report the cost
     (particle-steps/s) and the error of each against the finest setting, with the Pareto
-    front (DESIGN section 8)."""
+    front; each variant is timed several times (the fastest counts, the spread is shown)."""
     from .tradeoff import tradeoff as run_grid
 
     _set_threads(threads)

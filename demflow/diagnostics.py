@@ -80,3 +80,20 @@ def _linear_pair_energy(p, nl, kn):
     dist = np.linalg.norm(p.x[row].astype(np.float64) - p.x[j], axis=1)
     delta = np.maximum(p.radius[row] + p.radius[j] - dist, 0.0)
     return float(np.sum(0.5 * kn * delta ** 2))
+
+
+def warm(state, ctx) -> None:
+    """Compile the kernels of :func:`totals` on no rows (a list with no entries yet would
+    skip some of them until the first contact, inside the timed loop)."""
+    p, nl, t = state.particles, state.neighbours, ctx.tables
+    offsets = np.zeros(1, dtype=np.int64)
+    nbr = nl.nbr[:0] if nl is not None else np.zeros(0, dtype=np.int32)
+    none = np.zeros(0, dtype=np.int64)
+    cpu.body_energies(0, p.mass, p.radius, p.x, p.v, p.omega, np.zeros(3))
+    cpu.count_overlapping(0, p.gid, p.x, p.radius, offsets, nbr, none)
+    if ctx.scene.contact.law != "linear":
+        cpu.hertz_pair_energy(0, p.gid, p.x, p.radius, p.material, offsets, nbr, none,
+                              t.e_star)
+    if ctx.wall_points.shape[0]:
+        cpu.wall_energy(0, p.x, p.radius, p.material, ctx.wall_points, ctx.wall_normals,
+                        t.e_wall, ctx.scene.contact.law == "linear", float(t.prm[cpu.P_KN]))

@@ -1,4 +1,4 @@
-"""Speed against accuracy, measured (DESIGN section 8): one scene over a grid of settings.
+"""Speed against accuracy, measured: one scene over a grid of settings.
 
 Each variant changes one setting of a baseline (dt 0.1 T_R, float64, skin 0.1 diameters,
 Hertz-Mindlin with tangential history) and is compared with the finest setting (dt 0.01 T_R,
@@ -18,7 +18,11 @@ makes the two laws comparable (Tsuji et al., Powder Technol. 71 (1992) 239).
 
 Cost is the wall time of the time loop (s; compilation excluded: every variant first runs a
 few steps untimed), the price of simulating the scene's interval at that setting; the
-particle-steps per second are reported beside it. The Pareto front holds the variants that
+particle-steps per second are reported beside it. A run of milliseconds is at the mercy of a
+shared machine's noise (two identical sweeps differed 3x in such rates), so each variant is
+timed at least ``MIN_REPEATS`` times and until ``MIN_SECONDS`` of timed loop have passed
+(at most ``MAX_REPEATS``): the cost is the fastest run, and the spread (slowest / fastest - 1)
+is reported beside it. The errors come from the first run (every run gives the same bits). The Pareto front holds the variants that
 no other variant beats in both wall time and error.
 """
 
@@ -41,6 +45,9 @@ DT_FRACTIONS = (0.01, 0.02, 0.05, 0.1, 0.2, 0.35, 0.5)
 SKINS = (0.05, 0.1, 0.2, 0.5)           # diameters
 BASELINE_DT = 0.1
 REFERENCE_DT = 0.01
+MIN_REPEATS = 3
+MIN_SECONDS = 1.0          # of timed loop per variant
+MAX_REPEATS = 30
 
 
 @dataclass
@@ -65,6 +72,8 @@ class Result:
     metrics: dict = field(default_factory=dict)
     errors: dict = field(default_factory=dict)
     stopped: str = ""          # a guard's message, when the run was stopped
+    repeats: int = 0           # timed runs of the variant
+    spread: float = 0.0        # slowest / fastest - 1 over the timed runs
 
 
 def grid() -> list[Variant]:
@@ -156,28 +165,36 @@ def run_variant(base: dict, v: Variant, out_dir: Path, diameter: float, kn: floa
     warm = _build(_variant_scene(base, v, 5, diameter, kn), out_dir)
     warm.run()                              # compiles this variant's kernels, untimed
     warm.close()
-    sim = _build(_variant_scene(base, v, None, diameter, kn), out_dir)
-    n = sim.state.particles.n_owned
-    res = Result(v, n, sim.steps, sim.state.dt, 0.0, 0.0)
-    try:
-        sim.start(sim.steps)
-        if impact:
-            wall, m = _run_impact(sim, sim.steps)
-        else:
-            t0 = time.perf_counter()
-            sim.run()
-            wall = time.perf_counter() - t0
-            m = {}
-        if not impact:
-            m.update(_bed(sim))
-    except PhysicsError as exc:
-        res.stopped = str(exc).splitlines()[0]
-        return res
-    finally:
-        sim.close()
-    order = np.argsort(sim.state.particles.gid[:n])
-    m["_x"] = sim.state.particles.x[:n][order].astype(np.float64)
-    res.wall_s, res.rate, res.metrics = wall, n * sim.steps / wall, m
+    times, res = [], None
+    while len(times) < MIN_REPEATS or (sum(times) < MIN_SECONDS and len(times) < MAX_REPEATS):
+        sim = _build(_variant_scene(base, v, None, diameter, kn), out_dir)
+        n = sim.state.particles.n_owned
+        if res is None:
+            res = Result(v, n, sim.steps, sim.state.dt, 0.0, 0.0)
+        try:
+            sim.start(sim.steps)
+            if impact:
+                wall, m = _run_impact(sim, sim.steps)
+            else:
+                t0 = time.perf_counter()
+                sim.run()
+                wall = time.perf_counter() - t0
+                m = {}
+            if not impact:
+                m.update(_bed(sim))
+        except PhysicsError as exc:
+            res.stopped = str(exc).splitlines()[0]
+            return res
+        finally:
+            sim.close()
+        times.append(wall)
+        if not res.metrics:
+            order = np.argsort(sim.state.particles.gid[:n])
+            m["_x"] = sim.state.particles.x[:n][order].astype(np.float64)
+            res.metrics = m
+    res.wall_s = min(times)
+    res.rate = n * sim.steps / res.wall_s
+    res.repeats, res.spread = len(times), max(times) / min(times) - 1.0
     return res
 
 
@@ -242,12 +259,15 @@ def tradeoff(scene_path: str | Path, out_dir: str | Path, say=print) -> list[Res
     results = [ref]
     for v in grid():
         res = run_variant(base, v, out_dir, diameter, kn, impact)
-        say(f"  {v.label:<28} {res.rate:12.4g} particle-steps/s"
-            + (f"  stopped: {res.stopped}" if res.stopped else ""))
+        say(f"  {v.label:<28} {res.rate:12.4g} particle-steps/s  (fastest of {res.repeats}, "
+            f"spread {100 * res.spread:.0f} %)" + (f"  stopped: {res.stopped}" if res.stopped
+                                                    else ""))
         results.append(res)
     _compare(results, ref, diameter, scene.contact.restitution, scene.contact.clip_attraction)
     write_table(results, out_dir / "tradeoff.csv", out_dir / "tradeoff.md", scene_path)
     plot(results, out_dir / "tradeoff.png", str(scene_path))
+    say("")
+    say((out_dir / "tradeoff.md").read_text().rstrip())
     return results
 
 
@@ -262,11 +282,12 @@ def write_table(results: list[Result], csv_path: Path, md_path: Path, scene_path
         v = r.variant
         rows.append([v.label, v.factor, v.dt_fraction, v.precision, v.skin, v.law,
                      "on" if v.history else "off", r.n_particles, r.steps, f"{r.dt:.6g}",
-                     f"{r.wall_s:.3g}", f"{r.rate:.4g}"]
+                     f"{r.wall_s:.3g}", f"{r.rate:.4g}", r.repeats, f"{100 * r.spread:.0f}"]
                     + [f"{r.errors[k]:.3g}" if k in r.errors else "" for k in keys]
                     + [r.stopped])
     head = ["variant", "changes", "dt/T_R", "precision", "skin/d", "law", "history",
-            "particles", "steps", "dt (s)", "wall (s)", "particle-steps/s"] + \
+            "particles", "steps", "dt (s)", "wall (s)", "particle-steps/s", "repeats",
+            "spread (%)"] + \
         [f"err {k}" for k in keys] + ["stopped by"]
     with open(csv_path, "w", newline="") as f:
         w = csv.writer(f)
@@ -279,13 +300,15 @@ def write_table(results: list[Result], csv_path: Path, md_path: Path, scene_path
                      pareto([(r.wall_s, r.errors[main]) for r in ok])))
     buf = io.StringIO()
     buf.write(f"Scene `{scene_path}`; errors are relative (divergence in mean diameters); "
-              f"Pareto front on `{main}` marked with *.\n\n")
-    buf.write("| " + " | ".join(["", "variant", "particle-steps/s", "wall (s)"]
+              f"Pareto front on `{main}` marked with *; wall time: the fastest of the timed "
+              f"runs, spread: slowest / fastest - 1 over them.\n\n")
+    buf.write("| " + " | ".join(["", "variant", "particle-steps/s", "wall (s)", "spread"]
                                 + [f"err {k}" for k in keys]) + " |\n")
-    buf.write("|" + "---|" * (4 + len(keys)) + "\n")
+    buf.write("|" + "---|" * (5 + len(keys)) + "\n")
     for r, row in zip(results, rows):
         mark = "*" if front.get(id(r)) else ""
-        cells = [mark, row[0], row[11], row[10]] + row[12:12 + len(keys)]
+        cells = [mark, row[0], row[11], row[10], f"{row[13]} % ({row[12]} runs)"] + \
+            row[14:14 + len(keys)]
         if r.stopped:
             cells[2:] = ["stopped: " + r.stopped] + [""] * (len(cells) - 3)
         buf.write("| " + " | ".join(cells) + " |\n")

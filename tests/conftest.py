@@ -12,9 +12,11 @@ _REPORT = []
 @pytest.fixture
 def report():
     """report(name, value, reference, tolerance): a row of the physics table at the end."""
-    def add(name, value, reference, rel_tol):
+    def add(name, value, reference, rel_tol, relation="="):
+        """``relation`` ">": the value must exceed the reference (a one-sided check)."""
         err = abs(value - reference) / abs(reference) if reference else abs(value)
-        _REPORT.append((name, value, reference, err, rel_tol))
+        ok = value > reference if relation == ">" else err <= rel_tol
+        _REPORT.append((name, value, reference, err, rel_tol, relation, ok))
     return add
 
 
@@ -26,9 +28,10 @@ def pytest_terminal_summary(terminalreporter):
     tr.write_line("error: relative to the reference, or absolute where the reference is 0")
     tr.write_line(f"{'quantity':<52} {'value':>14} {'reference':>14} {'error':>11} {'tol':>8}"
                   f"  result")
-    for name, v, ref, err, tol in _REPORT:
-        verdict = "pass" if err <= tol else "FAIL"
-        tr.write_line(f"{name:<52} {v:>14.7g} {ref:>14.7g} {err:>11.2e} {tol:>8.1e}  {verdict}")
+    for name, v, ref, err, tol, relation, ok in _REPORT:
+        bound = f"{tol:>8.1e}" if relation == "=" else f"{'> ref':>8}"
+        tr.write_line(f"{name:<52} {v:>14.7g} {ref:>14.7g} {err:>11.2e} {bound}  "
+                      f"{'pass' if ok else 'FAIL'}")
 
 
 @pytest.fixture

@@ -185,6 +185,18 @@ class ContactSearch(Stage):
     ROOM = 1.1
     ROOM_MIN = 64
 
+    def warm(self, state, ctx):
+        """The one-pass fill runs from the second build on: compiled here, on no rows, so that
+        no compilation lands in the timed loop."""
+        p = state.particles
+        index = np.int32 if p.n_total < 2 ** 31 else np.int64
+        none = np.zeros(0, dtype=np.int64)
+        grid = (p.x, p.radius, self.skin, none, none, none, np.ones(3, dtype=np.int64))
+        one = np.zeros(1, dtype=np.int64)
+        cells.fill_chunks.warm(p.n_owned, 1, *grid, p.gid, one, one, np.zeros(0, dtype=index),
+                               none, none, none, none)
+        cells.compact_chunks(0, one, one, np.zeros(0, dtype=index), none, none, none, one)
+
     def _fill_once(self, n, gid, grid, index):
         """The list in one pass over the rows (:func:`cells.fill_chunks`), sized from the
         previous list this stage built; returns (offsets, nbr, nbr_gid, split, n_comp), or

@@ -59,6 +59,14 @@ class Thermo(Stage):
         self.last = (state.step, time.perf_counter())
         self.header_done = False
 
+    def warm(self, state, ctx):
+        """Compile the totals' and the scan's kernels in the set-up (the snapshots share
+        them), on no rows."""
+        from ..diagnostics import warm
+
+        warm(state, ctx)
+        self.scan.warm(state, ctx)
+
     def values(self, state, ctx) -> dict:
         """The line's numbers (collective under MPI)."""
         from ..diagnostics import totals

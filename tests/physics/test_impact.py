@@ -110,7 +110,7 @@ def test_restitution_with_attraction_equals_input(e, report):
 def test_restitution_with_clip_is_higher(e, report):
     """Clipping removes the attractive end of the contact, so less energy is dissipated."""
     clipped, free = rebound(e, clip=True), rebound(e, clip=False)
-    report(f"restitution, clipped (> unclipped), e = {e}", clipped, free, 0.0)
+    report(f"restitution, clipped (> unclipped), e = {e}", clipped, free, 0.0, relation=">")
     assert clipped > free
 
 

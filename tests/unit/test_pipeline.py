@@ -79,7 +79,8 @@ def test_replace_a_stage_by_key():
 def test_skeleton_order_and_timers():
     sim = make_sim(scene_dict(particles=TWO, contact={"friction": 0.3}))
     assert sim.pipeline.keys == ["integrate_first", "rebuild_check", "contact_search",
-                                 "history_remap", "contact_forces", "integrate_final", "guards"]
+                                 "history_remap", "contact_forces", "integrate_final", "guards",
+                                 "thermo"]
     steps(sim, 5)
     t = sim.ctx.timers
     assert t.calls["integrate_first"] == 5 and t.calls["contact_forces"] == 5
