@@ -97,3 +97,34 @@ def warm(state, ctx) -> None:
     if ctx.wall_points.shape[0]:
         cpu.wall_energy(0, p.x, p.radius, p.material, ctx.wall_points, ctx.wall_normals,
                         t.e_wall, ctx.scene.contact.law == "linear", float(t.prm[cpu.P_KN]))
+
+
+def contact_counts(state, ctx) -> np.ndarray:
+    """Contacts of each owned particle (partners and walls), in row order."""
+    p, nl = state.particles, state.neighbours
+    out = np.zeros(p.n_owned, dtype=np.int64)
+    offsets = nl.offsets if nl is not None else np.zeros(p.n_owned + 1, dtype=np.int64)
+    nbr = nl.nbr if nl is not None else np.zeros(0, dtype=np.int64)
+    cpu.contacts_per_row(p.n_owned, p.x, p.radius, offsets, nbr, ctx.wall_points,
+                         ctx.wall_normals, out)
+    return out
+
+
+def contact_network(state, ctx):
+    """This rank's touching pairs (lower id owned here): (pairs (M, 2) int64, normal force
+    (M,) N, tangential force on the lower id (M, 3) N), in the list's order."""
+    from .kernels.rows import O_UPDATE
+
+    p, nl, t = state.particles, state.neighbours, ctx.tables
+    if nl is None or not nl.n_entries:
+        return np.zeros((0, 2), np.int64), np.zeros(0), np.zeros((0, 3))
+    opt = t.opt.copy()
+    opt[O_UPDATE] = 0
+    spring = nl.entry_springs() if ctx.history else np.zeros((0, 3), dtype=p.real)
+    args = (p.n_owned, p.gid, p.x, p.v, p.omega, p.radius, p.mass, p.material, nl.offsets,
+            nl.nbr, nl.nbr_gid, spring, bool(ctx.history and spring.shape[0]), t.e_star,
+            t.g_star, t.prm, opt)
+    m = cpu.contact_network(*args, np.zeros((0, 2), np.int64), np.zeros(0), np.zeros((0, 3)))
+    pairs, normal, tangential = np.zeros((m, 2), np.int64), np.zeros(m), np.zeros((m, 3))
+    cpu.contact_network(*args, pairs, normal, tangential)
+    return pairs, normal, tangential

@@ -223,9 +223,15 @@ class ParticleSource(Strict):
 
 
 class Snapshots(Strict):
-    """HDF5 snapshots every ``every`` steps (plus the first and the last step)."""
+    """HDF5 snapshots every ``every`` steps (plus the first and the last step); optional
+    per-particle ``fields`` (force in N, torque in N m, contacts: partners and walls
+    touching), the contact ``network`` (pairs, normal and tangential forces) and VTK files
+    (``vtk/step_N.vtp`` and the series ``snapshots.pvd``; needs ``pip install vtk``)."""
 
     every: Annotated[Int, Field(ge=1)]
+    fields: List[Literal["force", "torque", "contacts"]] = Field(default_factory=list)
+    network: Bool = False
+    vtk: Bool = False
 
 
 class Checkpoints(Strict):

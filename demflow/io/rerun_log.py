@@ -116,6 +116,15 @@ class RerunRecording:
         self.stream.disconnect()
 
 
+def timing_units(name: str) -> str:
+    """The unit of a timings.h5 dataset."""
+    if name.startswith("stage/") or name in ("communication", "wait"):
+        return "s per step"
+    return {"time": "s", "load": "s (kernel time since the last repartition)",
+            "step": "1", "lambda": "1", "weight": "1 (share of the particles' cost)",
+            "owned": "1 (particles)", "ghosts": "1 (particles)"}.get(name, "1")
+
+
 class TimingFile:
     """``timings.h5``: one row per log step; (rows, ranks) tables, appended as they come."""
 
@@ -134,7 +143,9 @@ class TimingFile:
         rows.update({k: np.asarray(v, dtype=float)[None, :] for k, v in table.items()})
         for k, v in rows.items():
             if k not in self.f:
-                self.f.create_dataset(k, data=v, maxshape=(None,) + v.shape[1:], chunks=True)
+                d = self.f.create_dataset(k, data=v, maxshape=(None,) + v.shape[1:],
+                                          chunks=True)
+                d.attrs["units"] = timing_units(k)
             else:
                 d = self.f[k]
                 d.resize(self.n + 1, axis=0)

@@ -32,11 +32,13 @@ RUN_FILE = "run.json"
 LOCK_FILE = ".demflow.lock"
 CKPT_DIR = "ckpt"
 # the files a run writes at the top of its folder; run.rank<N>.rrd are the merge parts
-OUTPUT_FILES = ("snapshots.h5", "snapshots.xdmf", "run.rrd", "timings.h5", "balance.json",
-                "log.txt", RUN_FILE)
+OUTPUT_FILES = ("snapshots.h5", "snapshots.xdmf", "snapshots.pvd", "run.rrd", "timings.h5",
+                "balance.json", "log.txt", RUN_FILE)
 CKPT_PATTERNS = ("step_*.h5", "failure_step_*.h5")
+VTK_DIR, VTK_PATTERN = "vtk", "step_*.vtp"
 TEMP_PATTERNS = ((CKPT_DIR, ".step_*.h5.tmp-*"), (CKPT_DIR, ".failure_step_*.h5.tmp-*"),
-                 (".", "snapshots.xdmf.tmp"), (".", ".run.json.tmp"), (".", "run.rank*.rrd"))
+                 (".", "snapshots.xdmf.tmp"), (".", ".run.json.tmp"), (".", "run.rank*.rrd"),
+                 (VTK_DIR, ".step_*.vtp.tmp"), (".", ".snapshots.pvd.tmp"))
 
 _held_locks: dict[str, int] = {}     # folder -> fd of its lock, held until the process ends
 
@@ -63,6 +65,8 @@ def _outputs_in(folder: Path) -> list[Path]:
     if ck.is_dir():
         for pat in CKPT_PATTERNS:
             found += sorted(ck.glob(pat))
+    if (folder / VTK_DIR).is_dir():
+        found += sorted((folder / VTK_DIR).glob(VTK_PATTERN))
     return found
 
 
@@ -76,7 +80,7 @@ def _check_path(folder: Path) -> None:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OutputError.from_os("create the output folder", folder, exc) from None
-    for name in OUTPUT_FILES + (CKPT_DIR, LOCK_FILE):
+    for name in OUTPUT_FILES + (CKPT_DIR, VTK_DIR, LOCK_FILE):
         if (folder / name).is_symlink():
             raise OutputError(f"'{folder / name}' is a symbolic link; demflow does not follow "
                               f"links for the files it creates: remove it, or choose another "

@@ -26,6 +26,15 @@ from .. import __version__
 from .slabs import id_slab
 
 MDC_BYTES = 2 * 2**20       # the metadata cache of the snapshot file, at most
+# optional per-particle fields (output.snapshots.fields)
+EXTRA_FIELDS = ("force", "torque", "contacts")
+UNITS = {"id": "1", "x": "m", "v": "m/s", "omega": "rad/s", "radius": "m", "force": "N",
+         "torque": "N m", "contacts": "1 (partners and walls touching)",
+         "pair": "1 (particle ids, the lower first)", "normal_force": "N (> 0: compressive)",
+         "tangential_force": "N (on the lower id)", "wall_points": "m",
+         "wall_triangles": "1 (indices into points)", "step": "1", "time": "s",
+         "ke_trans": "J", "ke_rot": "J", "pe_grav": "J", "pe_elastic": "J",
+         "contacts_total": "1 (touching particle pairs)", "wall_contacts": "1"}
 TOTAL_KEYS = ("step", "time", "ke_trans", "ke_rot", "pe_grav", "pe_elastic", "contacts",
               "wall_contacts")
 
@@ -42,8 +51,9 @@ class SnapshotWriter:
         self.path = Path(path)
         self.xdmf = self.path.with_suffix(".xdmf")
         self.comm = comm
-        self.entries: list[tuple[str, float, int]] = []
+        self.entries: list[tuple] = []     # (name, time, particles, extra fields, pairs)
         self._xdmf_end = None      # byte offset of the XDMF file's closing tags
+        self.n_wall_points = self.n_wall_triangles = 0
         exists = self.path.exists()
         if comm is not None:      # every rank must take the same branch
             exists = comm.bcast(exists, root=0)
@@ -58,7 +68,13 @@ class SnapshotWriter:
             self.file = self._open("a")
             snaps = self.file["snapshots"]
             self.entries = [(name, float(snaps[name].attrs["time"]),
-                             int(snaps[name]["id"].shape[0])) for name in sorted(snaps)]
+                             int(snaps[name]["id"].shape[0]),
+                             tuple(k for k in EXTRA_FIELDS if k in snaps[name]),
+                             int(snaps[name]["network/pair"].shape[0])
+                             if "network" in snaps[name] else 0) for name in sorted(snaps)]
+            if "walls" in self.file:
+                self.n_wall_points = int(self.file["walls/points"].shape[0])
+                self.n_wall_triangles = int(self.file["walls/triangles"].shape[0])
             return
         self.file = self._open("w")
         self.file.attrs["demflow_version"] = __version__
@@ -68,9 +84,10 @@ class SnapshotWriter:
         self.file.create_group("snapshots")
         g = self.file.create_group("totals")
         for k in TOTAL_KEYS:
-            g.create_dataset(k, shape=(0,), maxshape=(None,),
-                             dtype=np.int64 if k in ("step", "contacts", "wall_contacts")
-                             else np.float64)
+            ds = g.create_dataset(k, shape=(0,), maxshape=(None,),
+                                  dtype=np.int64 if k in ("step", "contacts", "wall_contacts")
+                                  else np.float64)
+            ds.attrs["units"] = UNITS["contacts_total" if k == "contacts" else k]
 
     def _open(self, mode: str):
         if self.comm is None:
@@ -91,25 +108,35 @@ class SnapshotWriter:
     def writes_sidecar(self) -> bool:
         return self.comm is None or self.comm.rank == 0
 
-    def write(self, step: int, time: float, gid, x, v, omega, radius, totals: dict) -> None:
+    def write(self, step: int, time: float, gid, x, v, omega, radius, totals: dict,
+              extra: dict | None = None, network=None) -> None:
         """One snapshot: this process's rows (all of them, gathered, or with ``comm`` this
-        rank's own) and the global totals."""
+        rank's own), the global totals, optional per-particle ``extra`` columns (name ->
+        rows in the order of ``gid``) and the contact ``network`` (pairs (M, 2) of ids,
+        normal force (M,), tangential force (M, 3); every pair, sorted, on the process that
+        writes the sidecar, none elsewhere)."""
         name = f"{step:010d}"
-        self._ensure_room(gid, x, v, omega, radius)
+        extra = extra or {}
+        self._ensure_room(gid, x, v, omega, radius, *extra.values(),
+                          *(network if network is not None else ()))
         g = self.file["snapshots"].create_group(name)
-        columns = {"id": gid, "x": x, "v": v, "omega": omega, "radius": radius}
+        columns = {"id": gid, "x": x, "v": v, "omega": omega, "radius": radius, **extra}
         if self.comm is None:
             order = np.argsort(gid, kind="stable")
             for k, arr in columns.items():
-                g.create_dataset(k, data=arr[order])
+                g.create_dataset(k, data=arr[order]).attrs["units"] = UNITS[k]
             n_total = int(gid.shape[0])
         else:
             mine, start, n_total = id_slab(self.comm, columns)
             n_local = mine["id"].shape[0]
             for k, arr in mine.items():
                 ds = g.create_dataset(k, shape=(n_total,) + arr.shape[1:], dtype=arr.dtype)
+                ds.attrs["units"] = UNITS[k]
                 with ds.collective:
                     ds[start:start + n_local] = arr
+        m = 0
+        if network is not None:
+            m = self._network(g, network)
         g.attrs["step"] = step
         g.attrs["time"] = time
         row = dict(totals, step=step, time=time)
@@ -121,9 +148,48 @@ class SnapshotWriter:
                 ds[-1] = row[k]
         self.file.flush()
         if self.writes_sidecar:
-            self.entries.append((name, time, n_total))
-        if self.writes_sidecar:
+            self.entries.append((name, time, n_total, tuple(extra), m))
             self._write_xdmf(x.dtype.itemsize)
+
+    def _network(self, g, network) -> int:
+        """The contact network under ``network/`` (written whole by the sidecar's writer;
+        collectively created on every rank of ``comm``)."""
+        pairs, normal, tangential = network
+        m = int(pairs.shape[0])
+        if self.comm is not None:
+            m = self.comm.bcast(m, root=0)
+        c = g.create_group("network")
+        for k, arr, shape in (("pair", pairs, (m, 2)), ("normal_force", normal, (m,)),
+                              ("tangential_force", tangential, (m, 3))):
+            ds = c.create_dataset(k, shape=shape, dtype=np.int64 if k == "pair" else np.float64)
+            ds.attrs["units"] = UNITS[k]
+            if self.comm is None:
+                ds[...] = arr
+            else:
+                with ds.collective:
+                    if self.writes_sidecar:
+                        ds[...] = arr
+                    else:
+                        ds[0:0] = np.zeros((0,) + shape[1:], ds.dtype)
+        return m
+
+    def walls(self, points: np.ndarray, triangles: np.ndarray) -> None:
+        """The walls as a triangle mesh (m), shown by the XDMF beside the particles."""
+        if "walls" in self.file:       # a continued file has them (the scene is the same)
+            self.n_wall_points = int(self.file["walls/points"].shape[0])
+            self.n_wall_triangles = int(self.file["walls/triangles"].shape[0])
+            return
+        w = self.file.create_group("walls")
+        for k, arr in (("points", points), ("triangles", triangles)):
+            if self.comm is None:
+                w.create_dataset(k, data=arr).attrs["units"] = UNITS[f"wall_{k}"]
+            else:
+                ds = w.create_dataset(k, shape=arr.shape, dtype=arr.dtype)
+                ds.attrs["units"] = UNITS[f"wall_{k}"]
+                with ds.collective:
+                    ds[...] = arr
+        self.n_wall_triangles = int(triangles.shape[0])
+        self.n_wall_points = int(points.shape[0])
 
     def _ensure_room(self, *columns) -> None:
         """Refuse the snapshot before HDF5 touches the file when the disk cannot hold it
@@ -141,28 +207,67 @@ class SnapshotWriter:
 
             raise OutputError(f"cannot write the next snapshot into '{self.path}': {short}")
 
-    def _grid(self, name: str, time: float, n: int, precision: int) -> str:
+    def _grid(self, entry, precision: int) -> str:
+        """The XDMF of one snapshot: its particles (with the optional fields), and, where the
+        file holds them, the contact network (lines between the partners' centres, with the
+        forces per line) and the walls (triangles), grouped in one spatial collection."""
+        name, time, n, extra, m = entry
         base = f"{self.path.name}:/snapshots/{name}"
-        return f"""      <Grid Name="step {int(name)}" GridType="Uniform">
-        <Time Value="{time!r}"/>
-        <Topology TopologyType="Polyvertex" NumberOfElements="{n}"/>
-        <Geometry GeometryType="XYZ">
-          <DataItem Dimensions="{n} 3" NumberType="Float" Precision="{precision}" Format="HDF">{base}/x</DataItem>
-        </Geometry>
-        <Attribute Name="radius" AttributeType="Scalar" Center="Node">
-          <DataItem Dimensions="{n}" NumberType="Float" Precision="{precision}" Format="HDF">{base}/radius</DataItem>
-        </Attribute>
-        <Attribute Name="id" AttributeType="Scalar" Center="Node">
-          <DataItem Dimensions="{n}" NumberType="Int" Precision="8" Format="HDF">{base}/id</DataItem>
-        </Attribute>
-        <Attribute Name="velocity" AttributeType="Vector" Center="Node">
-          <DataItem Dimensions="{n} 3" NumberType="Float" Precision="{precision}" Format="HDF">{base}/v</DataItem>
-        </Attribute>
-        <Attribute Name="angular_velocity" AttributeType="Vector" Center="Node">
-          <DataItem Dimensions="{n} 3" NumberType="Float" Precision="{precision}" Format="HDF">{base}/omega</DataItem>
-        </Attribute>
-      </Grid>
-"""
+
+        def item(path, dims, number="Float", prec=precision):
+            return (f'<DataItem Dimensions="{dims}" NumberType="{number}" Precision="{prec}" '
+                    f'Format="HDF">{path}</DataItem>')
+
+        def attribute(label, path, dims, kind="Scalar", center="Node", number="Float",
+                      prec=precision):
+            return (f'        <Attribute Name="{label}" AttributeType="{kind}" '
+                    f'Center="{center}">\n          {item(path, dims, number, prec)}\n'
+                    f'        </Attribute>\n')
+
+        geometry = (f'        <Geometry GeometryType="XYZ">\n          '
+                    f'{item(base + "/x", f"{n} 3")}\n        </Geometry>\n')
+        fields = [attribute("radius", f"{base}/radius", n),
+                  attribute("id", f"{base}/id", n, number="Int", prec=8),
+                  attribute("velocity", f"{base}/v", f"{n} 3", "Vector"),
+                  attribute("angular_velocity", f"{base}/omega", f"{n} 3", "Vector")]
+        for k in extra:
+            if k == "contacts":
+                fields.append(attribute("contacts", f"{base}/contacts", n, number="Int",
+                                        prec=8))
+            else:
+                fields.append(attribute(k, f"{base}/{k}", f"{n} 3", "Vector"))
+        particles = (f'        <Topology TopologyType="Polyvertex" NumberOfElements="{n}"/>\n'
+                     + geometry + "".join(fields))
+        parts = []
+        if m:
+            # ids are 0 .. N-1 in row order: a pair's ids are its rows in this snapshot's x
+            parts.append(
+                f'      <Grid Name="contacts" GridType="Uniform">\n'
+                f'        <Topology TopologyType="Polyline" NodesPerElement="2" '
+                f'NumberOfElements="{m}">\n          '
+                f'{item(base + "/network/pair", f"{m} 2", "Int", 8)}\n        </Topology>\n'
+                + geometry
+                + attribute("normal_force", f"{base}/network/normal_force", m, center="Cell",
+                            prec=8)
+                + attribute("tangential_force", f"{base}/network/tangential_force",
+                            f"{m} 3", "Vector", "Cell", prec=8) + '      </Grid>\n')
+        if self.n_wall_triangles:
+            walls = f"{self.path.name}:/walls"
+            parts.append(
+                f'      <Grid Name="walls" GridType="Uniform">\n'
+                f'        <Topology TopologyType="Triangle" '
+                f'NumberOfElements="{self.n_wall_triangles}">\n          '
+                f'{item(walls + "/triangles", f"{self.n_wall_triangles} 3", "Int", 8)}\n'
+                f'        </Topology>\n        <Geometry GeometryType="XYZ">\n          '
+                f'{item(walls + "/points", f"{self.n_wall_points} 3", prec=8)}\n'
+                f'        </Geometry>\n      </Grid>\n')
+        if not parts:
+            return (f'      <Grid Name="step {int(name)}" GridType="Uniform">\n'
+                    f'        <Time Value="{time!r}"/>\n' + particles + "      </Grid>\n")
+        return (f'      <Grid Name="step {int(name)}" GridType="Collection" '
+                f'CollectionType="Spatial">\n        <Time Value="{time!r}"/>\n'
+                f'      <Grid Name="particles" GridType="Uniform">\n' + particles
+                + "      </Grid>\n" + "".join(parts) + "      </Grid>\n")
 
     _XDMF_HEAD = ('<?xml version="1.0" ?>\n<Xdmf Version="3.0">\n  <Domain>\n'
                   '    <Grid Name="particles" GridType="Collection" CollectionType="Temporal">\n')
@@ -175,7 +280,7 @@ class SnapshotWriter:
         only for the first snapshot of this writer."""
         tail = self._XDMF_TAIL.encode()
         if self._xdmf_end is None:
-            body = "".join(self._grid(name, t, n, precision) for name, t, n in self.entries)
+            body = "".join(self._grid(entry, precision) for entry in self.entries)
             head = (self._XDMF_HEAD + body).encode()
             tmp = self.xdmf.with_suffix(".xdmf.tmp")
             with open(tmp, "wb") as fh:
@@ -184,8 +289,7 @@ class SnapshotWriter:
             self._xdmf_end = len(head)
             del self.entries[:-1]        # the file holds them; only the newest is kept
             return
-        name, t, n = self.entries.pop()
-        grid = self._grid(name, t, n, precision).encode()
+        grid = self._grid(self.entries.pop(), precision).encode()
         with open(self.xdmf, "r+b") as fh:
             fh.seek(self._xdmf_end)
             fh.write(grid + tail)

@@ -428,6 +428,61 @@ def count_overlapping(n_rows, gid, x, radius, offsets, nbr, nbr_gid):
 
 
 @jit
+def contacts_per_row(n_rows, x, radius, offsets, nbr, wall_point, wall_normal, out):
+    """Each of the first n_rows particles' contacts: overlapping partners (the list holds
+    every pair in both rows) and walls closer than its radius."""
+    for i in range(n_rows):
+        c = 0
+        for k in range(offsets[i], offsets[i + 1]):
+            r2, rs = rows.separation_sq(i, nbr[k], x, radius)
+            if r2 < rs * rs and r2 != 0.0:
+                c += 1
+        for q in range(wall_point.shape[0]):
+            if rows.plane_distance(i, x, wall_point, wall_normal, q) < radius[i]:
+                c += 1
+        out[i] = c
+
+
+@jit
+def contact_network(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, spring,
+                    history, e_tab, g_tab, prm, opt, pairs, normal, tangential):
+    """The touching pairs whose lower id is an owned row, evaluated by the contact law at the
+    current state without advancing the springs (opt's update flag off): ids (lower first),
+    the normal force's magnitude (N, > 0 pushing apart) and the tangential force on the lower
+    id (N). Returns the pairs written; with empty outputs, only counts them."""
+    m = 0
+    room = pairs.shape[0]
+    for i in range(n_rows):
+        gi = gid[i]
+        for k in range(offsets[i], offsets[i + 1]):
+            if gi > nbr_gid[k]:
+                continue
+            j = nbr[k]
+            r2, rs = rows.separation_sq(i, j, x, radius)
+            if not (r2 < rs * rs and r2 != 0.0):
+                continue
+            if m < room:
+                sx = spring[k, 0] if history else 0.0
+                sy = spring[k, 1] if history else 0.0
+                sz = spring[k, 2] if history else 0.0
+                res = rows.pair(np.int64(i), np.int64(j), x, v, w, radius, mass, mat, e_tab,
+                                g_tab, prm, opt, sx, sy, sz)
+                inv_r = 1.0 / np.sqrt(r2)
+                nx = (x[j, 0] - x[i, 0]) * inv_r
+                ny = (x[j, 1] - x[i, 1]) * inv_r
+                nz = (x[j, 2] - x[i, 2]) * inv_r
+                fn = res[1] * nx + res[2] * ny + res[3] * nz
+                pairs[m, 0] = gi
+                pairs[m, 1] = nbr_gid[k]
+                normal[m] = -fn
+                tangential[m, 0] = res[1] - fn * nx
+                tangential[m, 1] = res[2] - fn * ny
+                tangential[m, 2] = res[3] - fn * nz
+            m += 1
+    return m
+
+
+@jit
 def hertz_pair_energy(n_rows, gid, x, radius, mat, offsets, nbr, nbr_gid, e_tab):
     """Elastic energy of all Hertz particle-particle contacts, 8/15 E* sqrt(R*) delta^2.5 (J)."""
     total = 0.0

@@ -16,7 +16,11 @@ class Snapshots(Stage):
     def needed(cls, scene, ctx):
         if scene.output.snapshots is None:
             return False, "no output.snapshots in the scene"
-        return True, f"every {scene.output.snapshots.every} steps -> snapshots.h5 + .xdmf"
+        c = scene.output.snapshots
+        extra = "".join([f" with {', '.join(c.fields)}" if c.fields else "",
+                         " and the contact network" if c.network else "",
+                         "; VTK: vtk/*.vtp + snapshots.pvd" if c.vtk else ""])
+        return True, f"every {c.every} steps -> snapshots.h5 + .xdmf{extra}"
 
     def __init__(self, every: int):
         self.trigger = Periodic(every)
@@ -27,6 +31,9 @@ class Snapshots(Stage):
         from ..io.slabs import backend
         from ..io.snapshots import SnapshotWriter
 
+        cfg = ctx.scene.output.snapshots
+        self.fields, self.network, self.vtk = list(cfg.fields), cfg.network, None
+        self.want_vtk = cfg.vtk
         self.collective = backend(ctx) == "mpio"
         if ctx.rank == 0:
             ctx.out_dir.mkdir(parents=True, exist_ok=True)
@@ -36,21 +43,54 @@ class Snapshots(Stage):
             self.writer = SnapshotWriter(ctx.out_dir / "snapshots.h5", ctx.scene_text,
                                          from_step=state.step if ctx.resumed else None,
                                          comm=ctx.comm if self.collective else None)
+            if ctx.wall_points.shape[0]:
+                from ..scenes.wall_mesh import wall_triangles
+
+                self.writer.walls(*wall_triangles(ctx.wall_points, ctx.wall_normals,
+                                                  ctx.scene.domain.lo, ctx.scene.domain.hi))
+        if cfg.vtk and ctx.rank == 0:
+            from ..io.vtk import VtkSeries
+
+            self.vtk = VtkSeries(ctx.out_dir, resumed_at=state.step if ctx.resumed else None)
 
     def run(self, state, ctx):
         import numpy as np
 
+        from ..diagnostics import contact_counts, contact_network
+
         p = state.particles
         n = p.n_owned
         sums = totals(state, ctx)
-        fields = [p.gid[:n], p.x[:n], p.v[:n], p.omega[:n], p.radius[:n]]
-        if ctx.size > 1 and not self.collective:      # gathered to rank 0
-            gathered = ctx.comm.gather(fields, root=0)
-            if ctx.rank != 0:
-                return
-            fields = [np.concatenate([g[k] for g in gathered]) for k in range(5)]
-        self.writer.write(state.step, state.time, *fields, sums)
+        extra = {}
+        for k in self.fields:
+            extra[k] = contact_counts(state, ctx) if k == "contacts" else getattr(p, k)[:n]
+        fields = [p.gid[:n], p.x[:n], p.v[:n], p.omega[:n], p.radius[:n]] + list(extra.values())
+        network = contact_network(state, ctx) if self.network else None
+        if network is not None and ctx.size > 1:     # every pair to rank 0, in id order
+            parts = ctx.comm.gather(network, root=0)
+            network = None if ctx.rank != 0 else tuple(
+                np.concatenate([q[i] for q in parts]) for i in range(3))
+        if network is not None:
+            order = np.lexsort((network[0][:, 1], network[0][:, 0]))
+            network = tuple(a[order] for a in network)
+        elif self.network:           # the other ranks of a collective writer: no rows
+            network = (np.zeros((0, 2), np.int64), np.zeros(0), np.zeros((0, 3)))
+        names = list(extra)
+        gathered = fields if ctx.size == 1 else None
+        if ctx.size > 1 and (not self.collective or self.want_vtk):   # the same on every rank
+            parts = ctx.comm.gather(fields, root=0)
+            if ctx.rank == 0:
+                gathered = [np.concatenate([q[k] for q in parts]) for k in range(len(fields))]
+        rows = fields if self.collective else gathered
+        if self.writer is not None:
+            self.writer.write(state.step, state.time, *rows[:5], sums,
+                              extra=dict(zip(names, rows[5:])), network=network)
+        if self.vtk is not None:
+            self.vtk.write(state.step, state.time, *gathered[:5],
+                           dict(zip(names, gathered[5:])), network)
 
     def teardown(self, state, ctx):
         if self.writer is not None:
             self.writer.close()
+        if self.vtk is not None:
+            self.vtk.close()
