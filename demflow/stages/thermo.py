@@ -8,7 +8,8 @@ E_kin = sum 1/2 m v^2 and sum 1/2 I omega^2 over all particles; contacts counts 
 touching particle pair once; max overlap is the largest overlap of a pair or with a wall, as
 a fraction of the smaller radius (the guards' measure); lambda = (L_max - L_avg)/L_max is the
 imbalance of the ranks' loads (MPI); particle-steps/s is the rate since the previous line.
-The numbers are reduced over all ranks (collective); rank 0 prints them.
+The numbers are reduced over all ranks (collective); rank 0 prints them. A GPU rank copies
+its state to the host for a line, as for a snapshot (ten times in a run by default).
 """
 
 from __future__ import annotations

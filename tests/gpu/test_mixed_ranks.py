@@ -25,8 +25,10 @@ SCENE = {
     "particles": [{"lattice": {"region": {"lo": [0, 0, 0], "hi": [0.04, 0.04, 0.03]},
                                "cells": [4, 4, 3], "diameter_fraction": 0.98,
                                "speed": [0.2, 0.5], "seed": 3, "material": "m"}}],
-    # the timings series too: it must not move the GPU rank's state to the host
-    "output": {"snapshots": {"every": 40}, "rerun": {"every": 10, "recording": False}},
+    # the timings series too: it must not move the GPU rank's state to the host; the thermo
+    # line reads particle data, as a snapshot does: at the snapshot's step only
+    "output": {"snapshots": {"every": 40}, "rerun": {"every": 10, "recording": False},
+               "thermo": 40},
     "parallel": {"repartition": {"period": 10, "check_every": 5}},
 }
 
