@@ -10,13 +10,14 @@ import numpy as np
 
 from .errors import ConfigError
 
+# (key, title, y-axis label with its unit)
 PANELS = (
-    ("step_time", "kernels + communication + wait per step (s)", None),
-    ("load", "load: kernel time since the last repartition (s)", "load"),
-    ("weight", "RCB weight (capacity)", "weight"),
-    ("lambda", "imbalance lambda = (L_max - L_avg) / L_max", "lambda"),
-    ("communication", "communication per step (s)", "communication"),
-    ("wait", "wait per step (s)", "wait"),
+    ("step_time", "time per step: kernels + communication + wait", "time per step (s)"),
+    ("load", "load: kernel time since the last repartition", "load (s)"),
+    ("weight", "RCB weight (the rank's share of the cost)", "weight (1)"),
+    ("lambda", "imbalance lambda = (L_max - L_avg) / L_max", "lambda (1)"),
+    ("communication", "communication per step", "communication per step (s)"),
+    ("wait", "wait per step (collective decisions)", "wait per step (s)"),
 )
 
 
@@ -32,6 +33,12 @@ def read_timings(run) -> dict:
         data = {k: f[k][...] for k in f if not isinstance(f[k], h5py.Group)}
         data["stage"] = {k: f["stage"][k][...] for k in f["stage"]} if "stage" in f else {}
         data["ranks"] = int(f.attrs["ranks"])
+        data["name"] = str(f.attrs.get("scene_name", ""))
+    if not data["name"]:
+        from .io.run_folder import read_run_file
+
+        owner = read_run_file(path.parent) or {}
+        data["name"] = str(owner.get("scene") or path.parent.name)
     return data
 
 
@@ -53,7 +60,8 @@ def plot_run(run, out_dir=None) -> list[Path]:
               "wait": d.get("wait")}
     written = []
     fig_all, axes = plt.subplots(2, 3, figsize=(15, 7.5))
-    for ax_all, (key, title, _) in zip(axes.ravel(), PANELS):
+    name = d["name"]
+    for ax_all, (key, title, ylabel) in zip(axes.ravel(), PANELS):
         values = series[key]
         if values is None:
             continue
@@ -67,13 +75,17 @@ def plot_run(run, out_dir=None) -> list[Path]:
                 if values.shape[1] <= 10:
                     a.legend(fontsize=7)
             a.set_xlabel("step")
+            a.set_ylabel(ylabel)
             a.set_title(title, fontsize=9)
             a.grid(alpha=0.3)
+        fig.suptitle(f"run '{name}'", fontsize=10)
         fig.tight_layout()
         path = out / f"{key}.png"
         fig.savefig(path, dpi=110)
         plt.close(fig)
         written.append(path)
+    fig_all.suptitle(f"run '{name}': {d['ranks']} rank{'s' if d['ranks'] > 1 else ''}, "
+                     f"steps {int(step[0]) if len(step) else 0}-{int(step[-1]) if len(step) else 0}")
     fig_all.tight_layout()
     path = out / "overview.png"
     fig_all.savefig(path, dpi=100)

@@ -124,6 +124,40 @@ def test_plot_writes_the_figures(two_ranks, tmp_path):
         assert png.exists() and png.read_bytes()[:4] == b"\x89PNG"
 
 
+def test_plots_label_their_axes_with_units_and_name_the_run(two_ranks, tmp_path, monkeypatch):
+    import matplotlib.figure
+
+    from demflow.plots import plot_run
+
+    out, _ = two_ranks
+    seen = []
+    real = matplotlib.figure.Figure.savefig
+
+    def spy(fig, *a, **k):
+        seen.append((fig._suptitle.get_text() if fig._suptitle else "",
+                     [ax.get_ylabel() for ax in fig.axes if ax.has_data()]))
+        return real(fig, *a, **k)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
+    plot_run(out / "run.rrd", tmp_path)
+    assert len(seen) == 7
+    for title, ylabels in seen:
+        assert f"run '{SCENE['name']}'" in title and "/" not in title, title
+        assert ylabels and all(label.endswith(")") for label in ylabels), ylabels
+
+
+def test_the_viewers_plots_keep_one_unit_each():
+    from demflow.io.rerun_log import blueprint
+
+    views = blueprint(2).root_container.contents[1].contents
+    names = {v.name: v.origin for v in views}
+    assert names["kinetic energy (J)"] == "/global/kinetic_energy"
+    assert names["contacts (1)"] == "/global/contacts"
+    assert names["load since the last repartition (s)"] == "/balance/load"
+    # every view's name states its one unit
+    assert all(n.endswith(("(s)", "(J)", "(1)")) for n in names), names
+
+
 def test_decimation_is_independent_of_the_rank_count(tmp_path):
     """1 and 3 ranks give the same bits (DESIGN 2.1), so the logged particles must be the same
     set of positions at every step when the subsample depends only on the ids."""

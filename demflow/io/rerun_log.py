@@ -62,10 +62,16 @@ def blueprint(ranks: int):
             rrb.Spatial3DView(name="particles and partitions", origin="/world"),
             rrb.Vertical(
                 rrb.TimeSeriesView(name="stage time per step (s)", origin="/timing"),
-                rrb.TimeSeriesView(name="load (s) and weights", origin="/balance"),
+                # one unit per view: a count beside joules made the energy look flat
+                rrb.TimeSeriesView(name="load since the last repartition (s)",
+                                   origin="/balance/load"),
+                rrb.TimeSeriesView(name="weights and lambda (1)", contents=[
+                    "/balance/weight/**", "/balance/lambda"]),
                 rrb.TimeSeriesView(name="communication and wait per step (s)", origin="/comm"),
-                rrb.TimeSeriesView(name="owned and ghost particles", origin="/counts"),
-                rrb.TimeSeriesView(name="kinetic energy (J), contacts", origin="/global"),
+                rrb.TimeSeriesView(name="owned and ghost particles (1)", origin="/counts"),
+                rrb.TimeSeriesView(name="kinetic energy (J)",
+                                   origin="/global/kinetic_energy"),
+                rrb.TimeSeriesView(name="contacts (1)", origin="/global/contacts"),
             ),
             column_shares=[3, 2]),
         collapse_panels=True)
@@ -128,11 +134,12 @@ def timing_units(name: str) -> str:
 class TimingFile:
     """``timings.h5``: one row per log step; (rows, ranks) tables, appended as they come."""
 
-    def __init__(self, path, ranks: int, stages):
+    def __init__(self, path, ranks: int, stages, scene_name: str = ""):
         import h5py
 
         self.f = h5py.File(path, "w")
         self.f.attrs["ranks"] = ranks
+        self.f.attrs["scene_name"] = scene_name
         self.f.attrs["units"] = "seconds per step for stages, comm, wait; seconds for load"
         self.stages = list(stages)
         self.f.attrs["stages"] = self.stages

@@ -175,7 +175,8 @@ class RerunLog(Stage):
 
             # every stage of the pipeline, whether or not it has run yet
             self.stage_keys = [k for k in ctx.stage_keys if k != self.key]
-            self.timing = TimingFile(ctx.out_dir / "timings.h5", ctx.size, self.stage_keys)
+            self.timing = TimingFile(ctx.out_dir / "timings.h5", ctx.size, self.stage_keys,
+                                     ctx.scene.name)
         weights = ctx.weights if ctx.weights is not None else np.ones(1)
         table = {f"stage/{k}": [rw["stages"].get(k, 0.0) for rw in rows] for k in self.stage_keys}
         table.update({"load": [rw["load"] for rw in rows], "weight": list(weights),
