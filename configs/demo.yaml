@@ -23,3 +23,5 @@ particles:
       material: beads
 output:
   snapshots: {every: 500}
+  checkpoints: {every: 2000, keep: 2}
+  rerun: {every: 500}

@@ -220,10 +220,11 @@ def _run_id(comm) -> str:
 def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
           out_dir: str | Path | None = None, init: InitialParticles | None = None,
           replace: dict | None = None, comm=None, weights=None,
-          device: str | None = None, overwrite: bool = False) -> Simulation:
+          device: str | None = None, overwrite: bool = False,
+          dt: float | None = None) -> Simulation:
     """Build the simulation of a validated scene on this rank of ``comm`` (None: one rank).
     ``replace`` maps stage keys to stage objects; ``device`` is cpu, cuda or auto (default:
-    the scene's ``parallel.devices``, else cpu)."""
+    the scene's ``parallel.devices``, else cpu); ``dt`` overrides the scene's (s)."""
     from .device import choose_device
     from .memory import return_large_blocks
 
@@ -234,7 +235,9 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
     rank = comm.rank if comm is not None else 0
     if init is None:
         init = generate(scene, base, scene_path)
-    dt = time_step(scene, init)
+    # a resumed run keeps the dt its run chose at its start (dt: auto and rayleigh_fraction
+    # derive it from the initial particles, which a checkpoint no longer holds)
+    dt = time_step(scene, init) if dt is None else float(dt)
     on = choose_device(device, scene, comm)
     real = np.float64 if scene.precision == "float64" else np.float32
     points, normals = wall_planes(scene)

@@ -100,11 +100,11 @@ def resume(path, comm=None, out_dir=None, steps: int | None = None, device=None,
                             np.arange(n))
     size = comm.size if comm is not None else 1
     out = Path(out_dir) if out_dir is not None else run_folder_of(path, ck)
+    if isinstance(scene.time.dt, float) and scene.time.dt != ck.dt:
+        raise ConfigError(f"{path}: the scene gives dt = {scene.time.dt!r} s but the "
+                          f"checkpoint was written with dt = {ck.dt!r} s")
     sim = build(scene, ck.scene_text, ck.scene_path, out_dir=out, init=init, comm=comm,
-                weights=ck.weights if size == ck.n_ranks else None, device=device)
-    if sim.state.dt != ck.dt:
-        raise ConfigError(f"{path}: the scene gives dt = {sim.state.dt!r} s but the checkpoint "
-                          f"was written with dt = {ck.dt!r} s")
+                weights=ck.weights if size == ck.n_ranks else None, device=device, dt=ck.dt)
     st, p, mine = sim.state, sim.state.particles, sim.mine
     st.step, st.time = ck.step, ck.time
     k = p.n_owned

@@ -553,3 +553,17 @@ def test_each_snapshot_adds_one_grid_to_the_xdmf(tmp_path, monkeypatch):
     assert len(calls) == 31
     root = ET.parse(tmp_path / "snapshots.xdmf").getroot()
     assert len(root.findall(".//Grid[@GridType='Uniform']")) == 31
+
+
+def test_a_run_with_dt_auto_resumes_with_its_own_dt(tmp_path):
+    """dt: auto depends on the initial speeds; a checkpoint's particles move differently, so
+    the resumed run must keep the dt its run chose (it refused: 'the scene gives dt = ...')."""
+    d = dict(BED, time={"dt": "auto", "steps": 40})
+    scene = write(tmp_path / "s.yaml", d)
+    assert invoke("run", scene, "--out", tmp_path / "full", "--quiet").exit_code == 0
+    assert invoke("run", scene, "--out", tmp_path / "half", "--quiet", "--steps", "20").exit_code == 0
+    res = invoke("resume", tmp_path / "half" / "ckpt" / "step_0000000020.h5", "--quiet")
+    assert res.exit_code == 0, res.output
+    full, half = snapshots_of(tmp_path / "full"), snapshots_of(tmp_path / "half")
+    last = sorted(full)[-1]
+    assert full[last][0]["x"].tobytes() == half[last][0]["x"].tobytes()
