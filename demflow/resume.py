@@ -123,4 +123,5 @@ def resume(path, comm=None, out_dir=None, steps: int | None = None, device=None,
     sim.resumed = True
     sim.ctx.resumed = True
     sim.ctx.run_id = ck.run_id or sim.ctx.run_id
+    sim.ctx.resumed_from = Path(path).resolve()
     return sim

@@ -294,5 +294,6 @@ class RunContext:
     run_id: str = ""               # the run this state belongs to (run.json, checkpoints)
     overwrite: bool = False        # the run may replace another run's output in out_dir
     echo: object = None            # prints a thermo line (console and log); None: silent
+    resumed_from: object = None    # the checkpoint this run continues (a Path), if any
     device: str = "cpu"            # where this rank's kernels run: cpu or cuda:<i>
     stop_requested: bool = False   # a signal arrived: checkpoint (if configured) and stop

@@ -54,6 +54,7 @@ class SnapshotWriter:
         self.entries: list[tuple] = []     # (name, time, particles, extra fields, pairs)
         self._xdmf_end = None      # byte offset of the XDMF file's closing tags
         self.n_wall_points = self.n_wall_triangles = 0
+        self.trimmed = 0           # snapshots from the resumed step on, removed to be redone
         exists = self.path.exists()
         if comm is not None:      # every rank must take the same branch
             exists = comm.bcast(exists, root=0)
@@ -62,7 +63,7 @@ class SnapshotWriter:
             # collective flush when space freed by deletions in the same session was reused
             if comm is None or comm.rank == 0:
                 with h5py.File(self.path, "a") as f:
-                    _trim(f, from_step)
+                    self.trimmed = _trim(f, from_step)
             if comm is not None:
                 comm.Barrier()
             self.file = self._open("a")
@@ -302,12 +303,14 @@ class SnapshotWriter:
             self.file = None
 
 
-def _trim(f, from_step: int) -> None:
-    """Remove the snapshots and totals rows from ``from_step`` on: a resumed run rewrites them."""
+def _trim(f, from_step: int) -> int:
+    """Remove the snapshots and totals rows from ``from_step`` on: a resumed run rewrites
+    them. Returns how many snapshots were removed."""
     snaps = f["snapshots"]
-    for name in sorted(snaps):
-        if int(name) >= from_step:
-            del snaps[name]
+    later = [name for name in sorted(snaps) if int(name) >= from_step]
+    for name in later:
+        del snaps[name]
     keep = int(np.sum(f["totals/step"][:] < from_step))
     for k in TOTAL_KEYS:
         f["totals"][k].resize((keep,))
+    return len(later)

@@ -4,6 +4,8 @@ written and the run stops). See :mod:`demflow.io.checkpoint` for the file."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from ..pipeline import Stage, Trigger
 
 
@@ -53,4 +55,10 @@ class Checkpoint(Stage):
         if path is not None:
             if path in self.written:
                 self.written.remove(path)
+            before = set(self.written)
             self.written = prune(self.written + [path], self.keep)
+            origin = getattr(ctx, "resumed_from", None)
+            dropped = {Path(p).resolve() for p in before - set(self.written)}
+            if origin is not None and origin in dropped and ctx.echo:
+                ctx.echo(f"checkpoints.keep = {self.keep}: {origin.name}, which this run "
+                         f"resumed from, was pruned")

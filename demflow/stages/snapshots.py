@@ -43,6 +43,9 @@ class Snapshots(Stage):
             self.writer = SnapshotWriter(ctx.out_dir / "snapshots.h5", ctx.scene_text,
                                          from_step=state.step if ctx.resumed else None,
                                          comm=ctx.comm if self.collective else None)
+            if self.writer.trimmed and ctx.echo is not None:
+                ctx.echo(f"resumed at step {state.step:,}: {self.writer.trimmed} snapshot(s) "
+                         f"from that step on are written anew")
             if ctx.wall_points.shape[0]:
                 from ..scenes.wall_mesh import wall_triangles
 
