@@ -149,7 +149,7 @@ class Simulation:
         ctx = self.ctx
         claim(ctx.out_dir, ctx.run_id, continuing=self.resumed, overwrite=ctx.overwrite,
               scene_name=ctx.scene.name, scene_path=ctx.scene_path, step=self.state.step,
-              comm=ctx.comm, say=say)
+              comm=ctx.comm, say=say, command=ctx.command)
         self.claimed = True
 
     def writes_output(self) -> bool:

@@ -271,6 +271,7 @@ def _execute(make_sim, steps, quiet, comm, say):
 
         for w in dt_warnings(sim.ctx.scene, sim.init, sim.state.dt):
             say(f"warning: {w}")
+        sim.ctx.command = _command_line()
         sim.claim_output(say=say)
         layout = _layout(sim, comm)
         _agree(comm, lambda: _open_log(log, sim, layout))
@@ -341,11 +342,29 @@ def _execute(make_sim, steps, quiet, comm, say):
         signals.restore()
 
 
+def _command_line() -> str:
+    """The command as the user gave it, from click's own record of it (sys.argv is another
+    program's where demflow is called in-process)."""
+    import shlex
+
+    ctx = click.get_current_context()
+    words = ctx.command_path.split()
+    for param in ctx.command.params:
+        value = ctx.params.get(param.name)
+        if isinstance(param, click.Argument):
+            words.append(str(value))
+        elif value is True:
+            words.append(param.opts[0])
+        elif value not in (None, False):
+            words += [param.opts[0], str(value)]
+    return shlex.join(words)
+
+
 def _open_log(log, sim, layout) -> None:
     from .errors import OutputError
 
     try:
-        log.open(sim.ctx.out_dir, sim.ctx.scene_text, layout, sim.resumed)
+        log.open(sim.ctx.out_dir, sim.ctx.scene_text, layout, sim.resumed, sim.ctx.command)
     except OSError as exc:
         raise OutputError.from_os("write the log", sim.ctx.out_dir / "log.txt", exc) from None
 

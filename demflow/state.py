@@ -295,5 +295,6 @@ class RunContext:
     overwrite: bool = False        # the run may replace another run's output in out_dir
     echo: object = None            # prints a thermo line (console and log); None: silent
     resumed_from: object = None    # the checkpoint this run continues (a Path), if any
+    command: str = ""              # the command line that started the run (run.json, log)
     device: str = "cpu"            # where this rank's kernels run: cpu or cuda:<i>
     stop_requested: bool = False   # a signal arrived: checkpoint (if configured) and stop

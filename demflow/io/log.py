@@ -43,7 +43,8 @@ class RunLog:
         self.fh.write(text + "\n")
         self.fh.flush()
 
-    def open(self, folder: Path, scene_text: str, layout: str, resumed: bool) -> None:
+    def open(self, folder: Path, scene_text: str, layout: str, resumed: bool,
+             command: str = "") -> None:
         """Start writing ``folder/log.txt`` (rank 0); an I/O error here is the caller's."""
         if self.rank != 0:
             return
@@ -56,7 +57,7 @@ class RunLog:
         self.fh = os.fdopen(os.open(self.path, flags, 0o644), "w", encoding="utf-8")
         now = datetime.datetime.now().isoformat(timespec="seconds")
         head = [("resumed" if resumed else "started") + f" {now} on {platform.node()}",
-                "command: " + " ".join(sys.argv),
+                "command: " + (command or " ".join(sys.argv)),
                 f"versions: demflow {__version__}, Python {platform.python_version()}, numpy "
                 f"{numpy.__version__}, numba {numba.__version__}",
                 layout, "scene:"]

@@ -137,7 +137,7 @@ def _remove(paths) -> None:
 
 
 def _claim_here(folder: Path, run_id: str, continuing: bool, overwrite: bool, scene_name: str,
-                scene_path: str, step: int) -> list[str]:
+                scene_path: str, step: int, command: str) -> list[str]:
     """Rank 0's part of :func:`claim`; returns lines to tell the user."""
     notes = []
     _check_path(folder)
@@ -182,7 +182,7 @@ def _claim_here(folder: Path, run_id: str, continuing: bool, overwrite: bool, sc
     if continuing:
         record.setdefault("resumed", []).append(
             {"step": step, "at": datetime.datetime.now().isoformat(timespec="seconds")})
-    record["command"] = " ".join(sys.argv)
+    record["command"] = command or " ".join(sys.argv)
     _write_json(folder / RUN_FILE, record)
     return notes
 
@@ -206,7 +206,7 @@ def _write_json(path: Path, record: dict) -> None:
 
 def claim(folder, run_id: str, *, continuing: bool = False, overwrite: bool = False,
           scene_name: str = "", scene_path: str = "", step: int = 0, comm=None,
-          say=None) -> None:
+          say=None, command: str = "") -> None:
     """Collective: claim ``folder`` for the run ``run_id`` on rank 0, and raise the same error
     on every rank if that fails. ``continuing``: a resumed run of that id at ``step``."""
     folder = Path(folder)
@@ -215,7 +215,7 @@ def claim(folder, run_id: str, *, continuing: bool = False, overwrite: bool = Fa
     if rank == 0:
         try:
             outcome = ("ok", _claim_here(folder, run_id, continuing, overwrite, scene_name,
-                                         scene_path, step))
+                                         scene_path, step, command))
         except DemflowError as exc:
             outcome = (type(exc).__name__, str(exc))
     if comm is not None and comm.size > 1:
