@@ -60,14 +60,6 @@ def _world():
     return comm
 
 
-def _say(rank):
-    """Echo to stderr on rank 0 only."""
-    def say(text):
-        if rank == 0:
-            click.echo(text, err=True)
-    return say
-
-
 def _rank_threads(scene, threads, comm):
     """(threads of this rank, where the number came from)."""
     if threads is None and scene.parallel.threads is not None and comm is not None:
@@ -191,8 +183,6 @@ def cli():
 def run(scene_path, steps, out_dir, threads, quiet, device, overwrite):
     """Run a scene."""
     comm = _world()
-    rank = comm.rank if comm is not None else 0
-    say = _say(rank)
 
     def load():
         from pathlib import Path
@@ -212,14 +202,14 @@ def run(scene_path, steps, out_dir, threads, quiet, device, overwrite):
     del init
     _execute(lambda: build(scene, text, scene_path, out_dir=out_dir, init=held.pop("init"),
                            comm=comm, device=device, overwrite=overwrite),
-             steps, quiet, comm, say)
+             steps, quiet, comm)
 
 
 @cli.command()
 @click.argument("checkpoint", metavar="CKPT.h5", type=click.Path(dir_okay=False))
 @click.option("--steps", type=click.IntRange(min=0),
               help="steps to run (default: what remains of the scene's run)")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False),
+@click.option("--out", "out_dir", type=click.Path(),
               help="output folder (default: the run folder of the checkpoint)")
 @click.option("--threads", type=int, help="numba threads of this process")
 @click.option("--quiet", is_flag=True, help="no progress bar")
@@ -230,8 +220,6 @@ def run(scene_path, steps, out_dir, threads, quiet, device, overwrite):
 def resume(checkpoint, steps, out_dir, threads, quiet, device, overwrite):
     """Continue a run from a checkpoint, on any number of ranks."""
     comm = _world()
-    rank = comm.rank if comm is not None else 0
-    say = _say(rank)
 
     from .io.checkpoint import read_checkpoint
     from .resume import resume as resume_sim
@@ -243,13 +231,12 @@ def resume(checkpoint, steps, out_dir, threads, quiet, device, overwrite):
         sim = resume_sim(checkpoint, comm=comm, out_dir=out_dir, steps=steps, device=device,
                          checkpoint=ck)
         sim.ctx.overwrite = overwrite
-        say(f"resuming {checkpoint} at step {sim.state.step:,} (t = {sim.state.time:.6g} s)")
         return sim
 
-    _execute(make, None, quiet, comm, say)
+    _execute(make, None, quiet, comm)
 
 
-def _execute(make_sim, steps, quiet, comm, say):
+def _execute(make_sim, steps, quiet, comm):
     """Build (or take) the simulation, run it with a progress bar, report; everything said
     goes to the run's log.txt as well (:class:`demflow.io.log.RunLog`)."""
     from . import signals
@@ -262,6 +249,9 @@ def _execute(make_sim, steps, quiet, comm, say):
     signals.install()
     try:
         sim = make_sim()
+        if sim.resumed:
+            say(f"resuming {sim.ctx.resumed_from} at step {sim.state.step:,} "
+                f"(t = {sim.state.time:.6g} s)")
         n = sim.steps if steps is None else steps
         n_all = sim.ctx.n_particles
         say(f"demflow {__version__}: {n_all:,} particles, {n:,} steps of dt = "

@@ -47,8 +47,11 @@ def test_run_writes_snapshots_and_xdmf(tmp_path):
         assert f["totals/ke_trans"].shape == (4,)
         assert "domain" in f.attrs["scene"]
     root = ET.parse(out / "snapshots.xdmf").getroot()
-    grids = root.findall(".//Grid[@GridType='Uniform']")
-    assert len(grids) == 4
+    steps = root.findall("./Domain/Grid/Grid")
+    assert [g.get("Name") for g in steps] == ["step 0", "step 10", "step 20", "step 30"]
+    # each step: its particles and, the scene having a box, the walls
+    assert all(g.find("./Grid[@Name='particles']") is not None and
+               g.find("./Grid[@Name='walls']") is not None for g in steps)
     with h5py.File(out / "snapshots.h5") as f:
         for item in root.iter("DataItem"):
             file, path = item.text.split(":")
