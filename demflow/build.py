@@ -323,7 +323,9 @@ def memory_estimate(sim: Simulation) -> dict:
       the index (4 B, 8 past 2^31 rows), the partner id (8), the touching flag (1), with
       history the spring (3 reals, and the old springs again while a rebuild remaps them),
       with the two-pass kernel the pair slot (4) and half a pair-buffer row (4.5 reals).
-    Checked against measured peaks in tests/test_memory_estimate.py (within 30 %)."""
+    For a run whose kernels are in the cache: compiling them costs a first run about
+    100 MiB more for a while. Checked against measured peaks in
+    tests/test_memory_estimate.py (within 30 %)."""
     from .kernels import cells
 
     init, p, ctx = sim.init, sim.state.particles, sim.ctx

@@ -33,6 +33,10 @@ def test_memory_estimate_within_30_percent_of_the_peak(tmp_path, cells):
     path = tmp_path / "s.yaml"
     path.write_text(yaml.safe_dump(scene(cells)))
     demflow = [sys.executable, "-m", "demflow"]
+    # the estimate is for a run whose kernels are compiled (cached): compiling them costs a
+    # first run about 100 MiB more, for a while
+    subprocess.run(demflow + ["run", str(path), "--out", str(tmp_path / "warm"), "--quiet",
+                              "--steps", "2"], capture_output=True, timeout=600, check=True)
     out = subprocess.run(demflow + ["describe", str(path)], capture_output=True, text=True,
                          timeout=300, check=True).stdout
     estimate = float(re.search(r"memory estimate\s+([\d.]+) MiB", out).group(1))

@@ -231,7 +231,7 @@ def test_view_without_a_display_says_how_to_view(tmp_path, monkeypatch):
     from demflow.cli import cli
 
     rec = tmp_path / "run.rrd"
-    rec.write_bytes(b"")
+    rec.write_bytes(b"RRF2" + bytes(60))        # a recording's header: the file is not refused
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     res = CliRunner().invoke(cli, ["view", str(rec)])
