@@ -58,7 +58,10 @@ def test_a_launch_announcing_ranks_that_this_mpi_does_not_see(tmp_path):
                           str(tmp_path / "o")], env=env(PMI_SIZE="3", PMI_RANK="0"),
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2, res.stderr[-2000:]
-    assert "for 3 ranks (PMI_SIZE=3)" in res.stderr and "sees a world of 1" in res.stderr
+    assert "for 3 ranks (PMI_SIZE=3)" in res.stderr
+    # MPICH sees a world of one; an Open MPI build is refused before MPI_Init (Hydra's
+    # environment is not Open MPI's)
+    assert "sees a world of 1" in res.stderr or "cannot join it" in res.stderr
     assert not (tmp_path / "o").exists()
 
 
