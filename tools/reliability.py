@@ -85,13 +85,16 @@ def run_fuzz(tmp: Path, n: int, seed: int) -> dict:
             "last": lines[-1] if lines else None}
 
 
-def long_run(n_snapshots: int) -> list:
-    """(snapshots written, seconds of the snapshot stage for the last 500, RSS KiB)."""
+def long_run(n_snapshots: int, every: int = 1) -> list:
+    """(steps, seconds of the snapshot stage over the last 500 steps, RSS KiB) of the demo
+    scene with a snapshot every ``every`` steps (a huge ``every``: none, the control)."""
     from demflow.build import build
     from demflow.config import parse_scene
 
     text = (ROOT / "configs" / "demo.yaml").read_text()
-    text = text.replace("snapshots: {every: 500}", "snapshots: {every: 1}")
+    text = text.replace("snapshots: {every: 500}", f"snapshots: {{every: {every}}}")
+    text = text.replace("  checkpoints: {every: 2000, keep: 2}\n", "")
+    text = text.replace("  rerun: {every: 500}\n", "")
     scene = parse_scene(text, "demo")
     sim = build(scene, text, str(ROOT / "configs" / "demo.yaml"), out_dir=tempfile.mkdtemp())
     sim.start(n_snapshots)
@@ -100,11 +103,23 @@ def long_run(n_snapshots: int) -> list:
         sim.pipeline.step(sim.state, sim.ctx)
         if k % 500 == 499:
             rss = int(open("/proc/self/statm").read().split()[1]) * 4096 // 1024
-            spent = sim.ctx.timers.seconds["snapshots"]
+            spent = sim.ctx.timers.seconds.get("snapshots", 0.0)
             rows.append((k + 1, spent - last, rss))
             last = spent
     sim.close()
     return rows
+
+
+def long_run_pair(n: int) -> list:
+    """The long run with snapshots and its control without, each in a fresh process."""
+    out = []
+    for every in (1, 10**9):
+        code = (f"import sys, json; sys.path.insert(0, {str(ROOT / 'tools')!r}); "
+                f"from reliability import long_run; print(json.dumps(long_run({n}, {every})))")
+        res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                             check=True, cwd=ROOT)
+        out.append(json.loads(res.stdout.strip().splitlines()[-1]))
+    return list(zip(*out))
 
 
 def main() -> None:
@@ -122,7 +137,7 @@ def main() -> None:
         print(f"failure tests: {tests['seconds']:.0f} s", flush=True)
         fuzz = run_fuzz(tmp, args.fuzz, args.seed)
         print(f"fuzz: {fuzz['cases']} cases in {fuzz['seconds']:.0f} s", flush=True)
-    snaps = long_run(args.snapshots)
+    snaps = long_run_pair(args.snapshots)
     lines = ["# Reliability: every class of failure a clear error", "",
              header(command_line()), "",
              "## The classes (tests that each failed before their fix)", "",
@@ -150,15 +165,21 @@ def main() -> None:
     for r in fuzz["bad"][:10]:
         lines.append(f"- {r['kind']} {r['case']} ({r['label']}): status {r['status']}")
     lines += ["## A long run: cost and memory per snapshot", "",
-              f"The demo scene (3,072 particles) with a snapshot at every step, {args.snapshots:,} "
-              "snapshots, in this process:", "",
-              "| snapshots | snapshot stage, last 500 (s) | resident memory (MiB) | growth per "
-              "snapshot (KiB) |", "|---|---|---|---|"]
+              f"The demo scene (3,072 particles) for {args.snapshots:,} steps, with a snapshot at "
+              "every step and, as the control, with none (the bed settles: its neighbour list "
+              "grows by itself), each in a fresh process. The snapshot stage's time per 500 "
+              "snapshots stays flat (the XDMF grows by one grid a snapshot); the memory per "
+              "snapshot is the difference of the two runs' growth.", "",
+              "| steps | snapshot stage, last 500 (s) | RSS with snapshots (MiB) | RSS without "
+              "(MiB) | growth per snapshot over the last 500, less the control's (KiB) |",
+              "|---|---|---|---|---|"]
     prev = None
-    for n, sec, rss in snaps:
-        growth = "" if prev is None else f"{(rss - prev) / 500:.2f}"
-        lines.append(f"| {n:,} | {sec:.3f} | {rss / 1024:.1f} | {growth} |")
-        prev = rss
+    for (n, sec, rss), (_, _, control) in snaps:
+        # over the last 500 steps: the growth with snapshots less the control's
+        growth = "" if prev is None else f"{((rss - prev[0]) - (control - prev[1])) / 500:.2f}"
+        prev = (rss, control)
+        lines.append(f"| {n:,} | {sec:.3f} | {rss / 1024:.1f} | {control / 1024:.1f} | "
+                     f"{growth} |")
     Path(args.out).write_text("\n".join(lines) + "\n")
     print(f"wrote {args.out}")
 
