@@ -167,20 +167,76 @@ class Neighbour(Strict):
                     "gather: each particle computes each of its pairs itself")
 
 
+class SizeDistribution(Strict):
+    """Radii drawn from a distribution (m; :mod:`demflow.scenes.distributions`): ``uniform``
+    in [min, max]; ``normal`` and ``lognormal`` with the radius's ``mean`` and ``std``,
+    truncated to [min, max]; ``discrete`` ``values`` with ``fractions`` by number or mass."""
+
+    kind: Literal["uniform", "normal", "lognormal", "discrete"]
+    min: Optional[PositiveFloat] = Field(default=None, description="m")
+    max: Optional[PositiveFloat] = Field(default=None, description="m")
+    mean: Optional[PositiveFloat] = Field(default=None, description="m")
+    std: Optional[PositiveFloat] = Field(default=None, description="m")
+    values: Optional[List[PositiveFloat]] = Field(default=None, description="m")
+    fractions: Optional[List[Annotated[Real, Field(ge=0.0)]]] = None
+    by: Literal["number", "mass"] = "number"
+
+    @model_validator(mode="after")
+    def _parameters(self):
+        given = {k for k in ("min", "max", "mean", "std", "values", "fractions")
+                 if getattr(self, k) is not None}
+        need = {"uniform": {"min", "max"}, "normal": {"min", "max", "mean", "std"},
+                "lognormal": {"min", "max", "mean", "std"},
+                "discrete": {"values", "fractions"}}[self.kind]
+        if given != need:
+            raise ValueError(f"a {self.kind} distribution takes exactly "
+                             f"{', '.join(sorted(need))}; got {', '.join(sorted(given)) or 'none'}")
+        if self.kind == "discrete":
+            if len(self.values) != len(self.fractions) or not self.values:
+                raise ValueError("values and fractions must be lists of the same length")
+            if not sum(self.fractions) > 0.0:
+                raise ValueError("the fractions must not all be 0")
+        elif not self.min < self.max:
+            raise ValueError(f"min = {self.min} must be less than max = {self.max}")
+        if self.kind in ("normal", "lognormal") and not self.min < self.mean < self.max:
+            raise ValueError(f"mean = {self.mean} must lie between min and max")
+        return self
+
+    @property
+    def largest(self) -> float:
+        """The largest radius the distribution can give (m)."""
+        return float(max(self.values)) if self.kind == "discrete" else float(self.max)
+
+
 class Lattice(Strict):
     """Spheres at the centres of the cubic cells that fill ``region``.
 
     The reference gravity-packing generator: ``cells`` per axis, diameter = ``diameter_fraction``
-    times the smallest cell edge, speeds uniform in ``speed`` = [a, b] m/s in uniformly random
-    directions, drawn from a PCG64 generator seeded with ``seed``.
+    times the smallest cell edge, or radii drawn from ``radius`` (a size distribution whose
+    largest radius fits the cell), speeds uniform in ``speed`` = [a, b] m/s in uniformly
+    random directions, drawn from a PCG64 generator seeded with ``seed``.
     """
 
     region: Box
     cells: tuple[Annotated[Int, Field(ge=1)], Annotated[Int, Field(ge=1)], Annotated[Int, Field(ge=1)]]
     diameter_fraction: Annotated[Real, Field(gt=0.0, le=1.0)] = 0.9
+    radius: Optional[SizeDistribution] = None
     speed: tuple[NonNegativeFloat, NonNegativeFloat] = (0.0, 0.0)
     seed: Annotated[Int, Field(ge=0)] = 0
     material: Text
+
+    @model_validator(mode="after")
+    def _fits(self):
+        if self.radius is None:
+            return self
+        if "diameter_fraction" in self.model_fields_set:
+            raise ValueError("give either diameter_fraction or radius (a distribution)")
+        edge = min((h - l) / c for l, h, c in zip(self.region.lo, self.region.hi, self.cells))
+        if self.radius.largest > 0.5 * edge:
+            raise ValueError(f"radii up to {self.radius.largest:g} m do not fit cells of "
+                             f"edge {edge:g} m (at most {0.5 * edge:g} m): fewer cells or "
+                             f"smaller radii")
+        return self
 
     @field_validator("speed")
     @classmethod

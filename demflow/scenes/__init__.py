@@ -104,7 +104,7 @@ def generate(scene: Scene, base_dir: Path, source_name: str) -> InitialParticles
         if src.lattice is not None:
             L = src.lattice
             x, v, r = lattice_packing(L.region.lo, L.region.hi, L.cells, L.diameter_fraction,
-                                      L.speed, L.seed)
+                                      L.speed, L.seed, L.radius)
             w = np.zeros_like(x)
             mat = np.full(r.shape[0], names.index(L.material))
         elif src.list is not None:

@@ -11,8 +11,9 @@ from __future__ import annotations
 import numpy as np
 
 
-def lattice_packing(lo, hi, cells, diameter_fraction, speed, seed):
-    """Return positions (N, 3), velocities (N, 3) and radii (N,), in m and m/s.
+def lattice_packing(lo, hi, cells, diameter_fraction, speed, seed, radius=None):
+    """Return positions (N, 3), velocities (N, 3) and radii (N,), in m and m/s; ``radius``:
+    a size distribution to draw the radii from (its own stream of the seed).
 
     Particles are ordered with x fastest, then y, then z.
     """
@@ -24,11 +25,16 @@ def lattice_packing(lo, hi, cells, diameter_fraction, speed, seed):
     z, y, x = np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
     pos = np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1)
     n = pos.shape[0]
-    radius = np.full(n, 0.5 * diameter_fraction * edge.min())
+    if radius is None:
+        radii = np.full(n, 0.5 * diameter_fraction * edge.min())
+    else:
+        from .distributions import sample_radii
+
+        radii = sample_radii(radius, n, seed)
     rng = np.random.Generator(np.random.PCG64(seed))
     magnitude = rng.uniform(speed[0], speed[1], size=n)
     direction = rng.standard_normal(size=(n, 3))
     norm = np.linalg.norm(direction, axis=1)
     norm[norm == 0.0] = 1.0
     vel = direction / norm[:, None] * magnitude[:, None]
-    return pos, vel, radius
+    return pos, vel, radii
