@@ -37,7 +37,8 @@ OUTPUT_FILES = ("snapshots.h5", "snapshots.xdmf", "snapshots.pvd", "run.rrd", "t
 CKPT_PATTERNS = ("step_*.h5", "failure_step_*.h5")
 VTK_DIR, VTK_PATTERN = "vtk", "step_*.vtp"
 TEMP_PATTERNS = ((CKPT_DIR, ".step_*.h5.tmp-*"), (CKPT_DIR, ".failure_step_*.h5.tmp-*"),
-                 (".", "snapshots.xdmf.tmp"), (".", ".run.json.tmp"), (".", "run.rank*.rrd"),
+                 (".", ".snapshots.xdmf.tmp"), (".", "snapshots.xdmf.tmp"), (".", ".run.json.tmp"),
+                 (".", "run.rank*.rrd"),
                  (VTK_DIR, ".step_*.vtp.tmp"), (".", ".snapshots.pvd.tmp"))
 
 _held_locks: dict[str, int] = {}     # folder -> fd of its lock, held until the process ends

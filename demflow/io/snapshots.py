@@ -16,13 +16,13 @@ collectively (``mpio``); otherwise the rows are gathered to rank 0, which writes
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import h5py
 import numpy as np
 
 from .. import __version__
+from .append import AppendableDocument
 from .slabs import id_slab
 
 MDC_BYTES = 2 * 2**20       # the metadata cache of the snapshot file, at most
@@ -52,7 +52,7 @@ class SnapshotWriter:
         self.xdmf = self.path.with_suffix(".xdmf")
         self.comm = comm
         self.entries: list[tuple] = []     # (name, time, particles, extra fields, pairs)
-        self._xdmf_end = None      # byte offset of the XDMF file's closing tags
+        self._xdmf = None          # the XDMF document, once written
         self.n_wall_points = self.n_wall_triangles = 0
         self.trimmed = 0           # snapshots from the resumed step on, removed to be redone
         exists = self.path.exists()
@@ -275,27 +275,14 @@ class SnapshotWriter:
     _XDMF_TAIL = "    </Grid>\n  </Domain>\n</Xdmf>\n"
 
     def _write_xdmf(self, precision: int) -> None:
-        """Append the newest snapshot's grid: the file's closing tags are overwritten by the
-        new grid and written again after it, so each snapshot costs the same whatever the
-        count before it. The whole file is written (under a temporary name, then renamed)
-        only for the first snapshot of this writer."""
-        tail = self._XDMF_TAIL.encode()
-        if self._xdmf_end is None:
-            body = "".join(self._grid(entry, precision) for entry in self.entries)
-            head = (self._XDMF_HEAD + body).encode()
-            tmp = self.xdmf.with_suffix(".xdmf.tmp")
-            with open(tmp, "wb") as fh:
-                fh.write(head + tail)
-            os.replace(tmp, self.xdmf)
-            self._xdmf_end = len(head)
-            del self.entries[:-1]        # the file holds them; only the newest is kept
+        """Append the newest snapshot's grid (:class:`demflow.io.append.AppendableDocument`);
+        the first snapshot of this writer writes the whole file, the earlier ones included."""
+        if self._xdmf is None:
+            self._xdmf = AppendableDocument(self.xdmf, self._XDMF_HEAD, self._XDMF_TAIL)
+            self._xdmf.rewrite("".join(self._grid(entry, precision) for entry in self.entries))
+            del self.entries[:]          # the file holds them
             return
-        grid = self._grid(self.entries.pop(), precision).encode()
-        with open(self.xdmf, "r+b") as fh:
-            fh.seek(self._xdmf_end)
-            fh.write(grid + tail)
-            fh.truncate()
-        self._xdmf_end += len(grid)
+        self._xdmf.append(self._grid(self.entries.pop(), precision))
 
     def close(self) -> None:
         if self.file:

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError
+from .append import AppendableDocument
 
 PVD_HEAD = ('<?xml version="1.0"?>\n<VTKFile type="Collection" version="1.0" '
             'byte_order="LittleEndian">\n  <Collection>\n')
@@ -41,7 +42,7 @@ class VtkSeries:
         self.folder.mkdir(parents=True, exist_ok=True)
         self.pvd = Path(out_dir) / "snapshots.pvd"
         self.datasets: list[tuple[float, str]] = []
-        self._end = None
+        self._doc = None
         if resumed_at is not None and self.pvd.exists():
             import re
 
@@ -105,23 +106,16 @@ class VtkSeries:
         return path
 
     def _write_pvd(self, newest: bool = False) -> None:
-        """The series file: written whole at the start, then each snapshot's line appended
-        before the closing tags (a cost per snapshot that does not grow with the count)."""
-        tail = PVD_TAIL.encode()
-        line = lambda t, f: f'    <DataSet timestep="{t!r}" group="" part="0" file="{f}"/>\n'
-        if not newest or self._end is None:
-            head = (PVD_HEAD + "".join(line(t, f) for t, f in self.datasets)).encode()
-            tmp = self.pvd.with_name(".snapshots.pvd.tmp")
-            tmp.write_bytes(head + tail)
-            os.replace(tmp, self.pvd)
-            self._end = len(head)
+        """The series file: written whole at the start (or when a step is written again),
+        then each snapshot's line appended before the closing tags."""
+        def line(t, f):
+            return f'    <DataSet timestep="{t!r}" group="" part="0" file="{f}"/>\n'
+
+        if newest and self._doc is not None:
+            self._doc.append(line(*self.datasets[-1]))
             return
-        entry = line(*self.datasets[-1]).encode()
-        with open(self.pvd, "r+b") as fh:
-            fh.seek(self._end)
-            fh.write(entry + tail)
-            fh.truncate()
-        self._end += len(entry)
+        self._doc = AppendableDocument(self.pvd, PVD_HEAD, PVD_TAIL)
+        self._doc.rewrite("".join(line(t, f) for t, f in self.datasets))
 
     def close(self) -> None:
         pass

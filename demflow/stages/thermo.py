@@ -16,22 +16,21 @@ from __future__ import annotations
 
 import time
 
-from ..pipeline import Stage, Trigger
+from ..pipeline import Periodic, Stage
 
 COLUMNS = ("step", "time/s", "ke_trans/J", "ke_rot/J", "contacts", "max_overlap", "lambda",
            "particle-steps/s")
 
 
-class ThermoDue(Trigger):
-    def __init__(self, every: int | None):
-        self.auto = every is None
-        self.every = every or 1
+class ThermoDue(Periodic):
+    """Every N steps and at the end; N a tenth of the run where the scene gives none."""
 
-    def __call__(self, state, ctx):
-        return state.step % self.every == 0 or state.step == ctx.last_step
+    def __init__(self, every: int | None):
+        super().__init__(every or 1)
+        self.auto = every is None
 
     def __repr__(self):
-        return ("every tenth of the run" if self.auto else f"every {self.every} steps") + \
+        return ("every tenth of the run" if self.auto else f"every {self.period} steps") + \
             " and at the end"
 
 
@@ -54,7 +53,7 @@ class Thermo(Stage):
         from .guards import StateScan
 
         # the default interval: a tenth of the steps this run makes (known at setup)
-        self.trigger.every = self.every or max(1, (ctx.last_step - state.step) // 10)
+        self.trigger.period = self.every or max(1, (ctx.last_step - state.step) // 10)
         self.scan = StateScan(ctx)
         self.mpi = ctx.size > 1
         self.last = (state.step, time.perf_counter())
