@@ -100,7 +100,7 @@ def ideal_gain(speeds):
     return 1.0 - (1.0 / sum(speeds)) / (1.0 / len(speeds) / min(speeds))
 
 
-def plot(data, path):
+def plot(data, path, title="4 emulated ranks of speeds (1, 1, 0.5, 0.25), dense 256k bed"):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -110,7 +110,7 @@ def plot(data, path):
     for label, d in data.items():
         ax[0].plot([c["step"] for c in d["checks"]], [c["lambda"] for c in d["checks"]],
                    marker="o", label=label)
-    ax[0].set(xlabel="step", ylabel="imbalance lambda", title="lambda = (Lmax - Lavg)/Lmax")
+    ax[0].set(xlabel="step", ylabel="imbalance lambda (1)", title="lambda = (Lmax - Lavg)/Lmax")
     ax[0].legend()
     w = data["weighted"]
     # the weights hold from each repartition to the next, the last ones to the last check
@@ -122,10 +122,13 @@ def plot(data, path):
                    f"(speed {SPEEDS[r]:g})")
         ax[2].plot([x["step"] for x in w["repartitions"]],
                    [x["loads"][r] for x in w["repartitions"]], marker="o", label=f"rank {r}")
-    ax[1].set(xlabel="step", ylabel="weight", title="weights (weighted run)")
+    ax[1].set(xlabel="step", ylabel="weight (1)", title="weights (weighted run)")
     ax[1].legend(fontsize=7)
     ax[2].set(xlabel="step", ylabel="kernel time since last repartition (s)",
               title="per-rank load at each repartition")
+    for a in ax:                 # every panel spans the whole run
+        a.set_xlim(0, steps[-1])
+    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
