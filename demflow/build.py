@@ -110,15 +110,7 @@ def smallest_contact_time(scene: Scene, init: InitialParticles, speed: float):
 
 
 def min_rayleigh_time(scene: Scene, init: InitialParticles) -> float:
-    names = list(scene.materials)
-    best = math.inf
-    for k, name in enumerate(names):
-        sel = init.material == k
-        if sel.any():
-            m = scene.materials[name]
-            best = min(best, physics.rayleigh_time(float(init.radius[sel].min()), m.density,
-                                                   m.youngs_modulus, m.poisson_ratio))
-    return best
+    return physics.smallest_rayleigh_time(scene, init.material, init.radius)
 
 
 def n_steps(scene: Scene, dt: float) -> int:

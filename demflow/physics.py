@@ -81,6 +81,19 @@ def contact_tables(scene: Scene, dt: float) -> ContactTables:
     return ContactTables(names, density, e_star, g_star, e_wall, g_wall, prm, opt)
 
 
+def smallest_rayleigh_time(scene, material: np.ndarray, radius: np.ndarray) -> float:
+    """The smallest Rayleigh time (s) of particles with these material indices and radii:
+    each material's smallest particle; infinity for no particle."""
+    best = math.inf
+    for k, name in enumerate(scene.materials):
+        sel = material == k
+        if sel.any():
+            m = scene.materials[name]
+            best = min(best, rayleigh_time(float(radius[sel].min()), m.density,
+                                           m.youngs_modulus, m.poisson_ratio))
+    return best
+
+
 def rayleigh_time(radius: float, density: float, youngs: float, poisson: float) -> float:
     """T_R = pi R sqrt(rho/G) / (0.1631 nu + 0.8766), G = E / (2 (1 + nu)) (s)."""
     g = youngs / (2.0 * (1.0 + poisson))

@@ -119,19 +119,11 @@ class StateScan:
 
 def stability_note(state, ctx) -> str:
     """dt against the Rayleigh time of the smallest particle, in words."""
-    from .. import physics
+    from ..physics import smallest_rayleigh_time
 
     p = state.particles
-    names = list(ctx.scene.materials)
     n = p.n_owned
-    t_r = np.inf
-    for k, name in enumerate(names):
-        sel = p.material[:n] == k
-        if sel.any():
-            m = ctx.scene.materials[name]
-            r = float(np.min(p.radius[:n][sel]))
-            t_r = min(t_r, physics.rayleigh_time(r, m.density, m.youngs_modulus,
-                                                 m.poisson_ratio))
+    t_r = smallest_rayleigh_time(ctx.scene, p.material[:n], p.radius[:n])
     if not np.isfinite(t_r):
         return f"dt = {state.dt:.3g} s"
     return (f"dt = {state.dt:.3g} s is {state.dt / t_r:.3g} of the Rayleigh time "

@@ -35,9 +35,9 @@ class RebuildCheck(Stage):
             moved = ctx.comm.allreduce(moved, op=MPI.MAX)
         state.rebuild = moved > half * half
         if state.rebuild:
-            self._check_finite(state, ctx)
+            self._check_inside(state, ctx)
 
-    def _check_finite(self, state, ctx):
+    def _check_inside(self, state, ctx):
         """A rebuild sorts particles into a grid over their bounding box and may migrate
         them: a position that is not finite, or far outside the domain after an unstable
         step, would make a degenerate grid there, not a guard's report. So the guards' scan
