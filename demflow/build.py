@@ -17,7 +17,8 @@ from . import physics
 from .kernels import laws
 from .config.schema import Scene
 from .pipeline import STEP_ORDER, Pipeline
-from .scenes import INITIAL_BYTES, InitialParticles, generate, wall_planes
+from .geometry.walls import MESH_SLOTS, WallSet, wall_gaps
+from .scenes import INITIAL_BYTES, InitialParticles, generate
 from .stages.forces import ContactForces
 from .stages.checkpoint import Checkpoint
 from .stages.guards import Guards
@@ -213,10 +214,13 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
           out_dir: str | Path | None = None, init: InitialParticles | None = None,
           replace: dict | None = None, comm=None, weights=None,
           device: str | None = None, overwrite: bool = False,
-          dt: float | None = None) -> Simulation:
+          dt: float | None = None, meshes=None, resumed: bool = False) -> Simulation:
     """Build the simulation of a validated scene on this rank of ``comm`` (None: one rank).
     ``replace`` maps stage keys to stage objects; ``device`` is cpu, cuda or auto (default:
-    the scene's ``parallel.devices``, else cpu); ``dt`` overrides the scene's (s)."""
+    the scene's ``parallel.devices``, else cpu); ``dt`` overrides the scene's (s); ``meshes``
+    gives the placed triangles of ``walls.meshes`` (a checkpoint's), else they are read from
+    their files; ``resumed`` says that ``init`` comes from a checkpoint (its particles may rest
+    on the walls, and the initial-overlap checks are not made)."""
     from .device import choose_device
     from .memory import return_large_blocks
 
@@ -232,7 +236,10 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
     dt = time_step(scene, init) if dt is None else float(dt)
     on = choose_device(device, scene, comm)
     real = np.float64 if scene.precision == "float64" else np.float32
-    points, normals = wall_planes(scene)
+    walls = WallSet(scene, base, meshes=meshes)
+    if not resumed:
+        walls.check_initial(init.x, init.radius, scene.checks.max_initial_overlap,
+                            float(init.radius.max()) if init.n else 0.0)
     history = physics.needs_history(scene)
     rotate = physics.needs_rotation(scene)
     weights = (np.full(size, 1.0 / size) if weights is None
@@ -243,7 +250,8 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
         mine = np.nonzero(dest == rank)[0]
     else:
         mine = np.arange(init.n)
-    p = Particles(len(mine), real=real, n_walls=points.shape[0], wall_history=history)
+    p = Particles(len(mine), real=real, n_walls=walls.n_analytic, wall_history=history,
+                  mesh_slots=MESH_SLOTS if walls.mesh is not None else 0)
     p.gid[:] = mine
     p.x[:] = init.x[mine]
     p.v[:] = init.v[mine]
@@ -256,7 +264,7 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
     state = SimState(particles=p, dt=dt)
     out = Path(out_dir) if out_dir is not None else Path(scene.output.dir or f"out/{scene.name}")
     ctx = RunContext(scene=scene, scene_text=scene_text, scene_path=scene_path, tables=tables,
-                     wall_points=points, wall_normals=normals,
+                     walls=walls,
                      gravity=np.asarray(scene.gravity, dtype=np.float64), out_dir=out,
                      history=history, rotate=rotate, rank=rank, size=size, comm=comm,
                      weights=weights, boxes=boxes, device=on, run_id=_run_id(comm),
@@ -265,7 +273,7 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
     ctx.n_particles = init.n
     ctx.skin = float(scene.neighbour.skin if scene.neighbour.skin is not None else 0.2 * ctx.r_max)
     state.neighbours = NeighbourList.empty(p.n_owned, p.real, history, ctx.skin)
-    facts = {"n_particles": init.n, "n_walls": points.shape[0], "size": size}
+    facts = {"n_particles": init.n, "n_walls": walls.n_walls, "size": size}
     stages, reasons = [], {}
     for key in STEP_ORDER:
         cls = REGISTRY.get(key)
@@ -325,15 +333,16 @@ def memory_estimate(sim: Simulation) -> dict:
     n = init.n
     arrays = p.per_particle_arrays()
     per_particle = sum(a.itemsize * (a.size // max(p.n_owned, 1))
-                       for k, a in arrays.items() if k != "wall_spring")
+                       for k, a in arrays.items() if k not in ("wall_spring", "mesh_hist",
+                                                                "mesh_tag"))
     # the wall springs are zeroed pages that only the rows touching a wall ever write: count
     # them for the particles that start within a cell of a wall
     wall_row = arrays["wall_spring"].itemsize * (arrays["wall_spring"].size // max(p.n_owned, 1))
     if wall_row:
         reach = init.radius + 2.0 * ctx.r_max + ctx.skin
         near = np.zeros(n, dtype=bool)
-        for point, normal in zip(ctx.wall_points, ctx.wall_normals):
-            near |= (init.x - point) @ normal < reach
+        for q in range(ctx.walls.n_analytic):
+            near |= wall_gaps(ctx.walls.geo, q, init.x) < reach
         per_particle += wall_row * float(near.mean()) if n else 0
     per_particle = int(round(per_particle))
     grid = 8 + 8 + 8 + 4 * 8
@@ -414,6 +423,10 @@ def describe(sim: Simulation) -> str:
     est = memory_estimate(sim)
     lines.append(f"  memory estimate      {est['total'] / 2**20:.1f} MiB peak ({est['note']})")
     lines.append(f"  precision            {scene.precision}")
+    walls = sim.ctx.walls.describe()
+    if walls:
+        lines += ["", "walls (their forces and torques are in snapshots.h5 /totals/wall_load):"]
+        lines += [f"  {w}" for w in walls]
     if warnings:
         lines += ["", "warnings:"] + [f"  ! {w}" for w in warnings]
     return "\n".join(lines)

@@ -21,9 +21,11 @@ from .state import NeighbourList
 # the state fields whose data live on the device while device stages run
 DEVICE_FIELDS = frozenset({"gid", "x", "v", "omega", "force", "torque", "radius", "mass",
                            "inv_mass", "inv_inertia", "material", "x_ref", "spring",
-                           "wall_spring", "neighbours", "particles", "ghosts"})
+                           "wall_spring", "mesh_hist", "mesh_tag", "neighbours", "particles",
+                           "ghosts"})
 PARTICLE_ARRAYS = ("gid", "x", "v", "omega", "force", "torque", "radius", "mass", "inv_mass",
-                   "inv_inertia", "material", "x_ref", "wall_touch", "wall_spring")
+                   "inv_inertia", "material", "x_ref", "wall_touch", "wall_spring", "mesh_hist",
+                   "mesh_tag")
 LIST_ARRAYS = ("offsets", "nbr", "nbr_gid", "mirror", "touching", "spring")
 
 
@@ -46,8 +48,11 @@ class DeviceMirror:
         put = cuda.to_device
         self.e_star, self.g_star = put(t.e_star), put(t.g_star)
         self.e_wall, self.g_wall = put(t.e_wall), put(t.g_wall)
-        self.wall_points = put(np.ascontiguousarray(ctx.wall_points, dtype=np.float64))
-        self.wall_normals = put(np.ascontiguousarray(ctx.wall_normals, dtype=np.float64))
+        self.walls = ctx.walls
+        self.upload_walls(moved_only=False)
+        self.no_loads = put(np.zeros((0, 0, 6)))
+        self.tri_off = put(np.zeros(0, dtype=np.int64))     # candidates: set at list builds
+        self.tri_list = put(np.zeros(0, dtype=np.int64))
         self.gravity = put(np.asarray(ctx.gravity, dtype=np.float64))
         self.status = put(np.zeros(2, dtype=np.int64))
         # reductions read back by the host, with host buffers made once (no per-step allocation)
@@ -65,6 +70,30 @@ class DeviceMirror:
         self.device_dirty = False   # the device holds changes the host lacks
         self.uploads = self.downloads = 0
         self.upload(state)
+
+    def upload_walls(self, moved_only: bool = True) -> None:
+        """Host -> device: the walls' pose (the analytic rows, the meshes' vertices, normals
+        and rates); with ``moved_only`` False also the meshes' topology. A few kB per step
+        for moving walls, nothing otherwise."""
+        from .stages.walls import EMPTY_MESH
+
+        put = self.cuda.to_device
+        walls = self.walls
+        self.geo = put(np.ascontiguousarray(walls.geo))
+        m = walls.mesh
+        if m is None:
+            if not moved_only:
+                (self.tri_f, self.tri_i, self.verts, self.vert_off, self.vert_adj,
+                 self.mesh_motion) = (put(a) for a in EMPTY_MESH[:6])
+            return
+        self.tri_f, self.verts, self.mesh_motion = put(m.tri_f), put(m.verts), put(m.mesh_motion)
+        if not moved_only:
+            self.tri_i, self.vert_off, self.vert_adj = put(m.tri_i), put(m.vert_off), put(m.vert_adj)
+
+    def set_candidates(self, tri_off: np.ndarray, tri_list: np.ndarray) -> None:
+        """Host -> device: each owned row's candidate triangles (a list build's)."""
+        self.tri_off = self.cuda.to_device(tri_off)
+        self.tri_list = self.cuda.to_device(tri_list if tri_list.size else np.zeros(1, np.int64))
 
     # -- transfers ----------------------------------------------------------------------------
     def upload(self, state) -> None:

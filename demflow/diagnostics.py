@@ -50,13 +50,31 @@ def totals(state, ctx) -> dict:
 def _walls(state, ctx) -> tuple[float, int]:
     """(elastic energy (J), contacts) of this rank's particle-wall contacts."""
     p = state.particles
-    if ctx.wall_points.shape[0] == 0:
+    if not ctx.walls.any:
         return 0.0, 0
-    energy, contacts = cpu.wall_energy(p.n_owned, p.x, p.radius, p.material, ctx.wall_points,
-                                       ctx.wall_normals, ctx.tables.e_wall,
-                                       ctx.scene.contact.law == "linear",
-                                       float(ctx.tables.prm[cpu.P_KN]))
+    linear = ctx.scene.contact.law == "linear"
+    kn = float(ctx.tables.prm[cpu.P_KN])
+    energy, contacts = cpu.wall_energy(p.n_owned, p.x, p.radius, p.material, ctx.walls.geo,
+                                       ctx.tables.e_wall, linear, kn)
+    if ctx.walls.mesh is not None:
+        e, c = cpu.mesh_energy(p.n_owned, p.x, p.radius, p.material, ctx.tables.e_wall, linear,
+                               kn, *_mesh(state, ctx), np.zeros(0, dtype=np.int64))
+        energy, contacts = energy + e, contacts + c
     return float(energy), int(contacts)
+
+
+def _mesh(state, ctx):
+    """The mesh arrays and each owned row's candidate triangles (every triangle where no
+    list build has listed them)."""
+    from .stages.walls import mesh_arrays
+
+    m = mesh_arrays(ctx, state.neighbours)
+    n = state.particles.n_owned
+    if m[6].shape[0] != n + 1:
+        t_count = ctx.walls.mesh.n_triangles
+        m = m[:6] + (np.arange(n + 1, dtype=np.int64) * t_count,
+                     np.tile(np.arange(t_count, dtype=np.int64), n))
+    return m[:5] + m[6:]
 
 
 def elastic_energy(state, ctx) -> float:
@@ -94,9 +112,9 @@ def warm(state, ctx) -> None:
     if ctx.scene.contact.law != "linear":
         cpu.hertz_pair_energy(0, p.gid, p.x, p.radius, p.material, offsets, nbr, none,
                               t.e_star)
-    if ctx.wall_points.shape[0]:
-        cpu.wall_energy(0, p.x, p.radius, p.material, ctx.wall_points, ctx.wall_normals,
-                        t.e_wall, ctx.scene.contact.law == "linear", float(t.prm[cpu.P_KN]))
+    if ctx.walls.any:
+        cpu.wall_energy(0, p.x, p.radius, p.material, ctx.walls.geo, t.e_wall,
+                        ctx.scene.contact.law == "linear", float(t.prm[cpu.P_KN]))
 
 
 def contact_counts(state, ctx) -> np.ndarray:
@@ -105,8 +123,10 @@ def contact_counts(state, ctx) -> np.ndarray:
     out = np.zeros(p.n_owned, dtype=np.int64)
     offsets = nl.offsets if nl is not None else np.zeros(p.n_owned + 1, dtype=np.int64)
     nbr = nl.nbr if nl is not None else np.zeros(0, dtype=np.int64)
-    cpu.contacts_per_row(p.n_owned, p.x, p.radius, offsets, nbr, ctx.wall_points,
-                         ctx.wall_normals, out)
+    cpu.contacts_per_row(p.n_owned, p.x, p.radius, offsets, nbr, ctx.walls.geo, out)
+    if ctx.walls.mesh is not None:
+        cpu.mesh_energy(p.n_owned, p.x, p.radius, p.material, ctx.tables.e_wall, False, 0.0,
+                        *_mesh(state, ctx), out)
     return out
 
 
@@ -128,3 +148,48 @@ def contact_network(state, ctx):
     pairs, normal, tangential = np.zeros((m, 2), np.int64), np.zeros(m), np.zeros((m, 3))
     cpu.contact_network(*args, pairs, normal, tangential)
     return pairs, normal, tangential
+
+
+def wall_loads(state, ctx) -> np.ndarray:
+    """The force (N) and torque (N m) on every wall, (walls, 6): the analytic walls in their
+    order, then one row per mesh. Each is the sum over its contacts of -F (the force on the
+    particle) and of its moment about the wall's reference point (its rotation origin if it
+    moves; a plane's point, a cylinder's axis point, or the origin for a mesh at rest), at the
+    current state, the springs not advanced. Collective: the contributions are summed in
+    ascending particle id on rank 0 (the same bits for any decomposition) and broadcast."""
+    from .kernels.mesh_search import TriangleGrid
+    from .stages.walls import mesh_arrays
+
+    walls = ctx.walls
+    p = state.particles
+    n = p.n_owned
+    mesh = mesh_arrays(ctx, None)
+    if walls.mesh is not None:
+        grid = TriangleGrid(walls.mesh.tri_f, ctx.scene.domain.lo, ctx.scene.domain.hi,
+                            ctx.r_max)
+        tri_off, tri_list = grid.candidates(n, p.x, p.radius, 0.0)
+        mesh = mesh[:6] + (tri_off, tri_list)
+    rows = cpu.near_walls(n, p.x, p.radius, 0.0, walls.geo, p.wall_touch, mesh[6], p.mesh_tag)
+    loads = np.zeros((rows.shape[0], walls.n_walls, 6))
+    opt = ctx.tables.opt.copy()
+    opt[cpu.O_UPDATE] = 0
+    scratch = np.zeros((p.x.shape[0], 3), dtype=p.real)
+    # the kernel updates touch flags and mesh slots as it goes: it works on copies
+    cpu.wall_forces(rows.shape[0], rows, p.x, p.v, p.omega, p.radius, p.mass, p.material,
+                    walls.geo, ctx.tables.e_wall, ctx.tables.g_wall, ctx.tables.prm, opt,
+                    p.wall_spring.copy(), p.wall_touch.copy(), *mesh, p.mesh_hist.copy(),
+                    p.mesh_tag.copy(), scratch, scratch.copy(), loads)
+    gids = p.gid[rows]
+    if ctx.comm is not None and ctx.size > 1:
+        parts = ctx.comm.gather((gids, loads), root=0)
+        if ctx.rank == 0:
+            gids = np.concatenate([g for g, _ in parts])
+            loads = np.concatenate([x for _, x in parts])
+    total = np.zeros((walls.n_walls, 6))
+    if ctx.rank == 0 and gids.shape[0]:
+        order = np.argsort(gids, kind="stable")
+        for row in loads[order]:        # one sum, in ascending id
+            total += row
+    if ctx.comm is not None and ctx.size > 1:
+        total = ctx.comm.bcast(total, root=0)
+    return total

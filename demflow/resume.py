@@ -38,7 +38,7 @@ def check_state(path, ck, scene) -> None:
     """Refuse particle data that no run of ``scene`` could have written (ConfigError naming
     the file and the dataset)."""
     from .physics import needs_history
-    from .scenes import wall_planes
+    from .geometry.walls import MESH_SLOTS
 
     P = ck.particles
     n = P["id"].shape[0]
@@ -65,10 +65,21 @@ def check_state(path, ck, scene) -> None:
     if bad.any():
         refuse("particles/x", f"a position outside the scene's domain [{list(lo)}, {list(hi)}]",
                bad)
-    walls = wall_planes(scene)[0].shape[0] if needs_history(scene) else 0
+    walls = scene.walls.n_analytic if needs_history(scene) else 0
     if P["wall_spring"].shape[1] != walls:
         raise ConfigError(f"{path}: dataset 'particles/wall_spring' has "
                           f"{P['wall_spring'].shape[1]} wall slots; the scene needs {walls}")
+    slots = MESH_SLOTS if scene.walls.meshes else 0
+    for name in ("mesh_hist", "mesh_tag"):
+        if P[name].shape[1] != slots:
+            raise ConfigError(f"{path}: dataset 'particles/{name}' has {P[name].shape[1]} mesh "
+                              f"contact slots; the scene needs {slots}")
+    bad = (P["mesh_tag"] < 0).any(axis=1) | (P["mesh_tag"] > len(scene.walls.meshes)).any(axis=1)
+    if bad.any():
+        refuse("particles/mesh_tag", "a mesh index outside the scene's meshes", bad)
+    if ck.meshes and len(ck.meshes) != len(scene.walls.meshes):
+        raise ConfigError(f"{path}: the file stores {len(ck.meshes)} meshes; its scene has "
+                          f"{len(scene.walls.meshes)}: the file is damaged")
     owner, partner, _ = ck.contacts
     for name, ids in (("contacts/owner", owner), ("contacts/partner", partner)):
         bad = (ids < 0) | (ids >= n)
@@ -104,7 +115,8 @@ def resume(path, comm=None, out_dir=None, steps: int | None = None, device=None,
         raise ConfigError(f"{path}: the scene gives dt = {scene.time.dt!r} s but the "
                           f"checkpoint was written with dt = {ck.dt!r} s")
     sim = build(scene, ck.scene_text, ck.scene_path, out_dir=out, init=init, comm=comm,
-                weights=ck.weights if size == ck.n_ranks else None, device=device, dt=ck.dt)
+                weights=ck.weights if size == ck.n_ranks else None, device=device, dt=ck.dt,
+                meshes=ck.meshes or None, resumed=True)
     st, p, mine = sim.state, sim.state.particles, sim.mine
     st.step, st.time = ck.step, ck.time
     k = p.n_owned
@@ -112,6 +124,11 @@ def resume(path, comm=None, out_dir=None, steps: int | None = None, device=None,
     p.torque[:k] = P["torque"][mine]
     p.wall_spring[:k] = P["wall_spring"][mine]
     p.wall_touch[:k] = P["wall_touch"][mine]
+    p.mesh_hist[:k] = P["mesh_hist"][mine]
+    p.mesh_tag[:k] = P["mesh_tag"][mine]
+    # the walls where they stand at the checkpoint's time (a function of time alone)
+    sim.ctx.walls.pose(ck.time)
+    sim.ctx.walls.mark_built()
     owner, partner, spring = ck.contacts
     keep = np.isin(owner, mine)
     hist = np.zeros((int(keep.sum()), HISTORY_WIDTH))

@@ -62,7 +62,8 @@ def unpack_columns(buf: np.ndarray, like):
 class Particles:
     """Per-rank particle arrays (structure of arrays)."""
 
-    def __init__(self, n: int, real=np.float64, n_walls: int = 0, wall_history: bool = False):
+    def __init__(self, n: int, real=np.float64, n_walls: int = 0, wall_history: bool = False,
+                 mesh_slots: int = 0):
         self.real = np.dtype(real)
         self.n_owned = n
         self.n_ghost = 0
@@ -70,13 +71,17 @@ class Particles:
             dtype = self.real if dt == "real" else dt
             setattr(self, name, np.zeros((n,) + shape, dtype=dtype))
         self.wall_spring = np.zeros((n, n_walls if wall_history else 0, 3), dtype=self.real)
+        # mesh contacts (kernels.wall_rows): per slot the spring (m) and the contact point
+        # (m), and the mesh's index + 1 (0: a free slot)
+        self.mesh_hist = np.zeros((n, mesh_slots, 6), dtype=self.real)
+        self.mesh_tag = np.zeros((n, mesh_slots), dtype=np.int64)
 
     @property
     def n_total(self) -> int:
         return self.n_owned + self.n_ghost
 
     def per_particle_arrays(self):
-        names = list(PARTICLE_FIELDS) + ["wall_spring"]
+        names = list(PARTICLE_FIELDS) + ["wall_spring", "mesh_hist", "mesh_tag"]
         return {k: getattr(self, k) for k in names}
 
     def permute(self, perm: np.ndarray) -> None:
@@ -87,7 +92,7 @@ class Particles:
 
     # the fields a migrating particle carries (x_ref is reset by the rebuild that follows)
     MIGRATING = ("gid", "x", "v", "omega", "force", "torque", "radius", "mass", "inv_mass",
-                 "inv_inertia", "material", "wall_spring", "wall_touch")
+                 "inv_inertia", "material", "wall_spring", "wall_touch", "mesh_hist", "mesh_tag")
     # the fields a ghost carries at a rebuild (on every other step: x, v, omega, packed by
     # kernels.cells.pack_motion)
     GHOST_FULL = ("gid", "x", "v", "omega", "radius", "mass", "material")
@@ -166,6 +171,9 @@ class NeighbourList:
     # the rows that can reach a wall before the next build (kernels.cpu.near_walls); None
     # without walls or before the CPU list build has listed them
     wall_rows: np.ndarray | None = None
+    # each row's candidate triangles (kernels.mesh_search), empty without meshes
+    tri_off: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    tri_list: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     @property
     def n_entries(self) -> int:
@@ -259,8 +267,7 @@ class RunContext:
     scene_text: str
     scene_path: str
     tables: object
-    wall_points: np.ndarray
-    wall_normals: np.ndarray
+    walls: object               # geometry.walls.WallSet: every wall and its pose
     gravity: np.ndarray
     out_dir: object = None
     timers: Timers = field(default_factory=Timers)

@@ -92,38 +92,133 @@ class Contact(Strict):
         return self
 
 
+class Motion(Strict):
+    """Prescribed rigid motion of a wall: translation at ``velocity`` (m/s) and rotation about
+    ``axis`` through ``origin`` (m) at ``angular_velocity`` (rad/s, positive counter-clockwise
+    about the axis) or ``rpm`` (revolutions per minute), from time ``start`` until ``stop``
+    (s; the wall rests before and after). The pose at time t is the reference pose rotated by
+    angle_velocity * tau about the axis and moved by velocity * tau, tau = clip(t, start,
+    stop) - start."""
+
+    velocity: FiniteVec3 = (0.0, 0.0, 0.0)
+    angular_velocity: Optional[Real] = None
+    rpm: Optional[Real] = None
+    axis: Optional[FiniteVec3] = None
+    origin: Optional[FiniteVec3] = None
+    start: NonNegativeFloat = 0.0
+    stop: Optional[NonNegativeFloat] = None
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        if self.angular_velocity is not None and self.rpm is not None:
+            raise ValueError("give angular_velocity (rad/s) or rpm, not both")
+        if self.axis is not None and math.sqrt(sum(c * c for c in self.axis)) == 0.0:
+            raise ValueError("the axis must not be the zero vector")
+        if self.stop is not None and not self.stop > self.start:
+            raise ValueError(f"stop = {self.stop} s must be after start = {self.start} s")
+        return self
+
+    @property
+    def omega(self) -> float:
+        """The angular speed (rad/s)."""
+        if self.rpm is not None:
+            return self.rpm * 2.0 * math.pi / 60.0
+        return self.angular_velocity or 0.0
+
+
+def _unit_vector(n):
+    norm = math.sqrt(sum(c * c for c in n))
+    if norm == 0.0:
+        raise ValueError("must not be the zero vector")
+    return tuple(c / norm for c in n)
+
+
 class Plane(Strict):
     """An infinite plane wall through ``point`` whose ``normal`` points into the domain."""
 
     point: FiniteVec3
     normal: FiniteVec3
+    motion: Optional[Motion] = None
 
     @field_validator("normal")
     @classmethod
     def _unit(cls, n):
-        norm = math.sqrt(sum(c * c for c in n))
-        if norm == 0.0:
-            raise ValueError("the normal must not be the zero vector")
-        return tuple(c / norm for c in n)
+        return _unit_vector(n)
+
+
+class Cylinder(Strict):
+    """A cylindrical wall: the axis through ``point`` along ``axis``, radius ``radius`` (m);
+    particles ``inside`` it (a silo, a drum) or outside it (a post). ``length`` [lo, hi]
+    bounds it along the axis, measured from ``point`` (m); without it the cylinder is
+    infinite. By default a rotation turns about the cylinder's own axis."""
+
+    point: FiniteVec3
+    axis: FiniteVec3
+    radius: PositiveFloat
+    inside: Bool = True
+    length: Optional[tuple[FiniteFloat, FiniteFloat]] = None
+    motion: Optional[Motion] = None
+
+    @field_validator("axis")
+    @classmethod
+    def _unit(cls, n):
+        return _unit_vector(n)
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if self.length is not None and not self.length[1] > self.length[0]:
+            raise ValueError(f"length = {list(self.length)}: the second bound must be greater")
+        return self
+
+
+class Rotation(Strict):
+    """A rotation by ``angle`` degrees about ``axis`` (through the origin)."""
+
+    axis: FiniteVec3
+    angle: FiniteFloat
+
+    @field_validator("axis")
+    @classmethod
+    def _unit(cls, n):
+        return _unit_vector(n)
+
+
+class MeshWall(Strict):
+    """A triangle-mesh wall read from an STL file (ASCII or binary; the path relative to the
+    scene file). Its vertices are scaled by ``scale`` (to metres), rotated by ``rotate``, then
+    moved by ``translate`` (m). Degenerate triangles (zero area) are dropped with a warning."""
+
+    file: Text
+    scale: PositiveFloat = 1.0
+    rotate: Optional[Rotation] = None
+    translate: FiniteVec3 = (0.0, 0.0, 0.0)
+    motion: Optional[Motion] = None
 
 
 class Walls(Strict):
-    """Planar walls: the six planes of the domain box and/or a list of planes.
+    """Walls: the six planes of the domain box, a list of planes, cylinders and triangle
+    meshes.
 
-    Without ``material`` the walls are rigid (E = infinity); with it, the wall is an
-    infinite sphere of that material.
+    Without ``material`` the walls are rigid (E = infinity); with it, every wall is of that
+    material (an infinite sphere of it in the contact law).
     """
 
     box: Bool = False
     planes: list[Plane] = Field(default_factory=list)
+    cylinders: list[Cylinder] = Field(default_factory=list)
+    meshes: list[MeshWall] = Field(default_factory=list)
     material: Optional[Text] = None
 
     @model_validator(mode="after")
     def _at_most_64(self):
-        n = 6 * self.box + len(self.planes)
+        n = 6 * self.box + len(self.planes) + len(self.cylinders)
         if n > 64:
-            raise ValueError(f"at most 64 walls (the box counts 6); got {n}")
+            raise ValueError(f"at most 64 planes and cylinders (the box counts 6); got {n}")
         return self
+
+    @property
+    def n_analytic(self) -> int:
+        return 6 * self.box + len(self.planes) + len(self.cylinders)
 
 
 class AutoStep(Strict):

@@ -7,8 +7,10 @@ Layout (schema 2, SI units; particle rows ordered by global id)::
                         (YAML), weights (the MPI rank weights), n_ranks, random_state,
                         particle_count, id_sum, id_xor
     /particles/         id, x, v, omega, force, torque, radius, material, wall_spring,
-                        wall_touch
+                        wall_touch, mesh_hist, mesh_tag (the last two absent in older files)
     /contacts/          owner (id), partner (id), spring (M, 3): the tangential history
+    /walls/mesh_K       (T, 3, 3): mesh K's triangles in its reference pose (m), so that a
+                        resumed run needs no STL file
 
 Every dataset carries ``checksum`` (:mod:`demflow.io.checksum`) and ``units``; a file whose
 data no longer match their checksums is refused, as is any dataset of the wrong type or
@@ -43,18 +45,24 @@ from .space import ensure_room, shortfall
 SCHEMA_VERSION = 2
 READABLE_SCHEMAS = (1, 2)
 PARTICLE_KEYS = ("id", "x", "v", "omega", "force", "torque", "radius", "material",
-                 "wall_spring", "wall_touch")
+                 "wall_spring", "wall_touch", "mesh_hist", "mesh_tag")
+# datasets that files written before meshes existed lack: read as no mesh slots
+OPTIONAL_KEYS = {"mesh_hist": ((0, 6), "f"), "mesh_tag": ((0,), "i")}
 CONTACT_KEYS = ("owner", "partner", "spring")
 # dtype kind and trailing shape of every dataset (None: any length, checked by resume)
 LAYOUT = {"particles/id": ("i", ()), "particles/x": ("f", (3,)), "particles/v": ("f", (3,)),
           "particles/omega": ("f", (3,)), "particles/force": ("f", (3,)),
           "particles/torque": ("f", (3,)), "particles/radius": ("f", ()),
           "particles/material": ("i", ()), "particles/wall_spring": ("f", (None, 3)),
-          "particles/wall_touch": ("i", ()), "contacts/owner": ("i", ()),
+          "particles/wall_touch": ("i", ()), "particles/mesh_hist": ("f", (None, 6)),
+          "particles/mesh_tag": ("i", (None,)), "contacts/owner": ("i", ()),
           "contacts/partner": ("i", ()), "contacts/spring": ("f", (3,))}
 UNITS = {"id": "1", "x": "m", "v": "m/s", "omega": "rad/s", "force": "N", "torque": "N m",
          "radius": "m", "material": "1 (index into the scene's materials)",
          "wall_spring": "m", "wall_touch": "1 (bit q: touching wall q)",
+         "mesh_hist": "m (spring, then contact point, per mesh contact slot)",
+         "mesh_tag": "1 (mesh index + 1 of each mesh contact slot; 0: free)",
+         "mesh": "m (triangles in the reference pose)",
          "owner": "1 (particle id)", "partner": "1 (particle id)", "spring": "m"}
 # a test hook, "STEP:SECONDS": pause with the temporary file of that step half written
 PAUSE_ENV = "DEMFLOW_TEST_CHECKPOINT_PAUSE"
@@ -71,7 +79,8 @@ def local_rows(state, ctx):
     cols = {"id": p.gid[:n], "x": p.x[:n], "v": p.v[:n], "omega": p.omega[:n],
             "force": p.force[:n], "torque": p.torque[:n], "radius": p.radius[:n],
             "material": p.material[:n], "wall_spring": p.wall_spring[:n],
-            "wall_touch": p.wall_touch[:n]}
+            "wall_touch": p.wall_touch[:n], "mesh_hist": p.mesh_hist[:n],
+            "mesh_tag": p.mesh_tag[:n]}
     from ..parallel.migrate import stored_springs
 
     nl = state.neighbours
@@ -116,6 +125,7 @@ def write_checkpoint(path: Path, state, ctx) -> Path | None:
             for k, arr in zip(CONTACT_KEYS, hist):
                 data = arr[hist_order]
                 _dataset(c, k, data, slab_checksum(data))
+            _write_meshes(f, ctx, collective=False)
             f.attrs["complete"] = True
             f.flush()
         _commit(tmp, path)
@@ -127,6 +137,43 @@ def write_checkpoint(path: Path, state, ctx) -> Path | None:
         except FileNotFoundError:
             pass
     return path
+
+
+def _write_meshes(f, ctx, collective: bool) -> None:
+    """The meshes' reference triangles (every rank holds the same; rank 0 writes them)."""
+    walls = getattr(ctx, "walls", None)
+    if walls is None or walls.mesh is None:
+        return
+    g = f.create_group("walls")
+    for k, tri in enumerate(walls.mesh_triangles):
+        tri = np.ascontiguousarray(tri, dtype=np.float64)
+        ds = g.create_dataset(f"mesh_{k}", shape=tri.shape, dtype=tri.dtype)
+        ds.attrs["checksum"] = np.uint64(slab_checksum(tri))
+        ds.attrs["units"] = UNITS["mesh"]
+        if not collective or ctx.rank == 0:     # independent I/O under mpio
+            ds[...] = tri
+
+
+def read_meshes(path, f, verify: bool) -> list:
+    """The stored meshes' triangles, in order (an empty list without meshes)."""
+    if "walls" not in f:
+        return []
+    out = []
+    k = 0
+    while f"mesh_{k}" in f["walls"]:
+        name = f"walls/mesh_{k}"
+        ds = f[name]
+        if not isinstance(ds, h5py.Dataset) or ds.ndim != 3 or ds.shape[1:] != (3, 3) \
+                or ds.dtype.kind != "f":
+            _refuse(path, f"dataset '{name}' is not a (T, 3, 3) array of triangles")
+        data = ds[()]
+        if verify and int(ds.attrs.get("checksum", -1)) != slab_checksum(data):
+            _refuse(path, f"dataset '{name}' does not match its checksum: the file was damaged")
+        if not np.isfinite(data).all():
+            _refuse(path, f"dataset '{name}' holds a non-finite vertex")
+        out.append(data)
+        k += 1
+    return out
 
 
 def _dataset(group, name, data, checksum, shape=None):
@@ -242,6 +289,7 @@ def _write_mpio(path: Path, state, ctx, cols, hist) -> Path:
                 ds = _dataset(c, name, arr, total, shape=(m_total,) + arr.shape[1:])
                 with ds.collective:
                     ds[m_start:m_start + m_local] = arr
+            _write_meshes(f, ctx, collective=True)
             f.attrs["complete"] = True
         comm.Barrier()
         if rank == 0:
@@ -280,6 +328,7 @@ class Checkpoint:
     particles: dict
     contacts: tuple
     run_id: str = ""
+    meshes: list = None
 
 
 def _refuse(path, what):
@@ -390,7 +439,15 @@ def read_checkpoint(path) -> Checkpoint:
             verify = schema >= 2
             n = f["particles/id"].shape[0] if isinstance(f["particles"].get("id"),
                                                          h5py.Dataset) and f["particles/id"].ndim else None
-            parts = {k: _read_dataset(path, f, f"particles/{k}", n, verify) for k in PARTICLE_KEYS}
+            parts = {}
+            for k in PARTICLE_KEYS:
+                if k in OPTIONAL_KEYS and k not in f["particles"]:
+                    tail, kind = OPTIONAL_KEYS[k]
+                    parts[k] = np.zeros((n or 0,) + tail, dtype=np.float64 if kind == "f"
+                                        else np.int64)
+                    continue
+                parts[k] = _read_dataset(path, f, f"particles/{k}", n, verify)
+            meshes = read_meshes(path, f, verify)
             m = f["contacts/owner"].shape[0] if isinstance(f["contacts"].get("owner"),
                                                            h5py.Dataset) and f["contacts/owner"].ndim else None
             contacts = tuple(_read_dataset(path, f, f"contacts/{k}", m, verify)
@@ -429,7 +486,7 @@ def read_checkpoint(path) -> Checkpoint:
             return Checkpoint(path, step, time_, dt, scene,
                               _attr(path, a, "scene_path", str) if "scene_path" in a
                               else "<checkpoint>", weights.astype(np.float64), n_ranks,
-                              parts, contacts, run_id)
+                              parts, contacts, run_id, meshes)
     except ConfigError:
         raise
     except Exception as exc:      # h5py raises many kinds on damaged files

@@ -24,7 +24,7 @@ from numba import prange
 from .dispatch import STREAMING_MIN, jit, parallel_kernel
 
 from . import jitable  # noqa: F401  (registers the law and row functions)
-from . import laws, rows
+from . import laws, rows, wall_rows
 from .rows import (O_CAP_TOTAL, O_CLIP, O_DAMP, O_HISTORY, O_LAW, O_UPDATE,  # noqa: F401
                    P_BETA, P_DT, P_KN, P_KT, P_MU, P_MUR, STATUS_COINCIDENT, STATUS_OK)
 
@@ -38,7 +38,6 @@ from .rows import (O_CAP_TOTAL, O_CLIP, O_DAMP, O_HISTORY, O_LAW, O_UPDATE,  # n
 _pair = jit(rows.pair, inline=True)
 _overlap_pair = jit(rows.overlap_pair, inline=True)
 _clear_entry = jit(rows.clear_entry, inline=True)
-_plane_distance = jit(rows.plane_distance, inline=True)
 
 
 @jit(inline=True)
@@ -257,100 +256,55 @@ def gather_contacts(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_g
 
 
 @parallel_kernel
-def wall_forces(n_listed, rows, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall,
-                g_wall, prm, opt, wall_spring, wall_touch, force, torque):
-    """Planar walls (kernel 4) for the listed rows: force[i] += the sum over the walls in
-    their listed order, torque likewise. ``rows`` holds the rows that can reach a wall before
-    the next list build (:func:`near_walls`), or every row; see rows.wall_row for the
-    geometry. Gravity follows in :func:`body_force`, so each sum runs as on the GPU:
-    contacts, walls, then m g."""
-    n_walls = wall_point.shape[0]
-    history = opt[O_HISTORY] != 0
+def wall_forces(n_listed, rows_, x, v, w, radius, mass, mat, geo, e_wall, g_wall, prm, opt,
+                wall_spring, wall_touch, tri_f, tri_i, verts, vert_off, vert_adj, mesh_motion,
+                tri_off, tri_list, mesh_hist, mesh_tag, force, torque, loads):
+    """Walls (kernel 4) for the listed rows: force[i] += the sum over the analytic walls in
+    their listed order, then the mesh contacts in ascending triangle id
+    (:func:`wall_rows.wall_row`), torque likewise. ``rows_`` holds the rows that can reach a
+    wall before the next list build (:func:`near_walls`), or every row. Gravity follows in
+    :func:`body_force`, so each sum runs as on the GPU: contacts, walls, then m g. With
+    ``loads`` (n_listed, walls, 6) not empty, each wall's share of each row's contacts goes
+    to it (the walls' loads, :mod:`demflow.diagnostics`)."""
     for t in prange(n_listed):
-        i = rows[t]
-        fx = 0.0
-        fy = 0.0
-        fz = 0.0
-        tx = 0.0
-        ty = 0.0
-        tz = 0.0
-        ri = radius[i]
-        mi = mat[i]
-        touched = wall_touch[i]
-        # a cheap scan first keeps the law out of the path of rows that touch no wall
-        near = touched != 0
-        for q in range(n_walls):
-            if ri > _plane_distance(i, x, wall_point, wall_normal, q):
-                near = True
-        if not near:
-            continue
-        for q in range(n_walls):
-            px = wall_normal[q, 0]
-            py = wall_normal[q, 1]
-            pz = wall_normal[q, 2]
-            d = _plane_distance(i, x, wall_point, wall_normal, q)
-            delta = ri - d
-            bit = np.int64(1) << q
-            if delta <= 0.0:
-                if touched & bit:
-                    touched &= ~bit
-                    if history:
-                        wall_spring[i, q, 0] = 0.0
-                        wall_spring[i, q, 1] = 0.0
-                        wall_spring[i, q, 2] = 0.0
-                continue
-            touched |= bit
-            sx = 0.0
-            sy = 0.0
-            sz = 0.0
-            if history:
-                sx = wall_spring[i, q, 0]
-                sy = wall_spring[i, q, 1]
-                sz = wall_spring[i, q, 2]
-            res = laws.contact(
-                opt[O_LAW], e_wall[mi], g_wall[mi], ri, mass[i], prm[P_KN], prm[P_KT],
-                prm[P_BETA], prm[P_MU], prm[P_MUR], opt[O_CLIP] != 0, opt[O_DAMP] != 0,
-                history, opt[O_UPDATE] != 0, opt[O_CAP_TOTAL] != 0, prm[P_DT],
-                (-px, -py, -pz), delta, ri - 0.5 * delta, 0.0, (v[i, 0], v[i, 1], v[i, 2]),
-                (w[i, 0], w[i, 1], w[i, 2]), (0.0, 0.0, 0.0), (sx, sy, sz))
-            fx += res[0]
-            fy += res[1]
-            fz += res[2]
-            tx += res[3]
-            ty += res[4]
-            tz += res[5]
-            if history:
-                wall_spring[i, q, 0] = res[9]
-                wall_spring[i, q, 1] = res[10]
-                wall_spring[i, q, 2] = res[11]
-        wall_touch[i] = touched
-        force[i, 0] += fx
-        force[i, 1] += fy
-        force[i, 2] += fz
-        torque[i, 0] += tx
-        torque[i, 1] += ty
-        torque[i, 2] += tz
+        i = rows_[t]
+        res = wall_rows.wall_row(i, x, v, w, radius, mass, mat, geo, e_wall, g_wall, prm, opt,
+                                 wall_spring, wall_touch, tri_f, tri_i, verts, vert_off,
+                                 vert_adj, mesh_motion, tri_off, tri_list, mesh_hist, mesh_tag,
+                                 t, loads)
+        force[i, 0] += res[0]
+        force[i, 1] += res[1]
+        force[i, 2] += res[2]
+        torque[i, 0] += res[3]
+        torque[i, 1] += res[4]
+        torque[i, 2] += res[5]
 
 
 @jit
-def near_walls(n, x, radius, reach, wall_point, wall_normal, wall_touch):
-    """The rows (int32, ascending) that touch a wall or lie closer to one than r_i +
-    ``reach`` (m).
+def near_walls(n, x, radius, reach, geo, wall_touch, tri_off, mesh_tag):
+    """The rows (int32, ascending) that touch a wall, have mesh candidates or mesh history,
+    or lie closer to an analytic wall than r_i + ``reach`` (m).
 
     With ``reach`` the list's skin, a row not flagged cannot touch a wall before the next
-    build: the build comes before any particle moves skin/2 (Verlet 1967), and the distance
-    to a plane changes by at most the displacement. Flagging costs the plane tests of one
-    step, once per build instead of every step.
+    build: the build comes before any particle or wall moves skin/2 (Verlet 1967), and the
+    distance to a wall changes by at most the two displacements. Flagging costs the wall tests
+    of one step, once per build instead of every step.
     """
-    n_walls = wall_point.shape[0]
     near = np.empty(n, dtype=np.int32)
     count = 0
+    meshes = tri_off.shape[0] > 0
     for i in range(n):
         r = radius[i] + reach
         flag = wall_touch[i] != 0
-        for q in range(n_walls):
-            if r > _plane_distance(i, x, wall_point, wall_normal, q):
+        for q in range(geo.shape[0]):
+            if r > wall_rows.slot_gap(i, x, geo, q)[0]:
                 flag = True
+        if meshes:
+            if tri_off[i + 1] > tri_off[i]:
+                flag = True
+            for s in range(mesh_tag.shape[1]):
+                if mesh_tag[i, s] != 0:
+                    flag = True
         if flag:
             near[count] = i
             count += 1
@@ -428,7 +382,7 @@ def count_overlapping(n_rows, gid, x, radius, offsets, nbr, nbr_gid):
 
 
 @jit
-def contacts_per_row(n_rows, x, radius, offsets, nbr, wall_point, wall_normal, out):
+def contacts_per_row(n_rows, x, radius, offsets, nbr, geo, out):
     """Each of the first n_rows particles' contacts: overlapping partners (the list holds
     every pair in both rows) and walls closer than its radius."""
     for i in range(n_rows):
@@ -437,8 +391,8 @@ def contacts_per_row(n_rows, x, radius, offsets, nbr, wall_point, wall_normal, o
             r2, rs = rows.separation_sq(i, nbr[k], x, radius)
             if r2 < rs * rs and r2 != 0.0:
                 c += 1
-        for q in range(wall_point.shape[0]):
-            if rows.plane_distance(i, x, wall_point, wall_normal, q) < radius[i]:
+        for q in range(geo.shape[0]):
+            if wall_rows.slot_gap(i, x, geo, q)[0] < radius[i]:
                 c += 1
         out[i] = c
 
@@ -502,23 +456,49 @@ def hertz_pair_energy(n_rows, gid, x, radius, mat, offsets, nbr, nbr_gid, e_tab)
 
 
 @jit
-def wall_energy(n, x, radius, mat, wall_point, wall_normal, e_wall, linear, kn):
-    """(elastic energy (J), contacts) of the particle-wall contacts of the first n rows:
-    overlap delta = r - d with a plane at distance d; 8/15 E*_wall sqrt(r) delta^(5/2) for
+def wall_energy(n, x, radius, mat, geo, e_wall, linear, kn):
+    """(elastic energy (J), contacts) of the particle-wall contacts (analytic walls) of the
+    first n rows: overlap delta = r - d with a wall at distance d; 8/15 E*_wall sqrt(r) delta^(5/2) for
     Hertz (:func:`laws.hertz_elastic_energy`, R* = r), 1/2 kn delta^2 for the linear law.
     One pass, no temporary arrays."""
     total = 0.0
     contacts = 0
     for i in range(n):
         r = np.float64(radius[i])
-        for q in range(wall_point.shape[0]):
-            delta = r - _plane_distance(i, x, wall_point, wall_normal, q)
+        for q in range(geo.shape[0]):
+            delta = r - wall_rows.slot_gap(i, x, geo, q)[0]
             if delta > 0.0:
                 contacts += 1
                 if linear:
                     total += 0.5 * kn * delta * delta
                 else:
                     total += laws.hertz_elastic_energy(e_wall[mat[i]], r, delta)
+    return total, contacts
+
+
+@jit
+def mesh_energy(n, x, radius, mat, e_wall, linear, kn, tri_f, tri_i, verts, vert_off, vert_adj,
+                tri_off, tri_list, per_row):
+    """(elastic energy (J), contacts) of the mesh contacts of the first n rows, as the wall
+    row finds them (:func:`wall_rows.triangle_contact`), with the energies of
+    :func:`wall_energy`; with ``per_row`` of length n, adds each row's count to it."""
+    total = 0.0
+    contacts = 0
+    for i in range(n):
+        r = np.float64(radius[i])
+        for e in range(tri_off[i], tri_off[i + 1]):
+            c = wall_rows.triangle_contact(tri_list[e], x[i, 0], x[i, 1], x[i, 2], r, tri_f,
+                                           tri_i, verts, vert_off, vert_adj)
+            if not c[0]:
+                continue
+            contacts += 1
+            if per_row.shape[0] == n:
+                per_row[i] += 1
+            delta = c[1]
+            if linear:
+                total += 0.5 * kn * delta * delta
+            else:
+                total += laws.hertz_elastic_energy(e_wall[mat[i]], r, delta)
     return total, contacts
 
 

@@ -31,7 +31,7 @@ if not hasattr(np, "row_stack"):
 
 from numba import cuda  # noqa: E402
 
-from . import laws, rows
+from . import laws, rows, wall_rows
 from .jitable import LAW_FUNCTIONS
 
 THREADS = 128          # threads per block of the particle kernels
@@ -46,8 +46,8 @@ def device_functions() -> dict:
     function names are then bound to their device compilations; numba resolves the calls when
     it first compiles a kernel that uses them.
     """
-    ns = {**vars(laws), **vars(rows)}
-    for fn in LAW_FUNCTIONS + rows.ROW_FUNCTIONS:
+    ns = {**vars(laws), **vars(wall_rows), **vars(rows)}
+    for fn in LAW_FUNCTIONS + wall_rows.WALL_ROW_FUNCTIONS + rows.ROW_FUNCTIONS:
         g = types.FunctionType(fn.__code__, ns, fn.__name__, fn.__defaults__, fn.__closure__)
         ns[fn.__name__] = cuda.jit(device=True)(g)
     return ns
@@ -335,12 +335,25 @@ def gather_pass(n_rows, gid, offsets, nbr, nbr_gid, mirror, touching, pair_f, pa
 # --- walls, gravity, integration ------------------------------------------------------------
 
 @cuda.jit(cache=True)
-def wall_forces(n, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, g_wall, prm, opt,
-                wall_spring, wall_touch, g, gravity, force, torque, assign):
+def wall_forces(n, x, v, w, radius, mass, mat, geo, e_wall, g_wall, prm, opt, wall_spring,
+                wall_touch, tri_f, tri_i, verts, vert_off, vert_adj, mesh_motion, tri_off,
+                tri_list, mesh_hist, mesh_tag, g, gravity, force, torque, assign, loads):
+    """Walls (analytic, then mesh contacts) and gravity, one thread per particle; the sums
+    run as on the CPU: the contacts' partial sum, the walls, then m g (or assigned)."""
     i = cuda.grid(1)
     if i < n:
-        _wall_row(i, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, g_wall, prm,
-                  opt, wall_spring, wall_touch, g, gravity, force, torque, assign)
+        res = _wall_row(i, x, v, w, radius, mass, mat, geo, e_wall, g_wall, prm, opt,
+                        wall_spring, wall_touch, tri_f, tri_i, verts, vert_off, vert_adj,
+                        mesh_motion, tri_off, tri_list, mesh_hist, mesh_tag, i, loads)
+        for d in range(3):
+            if assign:
+                force[i, d] = res[d]
+                torque[i, d] = res[3 + d]
+            else:
+                force[i, d] += res[d]
+                torque[i, d] += res[3 + d]
+            if gravity:
+                force[i, d] += mass[i] * g[d]
 
 
 @cuda.jit(cache=True)
@@ -401,13 +414,13 @@ def copy_rows(n, src, dst):
 # --- guards ---------------------------------------------------------------------------------
 
 @cuda.jit(cache=True)
-def guard_scan(n, x, v, w, radius, gid, lo, hi, wall_point, wall_normal, offsets, nbr, nbr_gid,
+def guard_scan(n, x, v, w, radius, gid, lo, hi, geo, offsets, nbr, nbr_gid,
                out):
     """out[0] = max code (1 non-finite, 2 outside the domain; as floats), out[1] = largest
     overlap over the smaller radius (:func:`demflow.kernels.rows.guard_row`)."""
     i = cuda.grid(1)
     if i < n:
-        c, best = _guard_row(i, x, v, w, radius, gid, lo, hi, wall_point, wall_normal, offsets,
+        c, best = _guard_row(i, x, v, w, radius, gid, lo, hi, geo, offsets,
                              nbr, nbr_gid)
         if c > 0:
             cuda.atomic.max(out, 0, float(c))

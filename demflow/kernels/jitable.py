@@ -8,7 +8,7 @@ calls it.
 
 from numba.extending import register_jitable
 
-from . import laws, rows
+from . import laws, rows, wall_rows
 
 LAW_FUNCTIONS = (
     laws.damping_beta,
@@ -32,6 +32,6 @@ for _fn in LAW_FUNCTIONS:
 
 # the row bodies of the kernels are inlined into their loops at numba IR level: a call
 # would pass every array structure on each row
-ROW_FUNCTIONS = rows.ROW_FUNCTIONS
+ROW_FUNCTIONS = rows.ROW_FUNCTIONS + wall_rows.WALL_ROW_FUNCTIONS
 for _fn in ROW_FUNCTIONS:
     register_jitable(error_model="numpy", inline="always")(_fn)

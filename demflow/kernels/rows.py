@@ -18,10 +18,9 @@ import numpy as np
 
 from .laws import contact
 
-# prm: float parameters
-P_KN, P_KT, P_BETA, P_MU, P_MUR, P_DT = range(6)
-# opt: integer options
-O_LAW, O_CLIP, O_DAMP, O_HISTORY, O_UPDATE, O_CAP_TOTAL = range(6)
+from .params import (O_CAP_TOTAL, O_CLIP, O_DAMP, O_HISTORY, O_LAW, O_UPDATE,  # noqa: F401
+                     P_BETA, P_DT, P_KN, P_KT, P_MU, P_MUR)
+from .wall_rows import slot_gap
 
 # status codes written by the contact rows (status[0]); status[1] holds a particle global id
 STATUS_OK = 0
@@ -393,100 +392,12 @@ def gather_contacts_row(i, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gi
     torque[i, 2] = tz
 
 
-# --- walls ---------------------------------------------------------------------------------
-
-def plane_distance(i, x, wall_point, wall_normal, q):
-    """Signed distance (m) of particle i's centre from the plane of wall q, positive on the
-    side its unit normal points to (the inside of the domain)."""
-    return ((x[i, 0] - wall_point[q, 0]) * wall_normal[q, 0]
-            + (x[i, 1] - wall_point[q, 1]) * wall_normal[q, 1]
-            + (x[i, 2] - wall_point[q, 2]) * wall_normal[q, 2])
-
-
-def wall_row(i, x, v, w, radius, mass, mat, wall_point, wall_normal, e_wall, g_wall, prm, opt,
-             wall_spring, wall_touch, g, gravity, force, torque, assign):
-    """Planar walls on particle i: each wall is the partner b (infinite radius and mass, at
-    rest), the normal from the particle to the wall is -wall_normal and the overlap
-    delta = R - d, with d the signed distance from the plane. Adds to force and torque
-    unless ``assign``; then, with ``gravity``, adds m g. ``wall_touch`` holds one bit per wall
-    in contact, so that the springs of walls out of contact are cleared once."""
-    n_walls = wall_point.shape[0]
-    history = opt[O_HISTORY] != 0
-    fx = 0.0
-    fy = 0.0
-    fz = 0.0
-    tx = 0.0
-    ty = 0.0
-    tz = 0.0
-    ri = radius[i]
-    mi = mat[i]
-    touched = wall_touch[i]
-    for q in range(n_walls):
-        px = wall_normal[q, 0]
-        py = wall_normal[q, 1]
-        pz = wall_normal[q, 2]
-        d = plane_distance(i, x, wall_point, wall_normal, q)
-        delta = ri - d
-        bit = np.int64(1) << q
-        if delta <= 0.0:
-            if touched & bit:
-                touched &= ~bit
-                if history:
-                    wall_spring[i, q, 0] = 0.0
-                    wall_spring[i, q, 1] = 0.0
-                    wall_spring[i, q, 2] = 0.0
-            continue
-        touched |= bit
-        sx = 0.0
-        sy = 0.0
-        sz = 0.0
-        if history:
-            sx = wall_spring[i, q, 0]
-            sy = wall_spring[i, q, 1]
-            sz = wall_spring[i, q, 2]
-        res = contact(
-            opt[O_LAW], e_wall[mi], g_wall[mi], ri, mass[i], prm[P_KN], prm[P_KT],
-            prm[P_BETA], prm[P_MU], prm[P_MUR], opt[O_CLIP] != 0, opt[O_DAMP] != 0,
-            history, opt[O_UPDATE] != 0, opt[O_CAP_TOTAL] != 0, prm[P_DT],
-            (-px, -py, -pz), delta, ri - 0.5 * delta, 0.0, (v[i, 0], v[i, 1], v[i, 2]),
-            (w[i, 0], w[i, 1], w[i, 2]), (0.0, 0.0, 0.0), (sx, sy, sz))
-        fx += res[0]
-        fy += res[1]
-        fz += res[2]
-        tx += res[3]
-        ty += res[4]
-        tz += res[5]
-        if history:
-            wall_spring[i, q, 0] = res[9]
-            wall_spring[i, q, 1] = res[10]
-            wall_spring[i, q, 2] = res[11]
-    wall_touch[i] = touched
-    if assign:
-        force[i, 0] = fx
-        force[i, 1] = fy
-        force[i, 2] = fz
-        torque[i, 0] = tx
-        torque[i, 1] = ty
-        torque[i, 2] = tz
-    else:
-        force[i, 0] += fx
-        force[i, 1] += fy
-        force[i, 2] += fz
-        torque[i, 0] += tx
-        torque[i, 1] += ty
-        torque[i, 2] += tz
-    if gravity:
-        m = mass[i]
-        force[i, 0] += m * g[0]
-        force[i, 1] += m * g[1]
-        force[i, 2] += m * g[2]
-
-
 # --- guards ---------------------------------------------------------------------------------
 
-def guard_row(i, x, v, w, radius, gid, lo, hi, wall_point, wall_normal, offsets, nbr, nbr_gid):
+def guard_row(i, x, v, w, radius, gid, lo, hi, geo, offsets, nbr, nbr_gid):
     """Particle i: (code, ratio) with code 1 non-finite state, 2 outside the domain, and ratio
-    the largest overlap over the smaller radius (pairs counted at their lower id, and walls)."""
+    the largest overlap over the smaller radius (pairs counted at their lower id, and analytic
+    walls)."""
     c = 0
     for d in range(3):
         s = x[i, d] + v[i, d] + w[i, d]
@@ -496,8 +407,8 @@ def guard_row(i, x, v, w, radius, gid, lo, hi, wall_point, wall_normal, offsets,
             c = 2
     best = 0.0
     ri = radius[i]
-    for q in range(wall_point.shape[0]):
-        dd = plane_distance(i, x, wall_point, wall_normal, q)
+    for q in range(geo.shape[0]):
+        dd = slot_gap(i, x, geo, q)[0]
         best = max(best, (ri - dd) / ri)
     gi = gid[i]
     for k in range(offsets[i], offsets[i + 1]):
@@ -522,4 +433,4 @@ def separation_sq(i, j, x, radius):
 ROW_FUNCTIONS = (cell_of, neighbours_of, sort_row, computed_pairs, entry_of, mirrors_of,
                  remap_row, overlapping, overlap_pair,
                  pair, clear_entry, pair_at_entry, pair_pass_row, gather_pass_row, gather_contacts_row,
-                 plane_distance, wall_row, separation_sq, guard_row)
+                 separation_sq, guard_row)

@@ -38,23 +38,6 @@ class InitialParticles:
         return self.radius.shape[0]
 
 
-def wall_planes(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
-    """Points and inward unit normals of every wall: the box's six planes, then the list."""
-    pts, nrm = [], []
-    if scene.walls.box:
-        lo, hi = scene.domain.lo, scene.domain.hi
-        for d in range(3):
-            e = [0.0, 0.0, 0.0]
-            e[d] = 1.0
-            pts.append(tuple(lo)), nrm.append(tuple(e))
-            e2 = [0.0, 0.0, 0.0]
-            e2[d] = -1.0
-            pts.append(tuple(hi)), nrm.append(tuple(e2))
-    for p in scene.walls.planes:
-        pts.append(p.point), nrm.append(p.normal)
-    return np.array(pts, dtype=np.float64).reshape(-1, 3), np.array(nrm, dtype=np.float64).reshape(-1, 3)
-
-
 # bytes per particle that exist whatever the contacts: the initial arrays every rank holds
 # while it builds (x, v, omega, radius, material, source, local) and the state's own
 # per-particle fields (22 reals and 3 int64; demflow.state.PARTICLE_FIELDS)
@@ -161,16 +144,18 @@ def check(scene: Scene, init: InitialParticles, source_name: str) -> None:
     if len(outside):
         _raise(problems, len(outside) - MAX_LISTED)
     tol = scene.checks.max_initial_overlap
-    pts, nrm = wall_planes(scene)
-    for q in range(pts.shape[0]):
-        d = (init.x - pts[q]) @ nrm[q]
+    from ..geometry.walls import analytic_walls, wall_gaps
+
+    geo, _, names = analytic_walls(scene)
+    for q in range(geo.shape[0]):
+        d = wall_gaps(geo, q, init.x)
         over = np.nonzero(init.radius - d > tol * init.radius)[0]
         for i in over[:MAX_LISTED]:
             frac = (init.radius[i] - d[i]) / init.radius[i]
             problems.append(
-                f"{source_name}: in {_label(scene, init, i)}: overlaps wall {q} (point "
-                f"{pts[q].tolist()}, normal {nrm[q].tolist()}) by {frac:.3g} of its radius; "
-                f"expected at most {tol:g} (checks.max_initial_overlap)")
+                f"{source_name}: in {_label(scene, init, i)}: overlaps wall {q} ({names[q]}) "
+                f"by {frac:.3g} of its radius; expected at most {tol:g} "
+                f"(checks.max_initial_overlap)")
         if len(over) > MAX_LISTED:
             problems.append(f"... and {len(over) - MAX_LISTED} more against wall {q}")
     if problems:

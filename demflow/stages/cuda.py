@@ -157,8 +157,26 @@ class CudaContactSearch(_OnDevice, ContactSearch):
             d.pairs(m)
         if n:
             k.copy_rows[k.blocks(n), k.THREADS](n, a["x"], a["x_ref"])
+        if ctx.walls.mesh is not None:
+            self._mesh_candidates(state, ctx, d, n)
         d.synchronize()
         state.n_builds += 1
+
+    def _mesh_candidates(self, state, ctx, d, n):
+        """Each owned row's candidate triangles, built on the host from the positions (the
+        meshes' grid is small; the positions cross once per build)."""
+        from ..kernels.mesh_search import TriangleGrid
+
+        walls = ctx.walls
+        walls.pose(state.time)
+        grid = TriangleGrid(walls.mesh.tri_f, ctx.scene.domain.lo, ctx.scene.domain.hi,
+                            ctx.r_max + self.skin)
+        x = d.owned_column("x")
+        radius = d.owned_column("radius")
+        tri_off, tri_list = grid.candidates(n, x, radius, self.skin)
+        d.set_candidates(tri_off, tri_list)
+        d.upload_walls()
+        walls.mark_built()
 
 
 class CudaHistoryRemap(_OnDevice, HistoryRemap):
@@ -222,12 +240,24 @@ class CudaWalls(_OnDevice, Walls):
         d = state.device
         a = d.arrays
         n = d.n_owned
+        walls = ctx.walls
+        if walls.moving:
+            walls.pose(state.time)
+            d.upload_walls()
+        tri_off = d.tri_off
+        if walls.mesh is not None and tri_off.shape[0] != n + 1:
+            # no list build (a single particle): every row tests every triangle
+            t_count = walls.mesh.n_triangles
+            d.set_candidates(np.arange(n + 1, dtype=np.int64) * t_count,
+                             np.tile(np.arange(t_count, dtype=np.int64), n))
         if n:
             k.wall_forces[k.blocks(n), k.THREADS](
-                n, a["x"], a["v"], a["omega"], a["radius"], a["mass"], a["material"],
-                d.wall_points, d.wall_normals, d.e_wall, d.g_wall, self.d_prm,
-                self.d_opt_setup if ctx.priming else self.d_opt, a["wall_spring"],
-                a["wall_touch"], d.gravity, self.gravity, a["force"], a["torque"], self.assign)
+                n, a["x"], a["v"], a["omega"], a["radius"], a["mass"], a["material"], d.geo,
+                d.e_wall, d.g_wall, self.d_prm, self.d_opt_setup if ctx.priming else self.d_opt,
+                a["wall_spring"], a["wall_touch"], d.tri_f, d.tri_i, d.verts, d.vert_off,
+                d.vert_adj, d.mesh_motion, d.tri_off, d.tri_list, a["mesh_hist"],
+                a["mesh_tag"], d.gravity, self.gravity, a["force"], a["torque"], self.assign,
+                d.no_loads)
         d.synchronize()
 
 
@@ -268,9 +298,8 @@ class CudaGuards(_OnDevice, Guards):
             if not hasattr(self, "d_lo"):
                 self.d_lo, self.d_hi = cuda.to_device(scan.lo), cuda.to_device(scan.hi)
             k.guard_scan[k.blocks(n), k.THREADS](n, a["x"], a["v"], a["omega"], a["radius"],
-                                                 a["gid"], self.d_lo, self.d_hi, d.wall_points,
-                                                 d.wall_normals, nl.offsets, nl.nbr,
-                                                 nl.nbr_gid, d.guard_out)
+                                                 a["gid"], self.d_lo, self.d_hi, d.geo,
+                                                 nl.offsets, nl.nbr, nl.nbr_gid, d.guard_out)
             code, ratio = d.guard_out.copy_to_host(d.host_guard)
             if code > 0 or not ratio <= scan.limit:
                 d.download(state)

@@ -19,13 +19,12 @@ from ..pipeline import Stage, Trigger
 
 
 @parallel_kernel
-def _scan(n, x, v, w, radius, gid, lo, hi, wall_point, wall_normal, offsets, nbr, nbr_gid,
-          code, ratio):
+def _scan(n, x, v, w, radius, gid, lo, hi, geo, offsets, nbr, nbr_gid, code, ratio):
     """Per particle: code 1 non-finite state, 2 outside the domain; ratio the largest overlap
     over the smaller radius (:func:`demflow.kernels.rows.guard_row`)."""
     for i in prange(n):
-        c, r = rows.guard_row(np.int64(i), x, v, w, radius, gid, lo, hi, wall_point,
-                              wall_normal, offsets, nbr, nbr_gid)
+        c, r = rows.guard_row(np.int64(i), x, v, w, radius, gid, lo, hi, geo, offsets, nbr,
+                              nbr_gid)
         code[i] = c
         ratio[i] = r
 
@@ -78,8 +77,8 @@ class StateScan:
 
     def _args(self, state, ctx):
         p, nl = state.particles, state.neighbours
-        return (p.x, p.v, p.omega, p.radius, p.gid, self.lo, self.hi, ctx.wall_points,
-                ctx.wall_normals, nl.offsets, nl.nbr, nl.nbr_gid, self.code, self.ratio)
+        return (p.x, p.v, p.omega, p.radius, p.gid, self.lo, self.hi, ctx.walls.geo,
+                nl.offsets, nl.nbr, nl.nbr_gid, self.code, self.ratio)
 
     def warm(self, state, ctx):
         _scan.warm(state.particles.n_owned, *self._args(state, ctx))

@@ -18,6 +18,28 @@ from ..pipeline import OnRebuild, Stage
 from ..state import NeighbourList, PairBuffer
 
 
+def list_walls(state, ctx, skin: float) -> None:
+    """At a list build: each row's candidate triangles (within R + skin), then the rows that
+    can reach any wall before the next build; the walls' poses become the build's."""
+    from ..kernels.cpu import near_walls
+
+    p = state.particles
+    n = p.n_owned
+    nl = state.neighbours
+    walls = ctx.walls
+    if walls.moving:
+        walls.pose(state.time)
+    if walls.mesh is not None:
+        from ..kernels.mesh_search import TriangleGrid
+
+        grid = TriangleGrid(walls.mesh.tri_f, ctx.scene.domain.lo, ctx.scene.domain.hi,
+                            ctx.r_max + skin)
+        nl.tri_off, nl.tri_list = grid.candidates(n, p.x, p.radius, skin)
+    nl.wall_rows = near_walls(n, p.x, p.radius, skin, walls.geo, p.wall_touch, nl.tri_off,
+                              p.mesh_tag)
+    walls.mark_built()
+
+
 class RebuildCheck(Stage):
     key = "rebuild_check"
     reads = ("moved",)
@@ -29,6 +51,10 @@ class RebuildCheck(Stage):
         moved = float(state.moved_sq)
         if not math.isfinite(moved):
             moved = math.inf       # NaN would compare false everywhere, also in MPI_MAX
+        if ctx.walls.moving:       # a wall that moved skin/2 also ends the list's validity
+            walls = ctx.walls
+            walls.pose(state.time)
+            moved = max(moved, walls.moved() ** 2)
         if ctx.size > 1:      # a collective decision: every rank rebuilds together
             from mpi4py import MPI
 
@@ -170,12 +196,8 @@ class ContactSearch(Stage):
         state.neighbours = nl
         state.previous_neighbours = old
         state.previous_order = perm
-        if ctx.wall_points.shape[0]:
-            from ..kernels.cpu import near_walls
-
-            state.neighbours.wall_rows = near_walls(n, p.x, p.radius, self.skin,
-                                                    ctx.wall_points, ctx.wall_normals,
-                                                    p.wall_touch)
+        if ctx.walls.any:
+            list_walls(state, ctx, self.skin)
         p.x_ref[:n] = p.x[:n]
         state.n_builds += 1
         self.last_built = (n, offsets)

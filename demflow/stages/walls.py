@@ -1,8 +1,10 @@
-"""Kernel 4: planar walls (the contact law with the wall as an infinite sphere) and gravity.
+"""Kernel 4: walls (planes, cylinders and triangle meshes: the contact law with the wall as an
+infinite sphere, :mod:`demflow.kernels.wall_rows`) and gravity.
 
 The wall law runs only for the rows that the list build found within r + skin of a wall
 (``NeighbourList.wall_rows``): no other particle can reach a wall before the next build.
-Gravity then follows for every row, so a particle's force sums contacts, walls, then m g.
+Moving walls take their pose at the step's time first. Gravity then follows for every row, so
+a particle's force sums contacts, walls, then m g.
 """
 
 from __future__ import annotations
@@ -11,6 +13,24 @@ import numpy as np
 
 from ..kernels import cpu
 from ..pipeline import Stage
+
+
+def mesh_arrays(ctx, nl):
+    """The mesh arguments of the wall kernels: (tri_f, tri_i, verts, vert_off, vert_adj,
+    mesh_motion, tri_off, tri_list); empty arrays without meshes (then tri_off is empty and
+    the wall row skips the meshes)."""
+    m = ctx.walls.mesh
+    if m is None:
+        return EMPTY_MESH
+    tri_off = nl.tri_off if nl is not None and nl.tri_off.shape[0] else EMPTY_MESH[6]
+    tri_list = nl.tri_list if nl is not None else EMPTY_MESH[7]
+    return (m.tri_f, m.tri_i, m.verts, m.vert_off, m.vert_adj, m.mesh_motion, tri_off, tri_list)
+
+
+NO_LOADS = np.zeros((0, 0, 6))
+EMPTY_MESH = (np.zeros((0, 22)), np.zeros((0, 22), dtype=np.int64), np.zeros((0, 3)),
+              np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros((0, 9)),
+              np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
 
 
 class Walls(Stage):
@@ -23,8 +43,19 @@ class Walls(Stage):
         n = ctx["n_walls"]
         if n == 0:
             return False, "no walls in the scene"
-        return True, (f"{n} planar wall(s)" + (", rigid" if scene.walls.material is None
-                                                else f", material {scene.walls.material}")
+        w = scene.walls
+        parts = []
+        n_planes = 6 * w.box + len(w.planes)
+        if n_planes:
+            parts.append(f"{n_planes} plane(s)")
+        if w.cylinders:
+            parts.append(f"{len(w.cylinders)} cylinder(s)")
+        if w.meshes:
+            parts.append(f"{len(w.meshes)} mesh(es)")
+        moving = sum(x.motion is not None for x in list(w.planes) + list(w.cylinders)
+                     + list(w.meshes))
+        return True, (", ".join(parts) + (f" ({moving} moving)" if moving else "")
+                      + (", rigid" if w.material is None else f", material {w.material}")
                       + (", and gravity" if any(scene.gravity) else ""))
 
     def setup(self, state, ctx):
@@ -42,6 +73,9 @@ class Walls(Stage):
         n = p.n_owned
         t = ctx.tables
         nl = state.neighbours
+        walls = ctx.walls
+        if walls.moving:
+            walls.pose(state.time)
         if nl is not None and nl.wall_rows is not None and nl.n_rows == n:
             rows = nl.wall_rows
         else:       # no CPU list build (a single particle): every row tests every wall
@@ -51,10 +85,16 @@ class Walls(Stage):
         if self.assign:
             p.force[:n] = 0.0
             p.torque[:n] = 0.0
+        mesh = mesh_arrays(ctx, nl)
+        if walls.mesh is not None and mesh[6].shape[0] != n + 1:
+            # no list build (a single particle): every row tests every triangle
+            t_count = walls.mesh.n_triangles
+            mesh = mesh[:6] + (np.arange(n + 1, dtype=np.int64) * t_count,
+                               np.tile(np.arange(t_count, dtype=np.int64), n))
         cpu.wall_forces(rows.shape[0], rows, p.x, p.v, p.omega, p.radius, p.mass, p.material,
-                        ctx.wall_points, ctx.wall_normals, t.e_wall, t.g_wall, self.prm,
+                        walls.geo, t.e_wall, t.g_wall, self.prm,
                         self.opt_setup if ctx.priming else self.opt, p.wall_spring, p.wall_touch,
-                        p.force, p.torque)
+                        *mesh, p.mesh_hist, p.mesh_tag, p.force, p.torque, NO_LOADS)
         if self.gravity:
             cpu.body_force(n, p.mass, self.g, p.force, False)
 

@@ -39,7 +39,8 @@ def test_totals_match_numpy_formulas(law):
     assert got["ke_rot"] == pytest.approx(np.sum(0.2 * m * r * r * np.sum(w * w, axis=1)),
                                           rel=1e-12)
     assert got["pe_grav"] == pytest.approx(-np.sum(m * (xs @ np.array(g))), rel=1e-12)
-    d = np.einsum("iqk,qk->iq", xs[:, None, :] - ctx.wall_points[None], ctx.wall_normals)
+    points, normals = ctx.walls.geo[:, 1:4], ctx.walls.geo[:, 4:7]     # the box's planes
+    d = np.einsum("iqk,qk->iq", xs[:, None, :] - points[None], normals)
     delta = np.where(r[:, None] - d > 0.0, r[:, None] - d, 0.0)
     assert got["wall_contacts"] == int(np.sum(delta > 0.0)) == 16
     if law == "linear":

@@ -1,0 +1,172 @@
+"""Triangle meshes as the wall row reads them: shared vertices, the triangles across each
+edge, the lowest-id triangle at each vertex, flat edges and vertices, and the per-pose arrays
+(vertex copies, normals, in-plane edge normals) of :mod:`demflow.kernels.wall_rows`.
+
+Vertices of an STL file are stored once per triangle; they are merged where their
+coordinates agree to 1e-9 of the mesh's extent, which recovers the mesh's edges. An edge
+shared by more than two triangles (a non-manifold mesh) is treated as a boundary edge of each,
+with a warning: a sphere touching it may then feel more than one contact.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from ..kernels import wall_rows as W
+from .stl import MeshWarning
+
+MERGE = 1e-9        # of the mesh's extent: vertices closer than this are one
+COPLANAR = 1e-12    # 1 - |n1 . n2| below this: two triangles are coplanar
+
+
+def merge_vertices(tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices (V, 3), faces (T, 3)) of triangles (T, 3, 3); the first coordinates met
+    stand for each merged vertex."""
+    pts = tri.reshape(-1, 3)
+    extent = float(np.max(pts.max(axis=0) - pts.min(axis=0))) or 1.0
+    key = np.round((pts - pts.min(axis=0)) / (MERGE * extent)).astype(np.int64)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first)          # vertex ids in order of first appearance
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    return pts[first[order]].copy(), rank[inverse.reshape(-1)].reshape(-1, 3)
+
+
+class MeshSet:
+    """Every mesh of the scene as one set of triangles (ids ascending mesh by mesh)."""
+
+    def __init__(self, meshes, names):
+        """``meshes``: (triangles (T, 3, 3) in the reference pose, RigidMotion or None)."""
+        self.names = list(names)
+        self.motions = [m for _, m in meshes]
+        verts, faces, owner, eps = [], [], [], []
+        base = 0
+        for k, (tri, _) in enumerate(meshes):
+            v, f = merge_vertices(tri)
+            ok = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])
+            f = f[ok]
+            verts.append(v)
+            faces.append(f + base)
+            owner.append(np.full(len(f), k, dtype=np.int64))
+            longest = np.linalg.norm(v[f[:, [1, 2, 0]]] - v[f], axis=2).max()
+            eps.append(np.full(len(f), W.REGION_EPS * longest))
+            base += len(v)
+        self.ref_verts = np.concatenate(verts) if verts else np.zeros((0, 3))
+        self.faces = np.concatenate(faces) if faces else np.zeros((0, 3), dtype=np.int64)
+        self.tri_mesh = np.concatenate(owner) if owner else np.zeros(0, dtype=np.int64)
+        self.eps = np.concatenate(eps) if eps else np.zeros(0)
+        self.vert_mesh = np.zeros(len(self.ref_verts), dtype=np.int64)
+        self.vert_mesh[self.faces.reshape(-1)] = np.repeat(self.tri_mesh, 3)
+        self.counts = [int(np.sum(self.tri_mesh == k)) for k in range(len(meshes))]
+        self._topology()
+        self.verts = self.ref_verts.copy()
+        self.tri_f = np.zeros((len(self.faces), W.T_COLUMNS))
+        self.mesh_motion = np.zeros((len(meshes), W.M_COLUMNS))
+        self.pose(0.0)
+        self._flatness()
+
+    @property
+    def n_triangles(self) -> int:
+        return len(self.faces)
+
+    def _topology(self):
+        f = self.faces
+        t_count = len(f)
+        tri_i = np.zeros((t_count, W.I_COLUMNS), dtype=np.int64)
+        tri_i[:, W.I_V:W.I_V + 3] = f
+        tri_i[:, W.I_NBR:W.I_NBR + 3] = -1
+        tri_i[:, W.I_MESH] = self.tri_mesh
+        a = f
+        b = f[:, [1, 2, 0]]
+        tri_i[:, W.I_ANCHOR:W.I_ANCHOR + 3] = np.minimum(a, b)
+        edges = {}
+        for t in range(t_count):
+            for k in range(3):
+                key = (min(a[t, k], b[t, k]), max(a[t, k], b[t, k]))
+                edges.setdefault(key, []).append((t, k))
+        odd = 0
+        for users in edges.values():
+            if len(users) == 2:
+                (t1, k1), (t2, k2) = users
+                tri_i[t1, W.I_NBR + k1], tri_i[t1, W.I_NBR_EDGE + k1] = t2, k2
+                tri_i[t2, W.I_NBR + k2], tri_i[t2, W.I_NBR_EDGE + k2] = t1, k1
+            elif len(users) > 2:
+                odd += 1
+        if odd:
+            warnings.warn(f"{odd} mesh edge(s) shared by more than two triangles (a non-manifold "
+                          "mesh): each is a boundary edge of its triangles", MeshWarning,
+                          stacklevel=3)
+        n_v = len(self.ref_verts)
+        lowest = np.full(n_v, t_count, dtype=np.int64)
+        np.minimum.at(lowest, f.reshape(-1), np.repeat(np.arange(t_count), 3))
+        tri_i[:, W.I_OWN_VERTEX:W.I_OWN_VERTEX + 3] = (lowest[f] == np.arange(t_count)[:, None])
+        adj = [set() for _ in range(n_v)]
+        for (p, q) in edges:
+            adj[p].add(q)
+            adj[q].add(p)
+        self.vert_off = np.zeros(n_v + 1, dtype=np.int64)
+        self.vert_off[1:] = np.cumsum([len(s) for s in adj])
+        self.vert_adj = np.array([q for s in adj for q in sorted(s)], dtype=np.int64)
+        self.tri_i = tri_i
+        self._incident = [[] for _ in range(n_v)]
+        for t in range(t_count):
+            for k in range(3):
+                self._incident[f[t, k]].append(t)
+
+    def _flatness(self):
+        """Flat edges and vertices (rigid motion keeps them so): where the contact takes the
+        face's normal, and where the two edge normals are made exact negatives."""
+        n = self.tri_f[:, W.T_N:W.T_N + 3]
+        tri_i = self.tri_i
+        for t in range(len(self.faces)):
+            for k in range(3):
+                nb = tri_i[t, W.I_NBR + k]
+                if nb >= 0 and 1.0 - abs(float(n[t] @ n[nb])) < COPLANAR:
+                    tri_i[t, W.I_FLAT_EDGE + k] = 1
+                v = self.faces[t, k]
+                if all(1.0 - abs(float(n[t] @ n[s])) < COPLANAR for s in self._incident[v]):
+                    tri_i[t, W.I_FLAT_VERTEX + k] = 1
+        self.pose(self.time)
+
+    def pose(self, t: float) -> None:
+        """Move every mesh to its pose at time t (s) and recompute the per-pose arrays."""
+        self.time = t
+        for k, motion in enumerate(self.motions):
+            sel = self.vert_mesh == k
+            if motion is None:
+                self.verts[sel] = self.ref_verts[sel]
+                continue
+            self.verts[sel] = motion.place(self.ref_verts[sel], t)
+            vel, omega, origin = motion.rates(t)
+            self.mesh_motion[k, W.M_VEL:W.M_VEL + 3] = vel
+            self.mesh_motion[k, W.M_OMEGA:W.M_OMEGA + 3] = omega
+            self.mesh_motion[k, W.M_ORIGIN:W.M_ORIGIN + 3] = origin
+        v = self.verts[self.faces]                       # (T, 3, 3)
+        tf = self.tri_f
+        tf[:, W.T_A:W.T_A + 9] = v.reshape(-1, 9)
+        n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+        n /= np.linalg.norm(n, axis=1)[:, None]
+        tf[:, W.T_N:W.T_N + 3] = n
+        for k in range(3):
+            e = v[:, (k + 1) % 3] - v[:, k]
+            m = np.cross(n, e)
+            tf[:, W.T_M + 3 * k:W.T_M + 3 * k + 3] = m / np.linalg.norm(m, axis=1)[:, None]
+        tf[:, W.T_EPS] = self.eps
+        # across a flat edge the neighbour's edge normal is this one's negation, exactly
+        ti = self.tri_i
+        for k in range(3):
+            nb = ti[:, W.I_NBR + k]
+            sel = (ti[:, W.I_FLAT_EDGE + k] == 1) & (nb > np.arange(len(nb)))
+            for t in np.flatnonzero(sel):
+                kk = ti[t, W.I_NBR_EDGE + k]
+                tf[nb[t], W.T_M + 3 * kk:W.T_M + 3 * kk + 3] = -tf[t, W.T_M + 3 * k:W.T_M + 3 * k + 3]
+
+    @property
+    def moving(self) -> bool:
+        return any(m is not None for m in self.motions)
+
+    def triangles(self) -> np.ndarray:
+        """The current triangles (T, 3, 3) (m)."""
+        return self.verts[self.faces]

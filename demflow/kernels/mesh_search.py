@@ -1,0 +1,127 @@
+"""Candidate triangles of each particle (CPU, at list builds): the triangles closer than
+R + skin to its centre, in ascending triangle id.
+
+Triangles are binned into a uniform grid over the domain: a triangle enters every cell whose
+centre lies within r_max + skin + the cell's half-diagonal of it, so the cell holding a
+particle's centre lists every triangle that particle can reach before the next build. Each
+particle then tests the triangles of its cell exactly (:func:`wall_rows.triangle_distance_sq`).
+A cell lists its triangles in ascending id, so each particle's candidates come out sorted.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import prange
+
+from . import jitable  # noqa: F401  (registers the row functions)
+from . import wall_rows
+from .dispatch import jit, parallel_kernel
+
+MAX_CELLS = 64          # per axis
+
+
+@jit
+def _bin(tri_f, lo, h, dims, pad, count_only, start, members):
+    """Cells of each triangle (two passes: counts into start, then members)."""
+    half_diag = 0.5 * math.sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2])
+    cut = pad + half_diag
+    cut_sq = cut * cut
+    fill = start.copy()
+    total = 0
+    for t in range(tri_f.shape[0]):
+        k_lo = np.empty(3, dtype=np.int64)
+        k_hi = np.empty(3, dtype=np.int64)
+        for d in range(3):
+            a = min(tri_f[t, d], tri_f[t, 3 + d], tri_f[t, 6 + d]) - cut
+            b = max(tri_f[t, d], tri_f[t, 3 + d], tri_f[t, 6 + d]) + cut
+            k_lo[d] = max(int(math.floor((a - lo[d]) / h[d])), 0)
+            k_hi[d] = min(int(math.floor((b - lo[d]) / h[d])), dims[d] - 1)
+        for cz in range(k_lo[2], k_hi[2] + 1):
+            for cy in range(k_lo[1], k_hi[1] + 1):
+                for cx in range(k_lo[0], k_hi[0] + 1):
+                    px = lo[0] + (cx + 0.5) * h[0]
+                    py = lo[1] + (cy + 0.5) * h[1]
+                    pz = lo[2] + (cz + 0.5) * h[2]
+                    if wall_rows.triangle_distance_sq(t, px, py, pz, tri_f) > cut_sq:
+                        continue
+                    c = cx + dims[0] * (cy + dims[1] * cz)
+                    if count_only:
+                        start[c + 1] += 1
+                    else:
+                        members[fill[c]] = t
+                        fill[c] += 1
+                    total += 1
+    return total
+
+
+@parallel_kernel
+def _candidates(n, x, radius, reach, tri_f, lo, h, dims, start, members, fill, offsets, out):
+    """Count (``fill`` False: into offsets[i + 1]) or write each row's candidates."""
+    for i in prange(n):
+        c = 0
+        stride = 1
+        for d in range(3):
+            k = int(math.floor((x[i, d] - lo[d]) / h[d]))
+            k = min(max(k, 0), dims[d] - 1)
+            c += k * stride
+            stride *= dims[d]
+        cut = radius[i] + reach
+        cut_sq = cut * cut
+        m = 0
+        base = offsets[i] if fill else 0
+        for s in range(start[c], start[c + 1]):
+            t = members[s]
+            if wall_rows.triangle_distance_sq(t, x[i, 0], x[i, 1], x[i, 2], tri_f) < cut_sq:
+                if fill:
+                    out[base + m] = t
+                m += 1
+        if not fill:
+            offsets[i + 1] = m
+
+
+@jit
+def nearest_triangles(n, x, offsets, tris, tri_f):
+    """(distance (m), triangle) of each row's nearest candidate (inf, -1 without one)."""
+    dist = np.full(n, np.inf)
+    best = np.full(n, -1, dtype=np.int64)
+    for i in range(n):
+        for e in range(offsets[i], offsets[i + 1]):
+            d2 = wall_rows.triangle_distance_sq(tris[e], x[i, 0], x[i, 1], x[i, 2], tri_f)
+            if d2 < dist[i] * dist[i]:
+                dist[i] = math.sqrt(d2)
+                best[i] = tris[e]
+    return dist, best
+
+
+class TriangleGrid:
+    """The binned triangles of one pose, for the candidate lists of one build."""
+
+    def __init__(self, tri_f, lo, hi, pad):
+        lo = np.asarray(lo, dtype=np.float64)
+        hi = np.asarray(hi, dtype=np.float64)
+        ext = hi - lo
+        h = np.maximum(ext / MAX_CELLS, 2.0 * pad)
+        dims = np.maximum(np.ceil(ext / h).astype(np.int64), 1)
+        h = ext / dims
+        start = np.zeros(int(np.prod(dims)) + 1, dtype=np.int64)
+        none = np.zeros(0, dtype=np.int64)
+        _bin(tri_f, lo, h, dims, pad, True, start, none)
+        np.cumsum(start, out=start)
+        members = np.empty(int(start[-1]), dtype=np.int64)
+        _bin(tri_f, lo, h, dims, pad, False, start, members)
+        self.tri_f, self.lo, self.h, self.dims = tri_f, lo, h, dims
+        self.start, self.members = start, members
+
+    def candidates(self, n, x, radius, reach):
+        """(offsets (n + 1), triangle ids): each row's triangles within R + reach."""
+        offsets = np.zeros(n + 1, dtype=np.int64)
+        none = np.zeros(0, dtype=np.int64)
+        args = (x, radius, reach, self.tri_f, self.lo, self.h, self.dims, self.start,
+                self.members)
+        _candidates(n, *args, False, offsets, none)
+        np.cumsum(offsets, out=offsets)
+        out = np.empty(int(offsets[-1]), dtype=np.int64)
+        _candidates(n, *args, True, offsets, out)
+        return offsets, out
