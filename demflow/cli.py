@@ -236,6 +236,25 @@ def resume(checkpoint, steps, out_dir, threads, quiet, device, overwrite):
     _execute(make, None, quiet, comm)
 
 
+
+def _with_input_warnings(make):
+    """make()'s result and the warnings about the scene's input (a mesh's dropped triangles)
+    as text, so that they reach the run's log rather than only stderr."""
+    import warnings
+
+    from .geometry.stl import MeshWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", MeshWarning)
+        made = make()
+    notes = []
+    for w in caught:
+        if issubclass(w.category, MeshWarning):
+            notes.append(str(w.message))
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return made, notes
+
 def _execute(make_sim, steps, quiet, comm):
     """Build (or take) the simulation, run it with a progress bar, report; everything said
     goes to the run's log.txt as well (:class:`demflow.io.log.RunLog`)."""
@@ -248,7 +267,9 @@ def _execute(make_sim, steps, quiet, comm):
     sim = None
     signals.install()
     try:
-        sim = make_sim()
+        sim, notes = _with_input_warnings(make_sim)
+        for w in notes:
+            say(f"warning: {w}")
         if sim.resumed:
             say(f"resuming {sim.ctx.resumed_from} at step {sim.state.step:,} "
                 f"(t = {sim.state.time:.6g} s)")

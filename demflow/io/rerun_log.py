@@ -4,7 +4,11 @@ Entity paths (all lengths in m, times in s):
 
 * ``world/particles``            Points3D, radii, coloured by owning rank (or by speed)
 * ``world/partitions/rank<r>``   Boxes3D: the RCB box of rank r, logged at each repartition
-* ``world/walls``                static: the domain box (Boxes3D) and plane normals (Arrows3D)
+* ``world/walls/<wall>``         the domain box (Boxes3D), other planes' normals (Arrows3D),
+                                 cylinders and meshes (Mesh3D); static, or logged at each
+                                 log where the wall moves
+* ``walls/<wall>/force_x`` ..    the force (N) and torque (N m) on each wall
+                                 (``force_x .. force_z``, ``torque_x .. torque_z``)
 * ``timing/rank<r>/<stage>``     seconds per step spent in each stage, over the last interval
 * ``balance/load/rank<r>``       kernel seconds since the last repartition
 * ``balance/weight/rank<r>``     the RCB weight (capacity) of rank r
@@ -103,16 +107,33 @@ class RerunRecording:
                 centers=[(lo + hi) / 2], half_sizes=[(hi - lo) / 2], labels=[f"rank {r}"],
                 colors=[PALETTE[r % len(PALETTE)]]))
 
-    def walls(self, lo, hi, box: bool, points, normals) -> None:
+    def walls(self, lo, hi, box: bool, surfaces, static: bool) -> None:
+        """The walls of :func:`demflow.scenes.wall_mesh.wall_surfaces` that are ``static``
+        (logged once) or moving (logged at each call): the domain box as a wire box, every
+        other plane as an arrow along its normal from its point, cylinders and meshes as
+        triangle meshes."""
         lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
-        if box:
+        if box and static:
             self.stream.log("world/walls/box", self.rr.Boxes3D(
                 centers=[(lo + hi) / 2], half_sizes=[(hi - lo) / 2], colors=[[160, 160, 160]]),
                 static=True)
-        if len(points):
-            size = 0.1 * float(np.max(hi - lo))
-            self.stream.log("world/walls/planes", self.rr.Arrows3D(
-                origins=points, vectors=np.asarray(normals) * size), static=True)
+        size = 0.1 * float(np.max(hi - lo))
+        for name, verts, tris, moving, plane in surfaces:
+            if moving == static or (plane and name.startswith("box")):
+                continue
+            entity = f"world/walls/{entity_name(name)}"
+            if plane:
+                if verts.shape[0] == 0:
+                    continue
+                point = verts.mean(axis=0)
+                normal = np.cross(verts[1] - verts[0], verts[2] - verts[0])
+                normal /= np.linalg.norm(normal)
+                self.stream.log(entity, self.rr.Arrows3D(origins=[point], vectors=[normal * size]),
+                                static=static)
+            else:
+                self.stream.log(entity, self.rr.Mesh3D(
+                    vertex_positions=verts.astype(np.float32), triangle_indices=tris.astype(np.uint32),
+                    albedo_factor=[150, 150, 170]), static=static)
 
     def scalar(self, entity: str, value: float) -> None:
         self.stream.log(entity, self.rr.Scalars(float(value)))
@@ -122,13 +143,23 @@ class RerunRecording:
         self.stream.disconnect()
 
 
+def entity_name(name: str) -> str:
+    """A wall's name as one part of a rerun entity path ("mesh 0 (hopper.stl)" ->
+    "mesh_0_hopper_stl")."""
+    import re
+
+    return re.sub(r"[^A-Za-z0-9]+", "_", name).strip("_")
+
+
 def timing_units(name: str) -> str:
     """The unit of a timings.h5 dataset."""
     if name.startswith("stage/") or name in ("communication", "wait"):
         return "s per step"
     return {"time": "s", "load": "s (kernel time since the last repartition)",
             "step": "1", "lambda": "1", "weight": "1 (share of the particles' cost)",
-            "owned": "1 (particles)", "ghosts": "1 (particles)"}.get(name, "1")
+            "owned": "1 (particles)", "ghosts": "1 (particles)",
+            "wall_load": "N (force on each wall: columns 0-2), N m (torque about its reference "
+                         "point: columns 3-5)"}.get(name, "1")
 
 
 class TimingFile:
@@ -145,9 +176,12 @@ class TimingFile:
         self.f.attrs["stages"] = self.stages
         self.n = 0
 
-    def append(self, step, time, lam, table: dict) -> None:
+    def append(self, step, time, lam, table: dict, whole: dict | None = None) -> None:
+        """One row: ``table`` maps names to one value per rank, ``whole`` to global arrays
+        (the walls' loads, (walls, 6))."""
         rows = {"step": np.array([step]), "time": np.array([time]), "lambda": np.array([lam])}
         rows.update({k: np.asarray(v, dtype=float)[None, :] for k, v in table.items()})
+        rows.update({k: np.asarray(v, dtype=float)[None] for k, v in (whole or {}).items()})
         for k, v in rows.items():
             if k not in self.f:
                 d = self.f.create_dataset(k, data=v, maxshape=(None,) + v.shape[1:],

@@ -7,6 +7,12 @@ Layout of ``snapshots.h5`` (SI units; rows ordered by global id):
     /snapshots/<step>      datasets id (N,), x, v, omega (N, 3), radius (N,)
                            attrs step, time, ke_trans, ke_rot, pe_grav, pe_elastic, contacts
     /totals/<name>         one row per snapshot: step, time and every total above
+    /totals/wall_load      (snapshots, walls, 6): force (N) and torque (N m) on each wall,
+                           named by the dataset's attribute ``walls`` (scenes with walls)
+    /walls                 points (V, 3) m and triangles (T, 3): every wall as triangles,
+                           in its pose at the start
+    /snapshots/<step>/wall_points   (V, 3) m: the same points in the snapshot's pose, where
+                           walls move (the XDMF's walls grid follows them)
 
 The file is flushed after every snapshot, so a crash loses at most the snapshot in progress.
 Two back ends, one layout, as for checkpoints (``slabs.backend``): with several ranks and an
@@ -34,7 +40,9 @@ UNITS = {"id": "1", "x": "m", "v": "m/s", "omega": "rad/s", "radius": "m", "forc
          "tangential_force": "N (on the lower id)", "wall_points": "m",
          "wall_triangles": "1 (indices into points)", "step": "1", "time": "s",
          "ke_trans": "J", "ke_rot": "J", "pe_grav": "J", "pe_elastic": "J",
-         "contacts_total": "1 (touching particle pairs)", "wall_contacts": "1"}
+         "contacts_total": "1 (touching particle pairs)", "wall_contacts": "1",
+         "wall_load": "N (force on the wall: columns 0-2), N m (torque about its reference "
+                      "point: columns 3-5)"}
 TOTAL_KEYS = ("step", "time", "ke_trans", "ke_rot", "pe_grav", "pe_elastic", "contacts",
               "wall_contacts")
 
@@ -72,7 +80,8 @@ class SnapshotWriter:
                              int(snaps[name]["id"].shape[0]),
                              tuple(k for k in EXTRA_FIELDS if k in snaps[name]),
                              int(snaps[name]["network/pair"].shape[0])
-                             if "network" in snaps[name] else 0) for name in sorted(snaps)]
+                             if "network" in snaps[name] else 0, "wall_points" in snaps[name])
+                            for name in sorted(snaps)]
             if "walls" in self.file:
                 self.n_wall_points = int(self.file["walls/points"].shape[0])
                 self.n_wall_triangles = int(self.file["walls/triangles"].shape[0])
@@ -110,12 +119,14 @@ class SnapshotWriter:
         return self.comm is None or self.comm.rank == 0
 
     def write(self, step: int, time: float, gid, x, v, omega, radius, totals: dict,
-              extra: dict | None = None, network=None) -> None:
+              extra: dict | None = None, network=None, wall_load=None,
+              wall_names=(), wall_points=None) -> None:
         """One snapshot: this process's rows (all of them, gathered, or with ``comm`` this
         rank's own), the global totals, optional per-particle ``extra`` columns (name ->
         rows in the order of ``gid``) and the contact ``network`` (pairs (M, 2) of ids,
         normal force (M,), tangential force (M, 3); every pair, sorted, on the process that
-        writes the sidecar, none elsewhere)."""
+        writes the sidecar, none elsewhere); ``wall_points``: the walls' vertices in this
+        snapshot's pose where walls move (the triangles of ``/walls`` over them)."""
         name = f"{step:010d}"
         extra = extra or {}
         self._ensure_room(gid, x, v, omega, radius, *extra.values(),
@@ -138,6 +149,17 @@ class SnapshotWriter:
         m = 0
         if network is not None:
             m = self._network(g, network)
+        if wall_points is not None:
+            ds = g.create_dataset("wall_points", shape=wall_points.shape, dtype=np.float64)
+            ds.attrs["units"] = UNITS["wall_points"]
+            if self.comm is None:
+                ds[...] = wall_points
+            else:
+                with ds.collective:
+                    if self.writes_sidecar:
+                        ds[...] = wall_points
+                    else:
+                        ds[0:0] = np.zeros((0, 3))
         g.attrs["step"] = step
         g.attrs["time"] = time
         row = dict(totals, step=step, time=time)
@@ -147,9 +169,20 @@ class SnapshotWriter:
             ds.resize((ds.shape[0] + 1,))
             if self.writes_sidecar:       # one writer for the one new element
                 ds[-1] = row[k]
+        if wall_load is not None:
+            ds = self.file["totals"].get("wall_load")
+            if ds is None:
+                ds = self.file["totals"].create_dataset(
+                    "wall_load", shape=(0,) + wall_load.shape, maxshape=(None,) + wall_load.shape,
+                    dtype=np.float64)
+                ds.attrs["units"] = UNITS["wall_load"]
+                ds.attrs["walls"] = wall_names
+            ds.resize((ds.shape[0] + 1,) + ds.shape[1:])
+            if self.writes_sidecar:
+                ds[-1] = wall_load
         self.file.flush()
         if self.writes_sidecar:
-            self.entries.append((name, time, n_total, tuple(extra), m))
+            self.entries.append((name, time, n_total, tuple(extra), m, wall_points is not None))
             self._write_xdmf(x.dtype.itemsize)
 
     def _network(self, g, network) -> int:
@@ -212,7 +245,7 @@ class SnapshotWriter:
         """The XDMF of one snapshot: its particles (with the optional fields), and, where the
         file holds them, the contact network (lines between the partners' centres, with the
         forces per line) and the walls (triangles), grouped in one spatial collection."""
-        name, time, n, extra, m = entry
+        name, time, n, extra, m, moving_walls = entry
         base = f"{self.path.name}:/snapshots/{name}"
 
         def item(path, dims, number="Float", prec=precision):
@@ -254,13 +287,14 @@ class SnapshotWriter:
                             f"{m} 3", "Vector", "Cell", prec=8) + '      </Grid>\n')
         if self.n_wall_triangles:
             walls = f"{self.path.name}:/walls"
+            points = f"{base}/wall_points" if moving_walls else walls + "/points"
             parts.append(
                 f'      <Grid Name="walls" GridType="Uniform">\n'
                 f'        <Topology TopologyType="Triangle" '
                 f'NumberOfElements="{self.n_wall_triangles}">\n          '
                 f'{item(walls + "/triangles", f"{self.n_wall_triangles} 3", "Int", 8)}\n'
                 f'        </Topology>\n        <Geometry GeometryType="XYZ">\n          '
-                f'{item(walls + "/points", f"{self.n_wall_points} 3", prec=8)}\n'
+                f'{item(points, f"{self.n_wall_points} 3", prec=8)}\n'
                 f'        </Geometry>\n      </Grid>\n')
         if not parts:
             return (f'      <Grid Name="step {int(name)}" GridType="Uniform">\n'
@@ -300,4 +334,7 @@ def _trim(f, from_step: int) -> int:
     keep = int(np.sum(f["totals/step"][:] < from_step))
     for k in TOTAL_KEYS:
         f["totals"][k].resize((keep,))
+    if "wall_load" in f["totals"]:
+        ds = f["totals/wall_load"]
+        ds.resize((keep,) + ds.shape[1:])
     return len(later)

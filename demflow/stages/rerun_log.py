@@ -2,7 +2,8 @@
 
 Every ``output.rerun.every`` steps (and at the end): the decimated particles, each rank's
 timings per stage, load, weight, counts, communication and wait time, and the global
-imbalance, kinetic energy and contact count; at each repartition the RCB boxes.
+imbalance, kinetic energy and contact count, the force and torque on each wall (with the
+recording), the moving walls in their pose; at each repartition the RCB boxes.
 
 All ranks share one recording id. The per-rank numbers (a few floats) are always gathered to
 rank 0. The particles either travel to rank 0 as well (``ranks: gather``), or each rank
@@ -14,9 +15,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..diagnostics import pair_contacts, translational_energy
+from ..diagnostics import pair_contacts, translational_energy, wall_loads
 from ..io.rerun_log import COMM_STAGES, WAIT_STAGES
 from ..pipeline import Stage, Trigger
+
+
+LOAD_LABELS = ("force_x", "force_y", "force_z", "torque_x", "torque_y", "torque_z")
 
 
 class EveryOrRepartition(Trigger):
@@ -79,9 +83,7 @@ class RerunLog(Stage):
         self.logged_boxes = False
         if ctx.rank == 0 and self.record:
             self.rec.at(state.step, state.time)
-            s = ctx.scene
-            self.rec.walls(s.domain.lo, s.domain.hi, s.walls.box,
-                           [p.point for p in s.walls.planes], [p.normal for p in s.walls.planes])
+            self._walls(ctx, static=True)
             self.stage_keys = None
             self.timing = None
         self.v_max = None
@@ -133,6 +135,8 @@ class RerunLog(Stage):
                 self._timings(state, ctx, rows)
             return
         pts = self._points(state, ctx)
+        # collective: every rank takes part in the sum
+        load = wall_loads(state, ctx) if ctx.walls.any else None
         if ctx.size > 1:
             rows = ctx.comm.gather(row, root=0)
             if self.merge:
@@ -154,7 +158,16 @@ class RerunLog(Stage):
         if ctx.boxes is not None and (getattr(state, "repartition", False) or not self.logged_boxes):
             rec.boxes(np.asarray(ctx.boxes), range(ctx.size))
             self.logged_boxes = True
-        weights = self._timings(state, ctx, rows)
+        weights = self._timings(state, ctx, rows, load)
+        if ctx.walls.moving:
+            ctx.walls.pose(state.time)       # the walls where the particles are now
+            self._walls(ctx, static=False)
+        if load is not None:
+            from ..io.rerun_log import entity_name
+
+            for name, row in zip(ctx.walls.wall_names(), load):
+                for label, value in zip(LOAD_LABELS, row):
+                    rec.scalar(f"walls/{entity_name(name)}/{label}", value)
         for r, rw in enumerate(rows):
             for k in self.stage_keys:
                 rec.scalar(f"timing/rank{r}/{k}", rw["stages"].get(k, 0.0))
@@ -168,8 +181,15 @@ class RerunLog(Stage):
         rec.scalar("global/kinetic_energy", sum(rw["ke"] for rw in rows))
         rec.scalar("global/contacts", sum(rw["contacts"] for rw in rows))
 
-    def _timings(self, state, ctx, rows):
-        """Rank 0: one row of timings.h5; returns the weights it wrote."""
+    def _walls(self, ctx, static: bool) -> None:
+        from ..scenes.wall_mesh import wall_surfaces
+
+        s = ctx.scene
+        self.rec.walls(s.domain.lo, s.domain.hi, s.walls.box, wall_surfaces(ctx.walls), static)
+
+    def _timings(self, state, ctx, rows, load=None):
+        """Rank 0: one row of timings.h5 (with the walls' loads where the recording has
+        them); returns the weights it wrote."""
         if self.timing is None:
             from ..io.rerun_log import TimingFile
 
@@ -177,6 +197,8 @@ class RerunLog(Stage):
             self.stage_keys = [k for k in ctx.stage_keys if k != self.key]
             self.timing = TimingFile(ctx.out_dir / "timings.h5", ctx.size, self.stage_keys,
                                      ctx.scene.name)
+            if ctx.walls.any:
+                self.timing.f.attrs["walls"] = ctx.walls.wall_names()
         weights = ctx.weights if ctx.weights is not None else np.ones(1)
         table = {f"stage/{k}": [rw["stages"].get(k, 0.0) for rw in rows] for k in self.stage_keys}
         table.update({"load": [rw["load"] for rw in rows], "weight": list(weights),
@@ -184,7 +206,8 @@ class RerunLog(Stage):
                       "ghosts": [rw["ghosts"] for rw in rows],
                       "communication": [rw["comm"] for rw in rows],
                       "wait": [rw["wait"] for rw in rows]})
-        self.timing.append(state.step, state.time, ctx.lam, table)
+        self.timing.append(state.step, state.time, ctx.lam, table,
+                           None if load is None else {"wall_load": load})
         return weights
 
     def teardown(self, state, ctx):

@@ -46,11 +46,10 @@ class Snapshots(Stage):
             if self.writer.trimmed and ctx.echo is not None:
                 ctx.echo(f"resumed at step {state.step:,}: {self.writer.trimmed} snapshot(s) "
                          f"from that step on are written anew")
-            if ctx.wall_points.shape[0]:
-                from ..scenes.wall_mesh import wall_triangles
+            if ctx.walls.any:
+                from ..scenes.wall_mesh import all_wall_triangles
 
-                self.writer.walls(*wall_triangles(ctx.wall_points, ctx.wall_normals,
-                                                  ctx.scene.domain.lo, ctx.scene.domain.hi))
+                self.writer.walls(*all_wall_triangles(ctx.walls))
         if cfg.vtk and ctx.rank == 0:
             from ..io.vtk import VtkSeries
 
@@ -59,11 +58,12 @@ class Snapshots(Stage):
     def run(self, state, ctx):
         import numpy as np
 
-        from ..diagnostics import contact_counts, contact_network
+        from ..diagnostics import contact_counts, contact_network, wall_loads
 
         p = state.particles
         n = p.n_owned
         sums = totals(state, ctx)
+        load = wall_loads(state, ctx) if ctx.walls.any else None
         extra = {}
         for k in self.fields:
             extra[k] = contact_counts(state, ctx) if k == "contacts" else getattr(p, k)[:n]
@@ -85,9 +85,17 @@ class Snapshots(Stage):
             if ctx.rank == 0:
                 gathered = [np.concatenate([q[k] for q in parts]) for k in range(len(fields))]
         rows = fields if self.collective else gathered
+        wall_points = None
+        if self.writer is not None and ctx.walls.moving:
+            from ..scenes.wall_mesh import all_wall_triangles
+
+            ctx.walls.pose(state.time)       # the walls where the particles are now
+            wall_points = all_wall_triangles(ctx.walls)[0]
         if self.writer is not None:
             self.writer.write(state.step, state.time, *rows[:5], sums,
-                              extra=dict(zip(names, rows[5:])), network=network)
+                              extra=dict(zip(names, rows[5:])), network=network,
+                              wall_load=load, wall_names=ctx.walls.wall_names(),
+                              wall_points=wall_points)
         if self.vtk is not None:
             self.vtk.write(state.step, state.time, *gathered[:5],
                            dict(zip(names, gathered[5:])), network)
