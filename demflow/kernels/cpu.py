@@ -255,7 +255,6 @@ def gather_contacts(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_g
         torque[i, 2] = tz
 
 
-@parallel_kernel
 def wall_forces(n_listed, rows_, x, v, w, radius, mass, mat, geo, e_wall, g_wall, prm, opt,
                 wall_spring, wall_touch, tri_f, tri_i, verts, vert_off, vert_adj, mesh_motion,
                 tri_off, tri_list, mesh_hist, mesh_tag, force, torque, loads):
@@ -265,7 +264,41 @@ def wall_forces(n_listed, rows_, x, v, w, radius, mass, mat, geo, e_wall, g_wall
     wall before the next list build (:func:`near_walls`), or every row. Gravity follows in
     :func:`body_force`, so each sum runs as on the GPU: contacts, walls, then m g. With
     ``loads`` (n_listed, walls, 6) not empty, each wall's share of each row's contacts goes
-    to it (the walls' loads, :mod:`demflow.diagnostics`)."""
+    to it (the walls' loads, :mod:`demflow.diagnostics`).
+
+    Without meshes (``tri_off`` empty) the analytic walls' kernel runs: the mesh code inlined
+    into the same loop made the plane walls 3x slower (tools/bench_walls.py)."""
+    if tri_off.shape[0] == 0:
+        analytic_wall_forces(n_listed, rows_, x, v, w, radius, mass, mat, geo, e_wall, g_wall,
+                             prm, opt, wall_spring, wall_touch, force, torque, loads)
+    else:
+        mesh_wall_forces(n_listed, rows_, x, v, w, radius, mass, mat, geo, e_wall, g_wall, prm,
+                         opt, wall_spring, wall_touch, tri_f, tri_i, verts, vert_off, vert_adj,
+                         mesh_motion, tri_off, tri_list, mesh_hist, mesh_tag, force, torque,
+                         loads)
+
+
+@parallel_kernel
+def analytic_wall_forces(n_listed, rows_, x, v, w, radius, mass, mat, geo, e_wall, g_wall, prm,
+                         opt, wall_spring, wall_touch, force, torque, loads):
+    """:func:`wall_forces` for scenes without meshes (:func:`wall_rows.analytic_walls_row`)."""
+    for t in prange(n_listed):
+        i = rows_[t]
+        res = wall_rows.analytic_walls_row(i, x, v, w, radius, mass, mat, geo, e_wall, g_wall,
+                                           prm, opt, wall_spring, wall_touch, t, loads)
+        force[i, 0] += res[0]
+        force[i, 1] += res[1]
+        force[i, 2] += res[2]
+        torque[i, 0] += res[3]
+        torque[i, 1] += res[4]
+        torque[i, 2] += res[5]
+
+
+@parallel_kernel
+def mesh_wall_forces(n_listed, rows_, x, v, w, radius, mass, mat, geo, e_wall, g_wall, prm, opt,
+                     wall_spring, wall_touch, tri_f, tri_i, verts, vert_off, vert_adj,
+                     mesh_motion, tri_off, tri_list, mesh_hist, mesh_tag, force, torque, loads):
+    """:func:`wall_forces` for scenes with meshes (:func:`wall_rows.wall_row`)."""
     for t in prange(n_listed):
         i = rows_[t]
         res = wall_rows.wall_row(i, x, v, w, radius, mass, mat, geo, e_wall, g_wall, prm, opt,

@@ -63,6 +63,7 @@ _pair_pass_row = _DEV["pair_pass_row"]
 _gather_pass_row = _DEV["gather_pass_row"]
 _gather_contacts_row = _DEV["gather_contacts_row"]
 _wall_row = _DEV["wall_row"]
+_analytic_walls_row = _DEV["analytic_walls_row"]
 _guard_row = _DEV["guard_row"]
 
 
@@ -345,6 +346,26 @@ def wall_forces(n, x, v, w, radius, mass, mat, geo, e_wall, g_wall, prm, opt, wa
         res = _wall_row(i, x, v, w, radius, mass, mat, geo, e_wall, g_wall, prm, opt,
                         wall_spring, wall_touch, tri_f, tri_i, verts, vert_off, vert_adj,
                         mesh_motion, tri_off, tri_list, mesh_hist, mesh_tag, i, loads)
+        for d in range(3):
+            if assign:
+                force[i, d] = res[d]
+                torque[i, d] = res[3 + d]
+            else:
+                force[i, d] += res[d]
+                torque[i, d] += res[3 + d]
+            if gravity:
+                force[i, d] += mass[i] * g[d]
+
+
+@cuda.jit(cache=True)
+def analytic_wall_forces(n, x, v, w, radius, mass, mat, geo, e_wall, g_wall, prm, opt,
+                         wall_spring, wall_touch, g, gravity, force, torque, assign, loads):
+    """:func:`wall_forces` for scenes without meshes: the mesh code, inlined, would cost every
+    thread its registers."""
+    i = cuda.grid(1)
+    if i < n:
+        res = _analytic_walls_row(i, x, v, w, radius, mass, mat, geo, e_wall, g_wall, prm, opt,
+                                  wall_spring, wall_touch, i, loads)
         for d in range(3):
             if assign:
                 force[i, d] = res[d]

@@ -250,14 +250,19 @@ class CudaWalls(_OnDevice, Walls):
             t_count = walls.mesh.n_triangles
             d.set_candidates(np.arange(n + 1, dtype=np.int64) * t_count,
                              np.tile(np.arange(t_count, dtype=np.int64), n))
-        if n:
+        opt = self.d_opt_setup if ctx.priming else self.d_opt
+        if n and walls.mesh is None:
+            k.analytic_wall_forces[k.blocks(n), k.THREADS](
+                n, a["x"], a["v"], a["omega"], a["radius"], a["mass"], a["material"], d.geo,
+                d.e_wall, d.g_wall, self.d_prm, opt, a["wall_spring"], a["wall_touch"],
+                d.gravity, self.gravity, a["force"], a["torque"], self.assign, d.no_loads)
+        elif n:
             k.wall_forces[k.blocks(n), k.THREADS](
                 n, a["x"], a["v"], a["omega"], a["radius"], a["mass"], a["material"], d.geo,
-                d.e_wall, d.g_wall, self.d_prm, self.d_opt_setup if ctx.priming else self.d_opt,
-                a["wall_spring"], a["wall_touch"], d.tri_f, d.tri_i, d.verts, d.vert_off,
-                d.vert_adj, d.mesh_motion, d.tri_off, d.tri_list, a["mesh_hist"],
-                a["mesh_tag"], d.gravity, self.gravity, a["force"], a["torque"], self.assign,
-                d.no_loads)
+                d.e_wall, d.g_wall, self.d_prm, opt, a["wall_spring"], a["wall_touch"],
+                d.tri_f, d.tri_i, d.verts, d.vert_off, d.vert_adj, d.mesh_motion, d.tri_off,
+                d.tri_list, a["mesh_hist"], a["mesh_tag"], d.gravity, self.gravity,
+                a["force"], a["torque"], self.assign, d.no_loads)
         d.synchronize()
 
 

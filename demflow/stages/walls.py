@@ -85,16 +85,22 @@ class Walls(Stage):
         if self.assign:
             p.force[:n] = 0.0
             p.torque[:n] = 0.0
-        mesh = mesh_arrays(ctx, nl)
-        if walls.mesh is not None and mesh[6].shape[0] != n + 1:
-            # no list build (a single particle): every row tests every triangle
-            t_count = walls.mesh.n_triangles
-            mesh = mesh[:6] + (np.arange(n + 1, dtype=np.int64) * t_count,
-                               np.tile(np.arange(t_count, dtype=np.int64), n))
-        cpu.wall_forces(rows.shape[0], rows, p.x, p.v, p.omega, p.radius, p.mass, p.material,
-                        walls.geo, t.e_wall, t.g_wall, self.prm,
-                        self.opt_setup if ctx.priming else self.opt, p.wall_spring, p.wall_touch,
-                        *mesh, p.mesh_hist, p.mesh_tag, p.force, p.torque, NO_LOADS)
+        opt = self.opt_setup if ctx.priming else self.opt
+        if walls.mesh is None:
+            cpu.analytic_wall_forces(rows.shape[0], rows, p.x, p.v, p.omega, p.radius, p.mass,
+                                     p.material, walls.geo, t.e_wall, t.g_wall, self.prm, opt,
+                                     p.wall_spring, p.wall_touch, p.force, p.torque, NO_LOADS)
+        else:
+            mesh = mesh_arrays(ctx, nl)
+            if mesh[6].shape[0] != n + 1:
+                # no list build (a single particle): every row tests every triangle
+                t_count = walls.mesh.n_triangles
+                mesh = mesh[:6] + (np.arange(n + 1, dtype=np.int64) * t_count,
+                                   np.tile(np.arange(t_count, dtype=np.int64), n))
+            cpu.mesh_wall_forces(rows.shape[0], rows, p.x, p.v, p.omega, p.radius, p.mass,
+                                 p.material, walls.geo, t.e_wall, t.g_wall, self.prm, opt,
+                                 p.wall_spring, p.wall_touch, *mesh, p.mesh_hist, p.mesh_tag,
+                                 p.force, p.torque, NO_LOADS)
         if self.gravity:
             cpu.body_force(n, p.mass, self.g, p.force, False)
 
