@@ -35,3 +35,26 @@ def test_reference_packings_have_the_published_sizes():
         assert scene.domain.hi == (1.0, 1.0, 1.0) and scene.walls.box
         assert lattice.speed == (0.0, 0.1)
         assert scene.time.dt == 1e-8 and scene.time.steps == 10000
+
+
+def test_shipped_meshes_are_what_the_script_writes():
+    """configs/geometry/*.stl are tools/make_geometry.py's output (float32, as STL stores)."""
+    import subprocess
+    import sys
+
+    root = Path(__file__).parent.parent
+    res = subprocess.run([sys.executable, str(root / "tools" / "make_geometry.py"), "--check"],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_hopper_and_drum_have_their_geometry():
+    from demflow.config import load_scene
+
+    root = Path(__file__).parent.parent / "configs"
+    hopper, _ = load_scene(root / "hopper.yaml")
+    assert hopper.walls.meshes[0].file == "geometry/hopper.stl"
+    assert (root / hopper.walls.meshes[0].file).is_file()
+    drum, _ = load_scene(root / "drum.yaml")
+    assert drum.walls.cylinders[0].motion.omega > 0
+    assert all(p.motion is not None for p in drum.walls.planes)

@@ -2,7 +2,7 @@
 simulator, ``NUMBA_ENABLE_CUDASIM=1``, which numba reads at import) is chosen before numba
 loads. Each case prints one JSON object; ``test_cuda_backend.py`` asserts on it.
 
-    python tests/gpu/cases.py compare|scan|neighbours|rows
+    python tests/gpu/cases.py compare|scan|neighbours|rows|walls
 """
 
 from __future__ import annotations
@@ -58,6 +58,67 @@ def case_compare():
     cpu32 = run(scene("two_pass", "float32"), "cpu")
     res["cpu_float32"] = {k: float(np.abs(cpu32[k] - ref[k]).max() / np.abs(ref[k]).max())
                           for k in ("x", "v", "omega", "force")}
+    return res
+
+
+def wall_scene(mesh_file):
+    """72 spheres thrown at 0.3-0.8 m/s onto a moving mesh belt inside a turning drum with
+    turning end plates: plane, cylinder and triangle contacts, each moving, from the start."""
+    turning = {"rpm": 120, "axis": [0, 1, 0], "origin": [0, 0, 0]}
+    d = scene()
+    d.update(domain={"lo": [-0.03, -0.03, -0.03], "hi": [0.03, 0.03, 0.03]},
+             walls={"cylinders": [{"point": [0, 0, 0], "axis": [0, 1, 0], "radius": 0.01837,
+                                   "motion": {"rpm": 120}}],
+                    "planes": [{"point": [0, -0.0081, 0], "normal": [0, 1, 0],
+                                "motion": turning},
+                               {"point": [0, 0.0081, 0], "normal": [0, -1, 0],
+                                "motion": turning}],
+                    "meshes": [{"file": mesh_file, "translate": [0, 0, -0.015],
+                                "motion": {"velocity": [0.05, 0, 0]}}]})
+    d["particles"][0]["lattice"].update(
+        region={"lo": [-0.012, -0.008, -0.015], "hi": [0.012, 0.008, -0.003]},
+        cells=[6, 4, 3])
+    return d
+
+
+def case_walls():
+    """Moving planes, cylinders and meshes: the CUDA wall kernel against the CPU's, with the
+    wall loads (taken from the device state) and the mesh contact history."""
+    import tempfile
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "geometry"))
+    from meshes import square, write_stl
+
+    from demflow.diagnostics import wall_loads
+    from helpers import steps
+
+    def loads(sim):
+        if sim.state.device is not None:
+            sim.state.device.download(sim.state)
+        return wall_loads(sim.state, sim.ctx)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        belt = write_stl(Path(tmp) / "belt.stl", square(0.012))
+        out = {}
+        for device in ("cpu", "cuda"):
+            sim = make_sim(wall_scene(belt), device=device)
+            history = np.array(steps(sim, STEPS, loads))      # (steps, walls, 6)
+            got = {k: v.astype(np.float64) for k, v in sim.owned_sorted().items()}
+            p = sim.state.particles
+            order = np.argsort(p.gid[:p.n_owned])
+            got["mesh_hist"] = p.mesh_hist[:p.n_owned][order].astype(np.float64)
+            got["loads"] = history
+            got["builds"] = sim.state.n_builds
+            out[device] = got
+    ref, dev = out["cpu"], out["cuda"]
+    # the steps at which each wall (plane, plane, cylinder, mesh) carried a load
+    res = {"builds": ref["builds"],
+           "touched": [int(np.count_nonzero(np.abs(ref["loads"][:, q, :3]).sum(axis=1)))
+                       for q in range(4)]}
+    for k in ("x", "v", "omega", "force", "mesh_hist", "loads"):
+        scale = np.abs(ref[k]).max()
+        res[k] = float(np.abs(dev[k] - ref[k]).max() / scale) if scale > 0 else -1.0
+    res["ids"] = bool(np.array_equal(ref["gid"], dev["gid"]))
     return res
 
 

@@ -130,3 +130,15 @@ def test_device_rows_match_the_host_rows():
     assert res["springs"] > 0 and res["springs_equal"]
     assert res["sizes"][:2] == res["sizes"][2:]
     assert all(res["arrays_equal"].values()), res["arrays_equal"]
+
+
+def test_cuda_walls_agree_with_cpu(report):
+    """Moving planes, a turning cylinder and a moving mesh: the CUDA wall kernel (the same
+    wall row as the CPU's) gives the CPU's trajectory, wall loads and mesh history to
+    rounding (float64; 1e-9 of the largest value, as for the pair kernels)."""
+    r = case("walls")
+    assert r["ids"] and r["builds"] >= 2
+    assert all(t > 0 for t in r["touched"]), "every kind of wall must be touched"
+    for k in ("x", "v", "omega", "force", "mesh_hist", "loads"):
+        report(f"cuda walls against cpu: {k} (rel. to max)", r[k], 0.0, 1e-9)
+        assert 0.0 <= r[k] <= 1e-9, (k, r[k])
