@@ -4,7 +4,9 @@ A: this checkout; B: the tree given by --against (for example the commit before 
 row: `git worktree add /tmp/before <commit>`). Both run the same dense box of touching
 spheres (tools/bench_kernels.py's scene), alternately (A B A B ...), each in a process of its
 own; the script reports particle-steps/s of the time loop and the walls stage's seconds per
-particle-step, their ratios, and writes benchmarks/walls.md. With --hopper it also times
+particle-step, their ratios; then the same box with its walls as a mesh of 12 triangles
+against the planes (this checkout: the cost of mesh contacts); and writes
+benchmarks/walls.md. With --hopper it also times
 configs/hopper.yaml (this checkout only: a triangle mesh of 1,920 triangles).
 
     python tools/bench_walls.py --against /tmp/before [--cells 32 32 32] [--steps 200]
@@ -41,12 +43,20 @@ def worker(tree: str, what: str, cells, steps: int, threads: int) -> dict:
     if not Path(demflow.__file__).resolve().is_relative_to(Path(tree).resolve()):
         raise SystemExit(f"demflow came from {demflow.__file__}, not from {tree}")
 
-    if what == "box":
+    if what in ("box", "box-mesh"):
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         from bench_kernels import dense_scene
 
         scene, text = dense_scene(cells, "two_pass", steps)
         path = "<bench>"
+        if what == "box-mesh":       # the same six walls as a mesh of 12 triangles
+            import tempfile
+
+            d = yaml.safe_load(text)
+            d["walls"] = {"meshes": [{"file": box_stl(Path(tempfile.mkdtemp()),
+                                                       d["domain"]["lo"], d["domain"]["hi"])}]}
+            text = yaml.safe_dump(d)
+            scene = parse_scene(text, path)
     else:
         path = str(Path(tree) / "configs" / "hopper.yaml")
         scene, text = load_scene(path)
@@ -63,6 +73,28 @@ def worker(tree: str, what: str, cells, steps: int, threads: int) -> dict:
     return {"rate": n_part * steps / t["loop"], "walls": t.get("walls", 0.0) / (n_part * steps),
             "share": t.get("walls", 0.0) / t["loop"], "particles": n_part,
             "threads": numba.get_num_threads()}
+
+
+def box_stl(folder: Path, lo, hi) -> str:
+    """The faces of the box [lo, hi] as 12 triangles, written as binary STL."""
+    import numpy as np
+    from stl import mesh as stl_mesh
+
+    tri = []
+    for axis in range(3):
+        u, w = [a for a in range(3) if a != axis]
+        for side in (lo[axis], hi[axis]):
+            quad = []
+            for cu, cw in ((lo[u], lo[w]), (hi[u], lo[w]), (hi[u], hi[w]), (lo[u], hi[w])):
+                p = [0.0, 0.0, 0.0]
+                p[axis], p[u], p[w] = side, cu, cw
+                quad.append(p)
+            tri += [[quad[0], quad[1], quad[2]], [quad[0], quad[2], quad[3]]]
+    m = stl_mesh.Mesh(np.zeros(len(tri), dtype=stl_mesh.Mesh.dtype))
+    m.vectors[:] = np.asarray(tri)
+    path = folder / "box.stl"
+    m.save(str(path))
+    return str(path)
 
 
 def child(tree, what, cells, steps, threads):
@@ -118,6 +150,24 @@ def main():
               f"{min(rate_ratio):.3f}, max {max(rate_ratio):.3f}); walls stage time: median "
               f"{statistics.median(wall_ratio):.3f} (min {min(wall_ratio):.3f}, max "
               f"{max(wall_ratio):.3f})"]
+    # the cost of mesh contacts: the same box as planes and as a mesh, this checkout
+    flat = {"planes": [], "mesh": []}
+    for _ in range(args.pairs):
+        for label, what in (("planes", "box"), ("mesh", "box-mesh")):
+            r = child(str(ROOT), what, args.cells, args.steps, args.threads)
+            flat[label].append(r)
+            print(f"box as {label:7s} {r['rate']:.4g} particle-steps/s, walls "
+                  f"{1e9 * r['walls']:.3g} ns per particle-step", flush=True)
+    mesh_ratio = [m["rate"] / p["rate"] for p, m in zip(flat["planes"], flat["mesh"])]
+    wall_ratio_m = [m["walls"] / p["walls"] for p, m in zip(flat["planes"], flat["mesh"])]
+    lines += ["", "The same box as six planes and as a mesh of 12 triangles (this checkout, "
+              "alternating):", "", "| walls | particle-steps/s (median) | walls, ns per "
+              "particle-step (median) |", "|---|---|---|"]
+    for label, rs in flat.items():
+        lines.append(f"| {label} | {statistics.median(r['rate'] for r in rs):.4g} | "
+                     f"{1e9 * statistics.median(r['walls'] for r in rs):.3g} |")
+    lines += ["", f"mesh / planes, whole step: median {statistics.median(mesh_ratio):.3f}; "
+              f"walls stage time: median {statistics.median(wall_ratio_m):.2f}"]
     if args.hopper:
         r = child(str(ROOT), "hopper", args.cells, args.hopper, args.threads)
         lines += ["", f"configs/hopper.yaml (a 1,920-triangle mesh and the box), "
