@@ -194,65 +194,11 @@ def gather_pass(n_rows, offsets, split, slot, pair_buf, force, torque):
 def gather_contacts(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, e_tab, g_tab,
                     prm, opt, spring, touching, force, torque, status):
     """The ``gather`` kernel: each particle evaluates all of its pairs itself (both sides
-    evaluate the canonical pair from identical inputs); see rows.gather_contacts_row."""
-    history = opt[O_HISTORY] != 0
+    evaluate the canonical pair from identical inputs; :func:`rows.gather_contacts_row`, the
+    CUDA kernel's row too)."""
     for i in prange(n_rows):
-        gi = gid[i]
-        fx = 0.0
-        fy = 0.0
-        fz = 0.0
-        tx = 0.0
-        ty = 0.0
-        tz = 0.0
-        for k in range(offsets[i], offsets[i + 1]):
-            j = nbr[k]
-            gj = nbr_gid[k]
-            lower = gi < gj
-            if lower:
-                a = np.int64(i)
-                b = np.int64(j)
-            else:
-                a = np.int64(j)
-                b = np.int64(i)
-            sx = 0.0
-            sy = 0.0
-            sz = 0.0
-            if history:
-                sx = spring[k, 0]
-                sy = spring[k, 1]
-                sz = spring[k, 2]
-            res = _pair(a, b, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt, sx, sy, sz)
-            if res[13]:
-                status[0] = STATUS_COINCIDENT
-                status[1] = min(gi, gj)
-            if not res[0]:
-                _clear_entry(k, history, spring, touching)
-                continue
-            touching[k] = 1
-            if history:
-                spring[k, 0] = res[10]
-                spring[k, 1] = res[11]
-                spring[k, 2] = res[12]
-            if lower:
-                fx += res[1]
-                fy += res[2]
-                fz += res[3]
-                tx += res[4]
-                ty += res[5]
-                tz += res[6]
-            else:
-                fx -= res[1]
-                fy -= res[2]
-                fz -= res[3]
-                tx += res[7]
-                ty += res[8]
-                tz += res[9]
-        force[i, 0] = fx
-        force[i, 1] = fy
-        force[i, 2] = fz
-        torque[i, 0] = tx
-        torque[i, 1] = ty
-        torque[i, 2] = tz
+        rows.gather_contacts_row(i, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid,
+                                 e_tab, g_tab, prm, opt, spring, touching, force, torque, status)
 
 
 def wall_forces(n_listed, rows_, x, v, w, radius, mass, mat, geo, e_wall, g_wall, prm, opt,
