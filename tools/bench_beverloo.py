@@ -8,7 +8,8 @@ particles while they settle from a lattice, then moves down at 1 m/s to become t
 that catches the discharge. About 7,800 spheres, d uniform in [2.4, 3.0] mm (mean 2.7 mm),
 E = 5 MPa, e = 0.5, mu = 0.5, rolling friction 0.02, dt = 25 us (0.14 T_R). For each
 D/d the mass below the plate is sampled every 10 ms; W is the slope of a straight line fitted
-to it while the silo still holds more than 40 % of its particles. A straight line through
+to it from t = 0.55 s (0.3 s after the shutter opened: the smallest orifice needs 0.25 s to
+start flowing) while the silo still holds more than 40 % of its particles. A straight line through
 W^(2/5) against D gives C and k; rho_b is the settled bed's mass over its volume (radius 30 mm,
 height the 95th percentile of the centres' heights plus d/2).
 
@@ -43,6 +44,7 @@ G = 9.81
 DT = 2.5e-5            # s
 T_OPEN = 0.25          # s: the shutter opens
 T_END = 1.05           # s
+T_FIT = 0.55           # s: the fits start here (the smallest orifice starts late, by arching)
 SAMPLE = 400           # steps between samples (10 ms)
 
 
@@ -70,6 +72,7 @@ def scene(ratio: float, mesh_file: str) -> dict:
         "contact": {"law": "hertz_mindlin", "restitution": 0.5, "friction": 0.5,
                     "rolling_friction": 0.02},
         "walls": {
+            "box": True,                # the floor and the sides below the silo
             "cylinders": [{"point": [0, 0, 0], "axis": [0, 0, 1], "radius": SILO_R,
                            "inside": True, "length": [0.0, 0.2]}],
             "meshes": [{"file": mesh_file}],
@@ -132,14 +135,19 @@ def measure(path: Path) -> dict:
                 rho_b = float(m[inside].sum()) / (math.pi * SILO_R ** 2 * height)
     t = np.array(times)
     w = np.array(below)
-    # the steady discharge: after the shutter has gone (0.09 s) and an extra 0.05 s, while
-    # more than 40 % of the mass is in the silo
-    sel = (t >= T_OPEN + 0.14) & (w < 0.6 * mass_total)
+    return {**steady_rate(t, w, mass_total), "rho_b": rho_b, "mass_total": mass_total,
+            "t": t.tolist(), "below": w.tolist()}
+
+
+def steady_rate(t, w, mass_total) -> dict:
+    """The slope (kg/s) of the mass discharged from T_FIT on, while more than 40 % of the
+    mass is in the silo."""
+    t, w = np.asarray(t), np.asarray(w)
+    sel = (t >= T_FIT - 1e-9) & (w < 0.6 * mass_total)
     slope, intercept = np.polyfit(t[sel], w[sel], 1)
     resid = w[sel] - (slope * t[sel] + intercept)
-    return {"W": float(slope), "rho_b": rho_b, "samples": int(sel.sum()),
-            "fit_rms_kg": float(np.sqrt(np.mean(resid ** 2))), "mass_total": mass_total,
-            "t": t.tolist(), "below": w.tolist()}
+    return {"W": float(slope), "samples": int(sel.sum()),
+            "fit_rms_kg": float(np.sqrt(np.mean(resid ** 2)))}
 
 
 def fit(runs):
@@ -167,9 +175,10 @@ def plot(runs, f, out: Path) -> None:
         t = np.array(r["t"])
         a.plot(t, np.array(r["below"]) * 1e3, label=f"D/d = {r['ratio']:g}")
     a.axvline(T_OPEN, color="grey", lw=0.8, ls="--")
+    a.axvspan(T_FIT, T_END, color="grey", alpha=0.1, lw=0)
     a.set_xlabel("time (s)")
     a.set_ylabel("mass discharged (g)")
-    a.set_title("discharge (shutter opens at the dashed line)")
+    a.set_title("discharge (shutter opens at the dashed line; fits: shaded)")
     a.legend()
     d = np.array([r["D"] for r in runs])
     y = np.array([r["W"] for r in runs]) ** 0.4
@@ -194,16 +203,27 @@ def main():
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", default=str(ROOT / "benchmarks"))
+    ap.add_argument("--refit", action="store_true",
+                    help="fit the samples of the last run's beverloo_runs.json again")
     args = ap.parse_args()
     out = Path(args.out)
-    with tempfile.TemporaryDirectory() as tmp:
-        with ThreadPoolExecutor(args.jobs) as pool:
-            runs = list(pool.map(lambda q: run_one(q, Path(tmp), args.threads), args.ratios))
+    if args.refit:
+        stored = json.loads((out / "beverloo_runs.json").read_text())
+        runs, head = stored["runs"], stored["header"]
+        head += f"\n- fitted again: `{command_line()}`"
+        for r in runs:
+            r.update(steady_rate(r["t"], r["below"], r["mass_total"]))
+    else:
+        head = header(command_line()) + f"\n- {args.jobs} runs at a time, {args.threads} thread(s) each"
+        with tempfile.TemporaryDirectory() as tmp:
+            with ThreadPoolExecutor(args.jobs) as pool:
+                runs = list(pool.map(lambda q: run_one(q, Path(tmp), args.threads),
+                                     args.ratios))
     f = fit(runs)
-    (out / "beverloo_runs.json").write_text(json.dumps({"fit": f, "runs": runs}, indent=1))
+    (out / "beverloo_runs.json").write_text(json.dumps({"header": head, "fit": f, "runs": runs},
+                                                       indent=1))
     plot(runs, f, out / "beverloo.png")
-    lines = ["## Hopper discharge against Beverloo", "", header(command_line()),
-             f"- {args.jobs} runs at a time, {args.threads} thread(s) each", "",
+    lines = ["## Hopper discharge against Beverloo", "", head, "",
              (__doc__.split("\n\n")[1]).replace("\n", " "), "",
              "| D/d | D (mm) | W (kg/s) | rho_b (kg/m^3) | samples | fit rms (g) | run |",
              "|---|---|---|---|---|---|---|"]
