@@ -149,7 +149,8 @@ def run_demflow(folder, threads, cache_dir=None):
     if cache_dir:
         env["DEMFLOW_CACHE_DIR"] = cache_dir
     text, rss = timed([str(VENV_BIN / "demflow"), "run", "scene.yaml", "--quiet",
-                       "--threads", str(threads), "--out", "demflow-out"], folder, env)
+                       "--threads", str(threads), "--out", "demflow-out", "--overwrite"],
+                      folder, env)
     m = re.search(r"done: ([\d,]+) steps in ([\d.]+) s \(([\d.e+]+) particle-steps/s; set-up "
                   r"and compilation ([\d.]+) s; (\d+) neighbour-list builds; ([\d.]+) contacts",
                   text)

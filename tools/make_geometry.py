@@ -7,6 +7,9 @@ hopper.stl: a flat-topped silo, a vertical cylinder of radius 50 mm from z = 69.
 z = 140 mm above a cone of half-angle 30 degrees down to a circular orifice of radius 10 mm
 at z = 0 (lengths in m in the file). The surfaces are split into rings of triangles of
 sides up to about 8 mm, so that each is small against the silo.
+
+drum.stl: a drum about the y axis, radius 50 mm, depth 40 mm (y from -20 to 20 mm), 64 facets
+around, closed by its two end plates (tools/bench_drum.py runs it in demflow and LIGGGHTS).
 """
 
 from __future__ import annotations
@@ -59,7 +62,42 @@ def hopper() -> np.ndarray:
     return surface(cone + wall[1:])
 
 
-MESHES = {"hopper.stl": hopper}
+DRUM_RADIUS = 0.05         # m
+DRUM_DEPTH = 0.04          # m, along y
+DRUM_SEGMENTS = 64
+
+
+def drum() -> np.ndarray:
+    """A drum about the y axis: its side and its two end plates (each in rings)."""
+    phi = np.linspace(0.0, 2.0 * math.pi, DRUM_SEGMENTS, endpoint=False)
+
+    def ring(radius, y):
+        return np.stack([radius * np.cos(phi), np.full(DRUM_SEGMENTS, y),
+                         radius * np.sin(phi)], axis=1)
+
+    def between(lower, upper):
+        tri = []
+        for a in range(DRUM_SEGMENTS):
+            b = (a + 1) % DRUM_SEGMENTS
+            tri += [[lower[a], upper[a], lower[b]], [lower[b], upper[a], upper[b]]]
+        return tri
+
+    half = 0.5 * DRUM_DEPTH
+    tri = []
+    side = [ring(DRUM_RADIUS, y) for y in np.linspace(-half, half, 6)]
+    for lo, hi in zip(side[:-1], side[1:]):
+        tri += between(lo, hi)
+    for y in (-half, half):
+        rings = [ring(DRUM_RADIUS * s, y) for s in np.linspace(0.2, 1.0, 5)]
+        centre = np.array([0.0, y, 0.0])
+        for a in range(DRUM_SEGMENTS):
+            tri.append([centre, rings[0][a], rings[0][(a + 1) % DRUM_SEGMENTS]])
+        for lo, hi in zip(rings[:-1], rings[1:]):
+            tri += between(lo, hi)
+    return np.asarray(tri, dtype=np.float64)
+
+
+MESHES = {"hopper.stl": hopper, "drum.stl": drum}
 
 
 def write(path: Path, tri: np.ndarray) -> None:
