@@ -61,6 +61,8 @@ def particles():
 
 def write_inputs(folder: Path, end: float) -> int:
     folder.mkdir(parents=True, exist_ok=True)
+    for old in folder.glob("dump.*.txt"):      # an earlier run's snapshots
+        old.unlink()
     x, v, w, r = particles()
     n = r.shape[0]
     steps = int(round(end / DT))
@@ -200,7 +202,6 @@ def main():
     args = ap.parse_args()
     folder = WORK
     n = write_inputs(folder, args.end)
-    run_demflow(folder, args.threads)        # compiles; its output is replaced below
     d_runs, l_runs = [], []
     for k in range(args.pairs):
         d_runs.append(run_demflow(folder, args.threads))

@@ -15,6 +15,7 @@ import warnings
 import numpy as np
 
 from ..kernels import wall_rows as W
+from ..kernels.mesh_search import pose_triangles
 from .stl import MeshWarning
 
 MERGE = 1e-9        # of the mesh's extent: vertices closer than this are one
@@ -64,8 +65,14 @@ class MeshSet:
         self.verts = self.ref_verts.copy()
         self.tri_f = np.zeros((len(self.faces), W.T_COLUMNS))
         self.mesh_motion = np.zeros((len(meshes), W.M_COLUMNS))
-        self.pose(0.0)
+        self._vert_rows = [np.flatnonzero(self.vert_mesh == k) for k in range(len(meshes))]
+        self._tri_rows = [np.flatnonzero(self.tri_mesh == k) for k in range(len(meshes))]
+        self._frame()
         self._flatness()
+        self._frame()
+        self.ref_tri_f = self.tri_f.copy()
+        self.time = None
+        self.pose(0.0)
 
     @property
     def n_triangles(self) -> int:
@@ -128,21 +135,26 @@ class MeshSet:
                 v = self.faces[t, k]
                 if all(1.0 - abs(float(n[t] @ n[s])) < COPLANAR for s in self._incident[v]):
                     tri_i[t, W.I_FLAT_VERTEX + k] = 1
-        self.pose(self.time)
 
     def pose(self, t: float) -> None:
-        """Move every mesh to its pose at time t (s) and recompute the per-pose arrays."""
+        """Move every moving mesh to its pose at time t (s): its vertices placed, its normals
+        and edge normals turned from the reference pose's (a rigid motion keeps a mesh's shape;
+        :func:`~demflow.kernels.mesh_search.pose_triangles`)."""
         self.time = t
         for k, motion in enumerate(self.motions):
-            sel = self.vert_mesh == k
             if motion is None:
-                self.verts[sel] = self.ref_verts[sel]
                 continue
-            self.verts[sel] = motion.place(self.ref_verts[sel], t)
+            vs, ts = self._vert_rows[k], self._tri_rows[k]
+            self.verts[vs] = motion.place(self.ref_verts[vs], t)
             vel, omega, origin = motion.rates(t)
             self.mesh_motion[k, W.M_VEL:W.M_VEL + 3] = vel
             self.mesh_motion[k, W.M_OMEGA:W.M_OMEGA + 3] = omega
             self.mesh_motion[k, W.M_ORIGIN:W.M_ORIGIN + 3] = origin
+            pose_triangles(ts, self.ref_tri_f, self.faces, self.verts, motion.transform(t)[0],
+                           self.tri_f)
+
+    def _frame(self) -> None:
+        """The per-triangle arrays of the current vertices (at construction)."""
         v = self.verts[self.faces]                       # (T, 3, 3)
         tf = self.tri_f
         tf[:, W.T_A:W.T_A + 9] = v.reshape(-1, 9)
@@ -155,13 +167,17 @@ class MeshSet:
             tf[:, W.T_M + 3 * k:W.T_M + 3 * k + 3] = m / np.linalg.norm(m, axis=1)[:, None]
         tf[:, W.T_EPS] = self.eps
         # across a flat edge the neighbour's edge normal is this one's negation, exactly
+        # (the lower-id triangle's is kept; a source is never a target, so the order of the
+        # assignments does not matter)
         ti = self.tri_i
         for k in range(3):
             nb = ti[:, W.I_NBR + k]
-            sel = (ti[:, W.I_FLAT_EDGE + k] == 1) & (nb > np.arange(len(nb)))
-            for t in np.flatnonzero(sel):
-                kk = ti[t, W.I_NBR_EDGE + k]
-                tf[nb[t], W.T_M + 3 * kk:W.T_M + 3 * kk + 3] = -tf[t, W.T_M + 3 * k:W.T_M + 3 * k + 3]
+            ts = np.flatnonzero((ti[:, W.I_FLAT_EDGE + k] == 1) & (nb > np.arange(len(nb))))
+            kk = ti[ts, W.I_NBR_EDGE + k]
+            for c in range(3):
+                rows = ts[kk == c]
+                tf[nb[rows], W.T_M + 3 * c:W.T_M + 3 * c + 3] = \
+                    -tf[rows, W.T_M + 3 * k:W.T_M + 3 * k + 3]
 
     @property
     def moving(self) -> bool:

@@ -96,6 +96,7 @@ class WallSet:
                 [spec.file for spec in scene.walls.meshes])
             self.mesh_triangles = [np.asarray(t) for t in meshes]
         self.time = 0.0
+        self._posed = False
         self.pose(0.0)
         self.mark_built()
 
@@ -126,7 +127,11 @@ class WallSet:
                              enumerate(self.mesh.names if self.mesh else [])]
 
     def pose(self, t: float) -> None:
-        """Every wall at time t (s): positions, normals, and the rates of the row."""
+        """Every wall at time t (s): positions, normals, and the rates of the row. The poses
+        are functions of t alone: a second call at the same time changes nothing."""
+        if t == self.time and self._posed:
+            return
+        self._posed = True
         self.time = t
         for q, motion in enumerate(self.motions):
             if motion is None:

@@ -125,3 +125,23 @@ class TriangleGrid:
         out = np.empty(int(offsets[-1]), dtype=np.int64)
         _candidates(n, *args, True, offsets, out)
         return offsets, out
+
+
+@jit
+def pose_triangles(rows, ref_tri_f, faces, verts, r, tri_f):
+    """Triangles ``rows`` of a rigidly moved mesh: their vertices from ``verts`` (placed
+    already), their normal and edge normals R n from the reference pose's. Every vector is
+    turned by the same expression, so the negated edge normals of flat neighbours stay exact
+    negatives."""
+    for e in range(rows.shape[0]):
+        t = rows[e]
+        for k in range(3):
+            for c in range(3):
+                tri_f[t, wall_rows.T_A + 3 * k + c] = verts[faces[t, k], c]
+        for q in range(4):
+            base = wall_rows.T_N + 3 * q
+            vx = ref_tri_f[t, base]
+            vy = ref_tri_f[t, base + 1]
+            vz = ref_tri_f[t, base + 2]
+            for c in range(3):
+                tri_f[t, base + c] = r[c, 0] * vx + r[c, 1] * vy + r[c, 2] * vz
