@@ -16,5 +16,5 @@ python3 -m venv .venv-par
 .venv-par/bin/pip install -q mpi4py "cython>=3,<4" "numpy>=2" pkgconfig "setuptools>=77"
 CC=mpicc.openmpi HDF5_MPI=ON HDF5_PKGCONFIG_NAME=hdf5-openmpi \
   .venv-par/bin/pip install -q --no-cache-dir --no-build-isolation --no-binary=h5py h5py
-.venv-par/bin/pip install -q numba click pyyaml "pydantic>=2.6" pytest
+.venv-par/bin/pip install -q numba click pyyaml "pydantic>=2.6" "numpy-stl>=3.0" pytest
 .venv-par/bin/pip install -q --no-deps -e .

@@ -292,6 +292,7 @@ class RunContext:
     lam: float = 0.0
     loads: np.ndarray = None
     boxes: np.ndarray = None
+    ghosts: object = None      # the GhostExchanger (MPI): outputs refresh the ghosts with it
     history_log: list = field(default_factory=list)   # (step, lambda, loads, new weights)
     lambda_log: list = field(default_factory=list)    # (step, lambda) at every check
     # seconds of each stage in the set-up force evaluation (Pipeline.prime), this rank

@@ -150,7 +150,9 @@ def _write_meshes(f, ctx, collective: bool) -> None:
         ds = g.create_dataset(f"mesh_{k}", shape=tri.shape, dtype=tri.dtype)
         ds.attrs["checksum"] = np.uint64(slab_checksum(tri))
         ds.attrs["units"] = UNITS["mesh"]
-        if not collective or ctx.rank == 0:     # independent I/O under mpio
+        # under mpio rank 0 writes alone, with independent I/O: h5py skips a write that
+        # selects nothing, so a collective write with empty selections would wait forever
+        if not collective or ctx.rank == 0:
             ds[...] = tri
 
 

@@ -152,14 +152,10 @@ class SnapshotWriter:
         if wall_points is not None:
             ds = g.create_dataset("wall_points", shape=wall_points.shape, dtype=np.float64)
             ds.attrs["units"] = UNITS["wall_points"]
-            if self.comm is None:
+            # one writer, with independent I/O under mpio (as for the totals): h5py skips a
+            # write that selects nothing, which a collective write would wait for
+            if self.writes_sidecar:
                 ds[...] = wall_points
-            else:
-                with ds.collective:
-                    if self.writes_sidecar:
-                        ds[...] = wall_points
-                    else:
-                        ds[0:0] = np.zeros((0, 3))
         g.attrs["step"] = step
         g.attrs["time"] = time
         row = dict(totals, step=step, time=time)
@@ -197,14 +193,10 @@ class SnapshotWriter:
                               ("tangential_force", tangential, (m, 3))):
             ds = c.create_dataset(k, shape=shape, dtype=np.int64 if k == "pair" else np.float64)
             ds.attrs["units"] = UNITS[k]
-            if self.comm is None:
+            # one writer, with independent I/O under mpio: h5py skips a write that selects
+            # nothing, which a collective write would wait for
+            if self.writes_sidecar and m:
                 ds[...] = arr
-            else:
-                with ds.collective:
-                    if self.writes_sidecar:
-                        ds[...] = arr
-                    else:
-                        ds[0:0] = np.zeros((0,) + shape[1:], ds.dtype)
         return m
 
     def walls(self, points: np.ndarray, triangles: np.ndarray) -> None:

@@ -325,6 +325,7 @@ class GhostExchange(Stage):
 
         self.exchanger = GhostExchanger(ctx.comm, 2.0 * ctx.r_max + ctx.skin)
         state.permute_hooks.append(self.exchanger.permuted)
+        ctx.ghosts = self.exchanger
 
     def warm(self, state, ctx):
         self.exchanger.warm(state.particles)

@@ -68,6 +68,10 @@ class Snapshots(Stage):
         for k in self.fields:
             extra[k] = contact_counts(state, ctx) if k == "contacts" else getattr(p, k)[:n]
         fields = [p.gid[:n], p.x[:n], p.v[:n], p.omega[:n], p.radius[:n]] + list(extra.values())
+        if self.network and ctx.ghosts is not None:
+            # the ghosts' v and omega are those of the step's middle (the last exchange): the
+            # network's forces take every partner's at the snapshot, as on one rank
+            ctx.ghosts.refresh(p)
         network = contact_network(state, ctx) if self.network else None
         if network is not None and ctx.size > 1:     # every pair to rank 0, in id order
             parts = ctx.comm.gather(network, root=0)
