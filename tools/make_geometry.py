@@ -121,10 +121,14 @@ def main(argv=None) -> int:
     for name, make in MESHES.items():
         tri = make()
         path = OUT / name
+        shipped = stl_mesh.Mesh.from_file(str(path)).vectors if path.exists() else None
+        current = shipped is not None and np.array_equal(shipped, tri.astype(np.float32))
         if args.check:
-            shipped = stl_mesh.Mesh.from_file(str(path)).vectors if path.exists() else None
-            if shipped is None or not np.array_equal(shipped, tri.astype(np.float32)):
+            if not current:
                 stale.append(name)
+            continue
+        if current:          # the file's header holds a date: leave an equal mesh as it is
+            print(f"{path}: up to date")
             continue
         write(path, tri)
         print(f"{path}: {tri.shape[0]} triangles")
