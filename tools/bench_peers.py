@@ -72,6 +72,38 @@ def state_of(spec):
         return (f["x"][:], f["v"][:], f["omega"][:], f["radius"][:])
 
 
+def liggghts_material(m, restitution, friction, skin, dt) -> str:
+    """The lines of a LIGGGHTS input from read_data to the time step: the particles of
+    data.lmp, the skin, one material and ``pair_style gran model hertz tangential history``."""
+    hard = "hard_particles yes\n" if m["youngs_modulus"] > 1e9 else ""
+    return f"""{hard}read_data data.lmp
+neighbor {skin!r} bin
+neigh_modify delay 0
+fix m1 all property/global youngsModulus peratomtype {m['youngs_modulus']!r}
+fix m2 all property/global poissonsRatio peratomtype {m['poisson_ratio']!r}
+fix m3 all property/global coefficientRestitution peratomtypepair 1 {restitution!r}
+fix m4 all property/global coefficientFriction peratomtypepair 1 {friction!r}
+pair_style gran model hertz tangential history
+pair_coeff * *
+timestep {dt!r}
+"""
+
+
+def write_liggghts_data(path: Path, x, v, w, r, density, lo=(0.0, 0.0, 0.0),
+                        hi=(1.0, 1.0, 1.0)) -> None:
+    """data.lmp: one atom type, diameters, densities, positions and velocities (SI)."""
+    n = r.shape[0]
+    rows = np.column_stack([np.arange(1, n + 1), np.ones(n), 2 * r, np.full(n, density), x])
+    vel = np.column_stack([np.arange(1, n + 1), v, w])
+    with open(path, "w") as f:
+        f.write(f"LIGGGHTS data file from demflow\n\n{n} atoms\n1 atom types\n\n"
+                f"{lo[0]} {hi[0]} xlo xhi\n{lo[1]} {hi[1]} ylo yhi\n{lo[2]} {hi[2]} zlo zhi\n\n"
+                "Atoms\n\n")
+        np.savetxt(f, rows, fmt=["%d", "%d", "%.17g", "%.17g", "%.17g", "%.17g", "%.17g"])
+        f.write("\nVelocities\n\n")
+        np.savetxt(f, vel, fmt=["%d"] + ["%.17g"] * 6)
+
+
 def write_inputs(name, spec, folder: Path):
     folder.mkdir(parents=True, exist_ok=True)
     x, v, w, r = state_of(spec)
@@ -95,7 +127,6 @@ def write_inputs(name, spec, folder: Path):
     }
     (folder / "scene.yaml").write_text(yaml.safe_dump(scene, sort_keys=False))
     m = spec["material"]
-    hard = "hard_particles yes\n" if m["youngs_modulus"] > 1e9 else ""
     walls = "".join(
         f"fix w{axis}{k} all wall/gran model hertz tangential history primitive type 1 "
         f"{axis}plane {pos}\n" for axis in "xyz" for k, pos in ((0, 0.0), (1, 1.0)))
@@ -106,30 +137,13 @@ boundary f f f
 newton off
 communicate single vel yes
 units si
-{hard}read_data data.lmp
-neighbor {skin!r} bin
-neigh_modify delay 0
-fix m1 all property/global youngsModulus peratomtype {m['youngs_modulus']!r}
-fix m2 all property/global poissonsRatio peratomtype {m['poisson_ratio']!r}
-fix m3 all property/global coefficientRestitution peratomtypepair 1 {spec['restitution']!r}
-fix m4 all property/global coefficientFriction peratomtypepair 1 {spec['friction']!r}
-pair_style gran model hertz tangential history
-pair_coeff * *
-timestep {spec['dt']!r}
-fix gravi all gravity 9.81 vector 0.0 0.0 -1.0
+{liggghts_material(m, spec['restitution'], spec['friction'], skin, spec['dt'])}fix gravi all gravity 9.81 vector 0.0 0.0 -1.0
 {walls}fix integr all nve/sphere
 thermo_style custom step atoms ke
 thermo {spec['steps']}
 run {spec['steps']}
 """)
-    rows = np.column_stack([np.arange(1, n + 1), np.ones(n), 2 * r, np.full(n, m["density"]), x])
-    vel = np.column_stack([np.arange(1, n + 1), v, w])
-    with open(folder / "data.lmp", "w") as f:
-        f.write(f"LIGGGHTS data file from demflow\n\n{n} atoms\n1 atom types\n\n"
-                "0.0 1.0 xlo xhi\n0.0 1.0 ylo yhi\n0.0 1.0 zlo zhi\n\nAtoms\n\n")
-        np.savetxt(f, rows, fmt=["%d", "%d", "%.17g", "%.17g", "%.17g", "%.17g", "%.17g"])
-        f.write("\nVelocities\n\n")
-        np.savetxt(f, vel, fmt=["%d"] + ["%.17g"] * 6)
+    write_liggghts_data(folder / "data.lmp", x, v, w, r, m["density"])
     return n
 
 
