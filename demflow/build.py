@@ -17,6 +17,7 @@ from . import physics
 from .kernels import laws
 from .config.schema import Scene
 from .pipeline import STEP_ORDER, Pipeline
+from .geometry.periodic import PeriodicBox
 from .geometry.walls import MESH_SLOTS, WallSet, wall_gaps
 from .scenes import INITIAL_BYTES, InitialParticles, generate
 from .stages.forces import ContactForces
@@ -26,6 +27,7 @@ from .stages.integrate import IntegrateFinal, IntegrateFirst
 from .stages.neighbours import ContactSearch, HistoryRemap, RebuildCheck
 from .stages.parallel import (DecideRepartition, EmulatedSlowdown, GhostExchange, MeasureLoad,
                               RcbMigrate)
+from .stages.periodic import PeriodicWrap
 from .stages.rerun_log import RerunLog
 from .stages.snapshots import Snapshots
 from .stages.thermo import Thermo
@@ -33,8 +35,8 @@ from .stages.walls import Gravity, Walls
 from .state import NeighbourList, Particles, RunContext, SimState
 
 # registered stage classes; their order in the step is STEP_ORDER
-REGISTRY = {cls.key: cls for cls in (IntegrateFirst, RebuildCheck, MeasureLoad, DecideRepartition,
-                                     RcbMigrate, GhostExchange, ContactSearch, HistoryRemap,
+REGISTRY = {cls.key: cls for cls in (IntegrateFirst, RebuildCheck, MeasureLoad,
+                                     DecideRepartition, PeriodicWrap, RcbMigrate, GhostExchange, ContactSearch, HistoryRemap,
                                      ContactForces, Walls, Gravity, IntegrateFinal,
                                      EmulatedSlowdown, Guards, Thermo, Snapshots, Checkpoint,
                                      RerunLog)}
@@ -185,7 +187,10 @@ class Simulation:
         p = self.state.particles
         n = p.n_owned
         order = np.argsort(p.gid[:n], kind="stable")
-        return {k: getattr(p, k)[:n][order] for k in ("gid", "x", "v", "omega", "force", "torque")}
+        out = {k: getattr(p, k)[:n][order] for k in ("gid", "x", "v", "omega", "force", "torque")}
+        if self.ctx.periodic is not None:    # in the domain whatever the rebuild schedule
+            out["x"] = self.ctx.periodic.wrapped(out["x"])
+        return out
 
 
 def initial_partition(scene: Scene, init: InitialParticles, size: int, weights) -> np.ndarray:
@@ -236,6 +241,15 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
     dt = time_step(scene, init) if dt is None else float(dt)
     on = choose_device(device, scene, comm)
     real = np.float64 if scene.precision == "float64" else np.float32
+    r_max = float(init.radius.max())
+    skin = float(scene.neighbour.skin if scene.neighbour.skin is not None else 0.2 * r_max)
+    periodic = PeriodicBox.from_scene(scene, r_max, skin, real)
+    if periodic is not None:
+        # fixed-point positions along the periodic axes from the start; a new run's inside
+        # the domain (a resumed run's as its checkpoint holds them: its next rebuild wraps)
+        periodic.snap(init.x, init.n)
+        if not resumed:
+            periodic.wrap(init.x, init.n)
     walls = WallSet(scene, base, meshes=meshes)
     if not resumed:
         walls.check_initial(init.x, init.radius, scene.checks.max_initial_overlap,
@@ -269,11 +283,14 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
                      history=history, rotate=rotate, rank=rank, size=size, comm=comm,
                      weights=weights, boxes=boxes, device=on, run_id=_run_id(comm),
                      overwrite=overwrite)
-    ctx.r_max = float(init.radius.max())
+    ctx.r_max = r_max
     ctx.n_particles = init.n
-    ctx.skin = float(scene.neighbour.skin if scene.neighbour.skin is not None else 0.2 * ctx.r_max)
+    ctx.skin = skin
+    ctx.periodic = periodic
+    ctx.quantum = periodic.q if periodic is not None else np.zeros(3)
     state.neighbours = NeighbourList.empty(p.n_owned, p.real, history, ctx.skin)
-    facts = {"n_particles": init.n, "n_walls": walls.n_walls, "size": size}
+    facts = {"n_particles": init.n, "n_walls": walls.n_walls, "size": size,
+             "periodic": periodic is not None}
     stages, reasons = [], {}
     for key in STEP_ORDER:
         cls = REGISTRY.get(key)
@@ -423,6 +440,8 @@ def describe(sim: Simulation) -> str:
     est = memory_estimate(sim)
     lines.append(f"  memory estimate      {est['total'] / 2**20:.1f} MiB peak ({est['note']})")
     lines.append(f"  precision            {scene.precision}")
+    if sim.ctx.periodic is not None:
+        lines.append(f"  periodic             {sim.ctx.periodic.describe()}")
     walls = sim.ctx.walls.describe()
     if walls:
         lines += ["", "walls (their forces and torques are in snapshots.h5 /totals/wall_load):"]

@@ -57,6 +57,7 @@ class DeviceMirror:
         self.status = put(np.zeros(2, dtype=np.int64))
         # reductions read back by the host, with host buffers made once (no per-step allocation)
         self.moved = put(np.zeros(1))               # max |x - x_ref|^2 of integrate_first
+        self.quantum = put(np.asarray(ctx.quantum, dtype=np.float64))   # periodic quantum (m)
         self.guard_out = put(np.zeros(2))           # max guard code, max overlap ratio
         self.zeros = np.zeros(2)
         self.host_moved = np.zeros(1)

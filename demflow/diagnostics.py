@@ -29,10 +29,20 @@ def pair_contacts(state) -> int:
                                      nl.nbr_gid))
 
 
+def potential_gravity(ctx) -> np.ndarray:
+    """The gravity (m/s^2) of the potential energy m g.x: along a periodic axis a height has
+    no meaning (a particle wraps), so the potential counts only the other axes' components;
+    the work of gravity along a periodic axis shows in the kinetic energy alone."""
+    g = np.array(ctx.gravity, dtype=np.float64)
+    if ctx.periodic is not None:
+        g[list(ctx.periodic.axes)] = 0.0
+    return g
+
+
 def totals(state, ctx) -> dict:
     p = state.particles
     ke_t, ke_r, pe_g = cpu.body_energies(p.n_owned, p.mass, p.radius, p.x, p.v, p.omega,
-                                         np.asarray(ctx.gravity, dtype=np.float64))
+                                         potential_gravity(ctx))
     out = {"ke_trans": float(ke_t), "ke_rot": float(ke_r), "pe_grav": float(pe_g)}
     pe_walls, out["wall_contacts"] = _walls(state, ctx)
     out["pe_elastic"] = elastic_energy(state, ctx) + pe_walls

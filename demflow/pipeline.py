@@ -6,8 +6,9 @@ One step, in the order of the published method (velocity Verlet split around the
     rebuild_check       has any particle moved more than skin/2 since the last build?
     measure_load        (MPI) per-rank kernel time since the last decision
     decide_repartition  (MPI) lambda > threshold, skin used up or fixed period -> rebuild
+    periodic_wrap       (periodic, rebuild steps) positions wrapped into the domain
     rcb_migrate         (MPI, rebuild steps) weighted RCB cuts; particles + history migrate
-    ghost_exchange      (MPI) positions and velocities of ghosts, every step
+    ghost_exchange      (MPI or periodic) positions and velocities of ghosts and images
     contact_search      kernel 1 (rebuild steps) cell grid -> CSR neighbour list
     history_remap       kernel 2 (rebuild steps) old springs -> new list, by partner id
     contact_forces      kernel 3 contact forces and moments
@@ -38,8 +39,8 @@ from . import signals
 
 # every key of the step skeleton, in order; MPI, checkpoint and rerun stages take their place here
 STEP_ORDER = (
-    "integrate_first", "rebuild_check", "measure_load", "decide_repartition", "rcb_migrate",
-    "ghost_exchange", "contact_search", "history_remap", "contact_forces", "walls", "gravity",
+    "integrate_first", "rebuild_check", "measure_load", "decide_repartition", "periodic_wrap",
+    "rcb_migrate", "ghost_exchange", "contact_search", "history_remap", "contact_forces", "walls", "gravity",
     "integrate_final", "emulated_slowdown", "guards", "thermo", "snapshots", "checkpoint",
     "rerun_log",
 )

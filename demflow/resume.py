@@ -65,7 +65,7 @@ def check_state(path, ck, scene) -> None:
     if bad.any():
         refuse("particles/x", f"a position outside the scene's domain [{list(lo)}, {list(hi)}]",
                bad)
-    walls = scene.walls.n_analytic if needs_history(scene) else 0
+    walls = scene.n_analytic_walls if needs_history(scene) else 0
     if P["wall_spring"].shape[1] != walls:
         raise ConfigError(f"{path}: dataset 'particles/wall_spring' has "
                           f"{P['wall_spring'].shape[1]} wall slots; the scene needs {walls}")

@@ -283,6 +283,8 @@ class RunContext:
     n_particles: int = 0        # particles of the whole scene
     stage_keys: list = field(default_factory=list)   # the pipeline's stages, in step order
     skin: float = 0.0           # neighbour-list skin (m)
+    periodic: object = None     # geometry.periodic.PeriodicBox, or None: no periodic axis
+    quantum: np.ndarray = field(default_factory=lambda: np.zeros(3))   # m, per axis; 0: none
     # MPI: rank weights, this rank's load since the last repartition, the last imbalance
     weights: np.ndarray = None
     load: float = 0.0

@@ -44,6 +44,27 @@ class Box(Strict):
         return self
 
 
+class Domain(Box):
+    """The domain [lo, hi] (m); along the axes named in ``periodic`` it repeats with period
+    hi - lo (a particle leaving at one face comes back at the other, and contacts reach
+    across). Along a periodic axis the domain must be longer than twice the contact reach
+    2 r_max + skin, so that a particle meets at most one image of each partner."""
+
+    periodic: List[Literal["x", "y", "z"]] = Field(default_factory=list)
+
+    @field_validator("periodic")
+    @classmethod
+    def _distinct(cls, axes):
+        if len(set(axes)) != len(axes):
+            raise ValueError(f"periodic = {list(axes)} names an axis twice")
+        return sorted(axes)
+
+    @property
+    def periodic_axes(self) -> tuple[int, ...]:
+        """The periodic axes as indices (0, 1, 2)."""
+        return tuple("xyz".index(a) for a in self.periodic)
+
+
 class Material(Strict):
     """Bulk properties of a particle or wall material."""
 
@@ -196,8 +217,8 @@ class MeshWall(Strict):
 
 
 class Walls(Strict):
-    """Walls: the six planes of the domain box, a list of planes, cylinders and triangle
-    meshes.
+    """Walls: the planes of the domain box (its faces on the axes that are not periodic), a
+    list of planes, cylinders and triangle meshes.
 
     Without ``material`` the walls are rigid (E = infinity); with it, every wall is of that
     material (an infinite sphere of it in the contact law).
@@ -215,10 +236,6 @@ class Walls(Strict):
         if n > 64:
             raise ValueError(f"at most 64 planes and cylinders (the box counts 6); got {n}")
         return self
-
-    @property
-    def n_analytic(self) -> int:
-        return 6 * self.box + len(self.planes) + len(self.cylinders)
 
 
 class AutoStep(Strict):
@@ -495,7 +512,7 @@ class Scene(Strict):
     """A whole scene. Units: SI throughout."""
 
     name: SceneName = "scene"
-    domain: Box
+    domain: Domain
     materials: dict[str, Material]
     contact: Contact = Field(default_factory=Contact)
     walls: Walls = Field(default_factory=Walls)
@@ -508,6 +525,16 @@ class Scene(Strict):
     checks: Checks = Field(default_factory=Checks)
     guards: Guards = Field(default_factory=Guards)
     parallel: Parallel = Field(default_factory=Parallel)
+
+    @property
+    def box_faces(self) -> int:
+        """The planes of ``walls.box``: two per axis that is not periodic."""
+        return (6 - 2 * len(self.domain.periodic)) if self.walls.box else 0
+
+    @property
+    def n_analytic_walls(self) -> int:
+        """The box's planes, the listed planes and the cylinders."""
+        return self.box_faces + len(self.walls.planes) + len(self.walls.cylinders)
 
     @model_validator(mode="after")
     def _references(self):

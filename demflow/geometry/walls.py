@@ -29,6 +29,8 @@ def analytic_walls(scene):
     if scene.walls.box:
         lo, hi = scene.domain.lo, scene.domain.hi
         for d, axis in enumerate("xyz"):
+            if d in scene.domain.periodic_axes:    # no faces where the domain repeats
+                continue
             for point, sign, side in ((lo, 1.0, "lo"), (hi, -1.0, "hi")):
                 e = [0.0, 0.0, 0.0]
                 e[d] = sign

@@ -305,8 +305,10 @@ def body_force(n, mass, g, force, assign):
 
 
 @parallel_kernel(min_rows=STREAMING_MIN)
-def verlet_first(n, x, v, w, force, torque, inv_mass, inv_inertia, dt, rotate, x_ref):
-    """First half of velocity Verlet: v += F/m dt/2, x += v dt, omega += T/I dt/2.
+def verlet_first(n, x, v, w, force, torque, inv_mass, inv_inertia, dt, rotate, x_ref, quantum):
+    """First half of velocity Verlet: v += F/m dt/2, x += v dt, omega += T/I dt/2; along a
+    periodic axis (quantum[d] > 0, m) the drift is rounded to the axis's quantum, so that
+    the fixed-point coordinate moves exactly (:func:`rows.on_quantum`).
 
     Returns the largest squared displacement since the last list build (m^2), for the
     rebuild decision, in the same pass over x (max is exact in any order).
@@ -318,7 +320,7 @@ def verlet_first(n, x, v, w, force, torque, inv_mass, inv_inertia, dt, rotate, x
         d2 = 0.0
         for d in range(3):
             v[i, d] += a * force[i, d]
-            x[i, d] += dt * v[i, d]
+            x[i, d] += rows.on_quantum(dt * v[i, d], quantum[d])
             e = x[i, d] - x_ref[i, d]
             d2 += e * e
         moved = max(moved, d2)

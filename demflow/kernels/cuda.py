@@ -65,6 +65,7 @@ _gather_contacts_row = _DEV["gather_contacts_row"]
 _wall_row = _DEV["wall_row"]
 _analytic_walls_row = _DEV["analytic_walls_row"]
 _guard_row = _DEV["guard_row"]
+_on_quantum = _DEV["on_quantum"]
 
 
 def blocks(n: int, threads: int = THREADS) -> int:
@@ -389,8 +390,10 @@ def body_force(n, mass, g, force, assign):
 
 
 @cuda.jit(cache=True)
-def verlet_first(n, x, v, w, force, torque, inv_mass, inv_inertia, dt, rotate, x_ref, moved):
-    """v += F/m dt/2, x += v dt, omega += T/I dt/2; moved[0] = max |x - x_ref|^2 (m^2)."""
+def verlet_first(n, x, v, w, force, torque, inv_mass, inv_inertia, dt, rotate, x_ref, quantum,
+                 moved):
+    """v += F/m dt/2, x += v dt (rounded to the periodic quantum along a periodic axis),
+    omega += T/I dt/2; moved[0] = max |x - x_ref|^2 (m^2)."""
     i = cuda.grid(1)
     if i >= n:
         return
@@ -399,7 +402,7 @@ def verlet_first(n, x, v, w, force, torque, inv_mass, inv_inertia, dt, rotate, x
     d2 = 0.0
     for d in range(3):
         v[i, d] += a * force[i, d]
-        x[i, d] += dt * v[i, d]
+        x[i, d] += _on_quantum(dt * v[i, d], quantum[d])
         e = x[i, d] - x_ref[i, d]
         d2 += e * e
     cuda.atomic.max(moved, 0, d2)

@@ -421,6 +421,15 @@ def guard_row(i, x, v, w, radius, gid, lo, hi, geo, offsets, nbr, nbr_gid):
     return c, best
 
 
+def on_quantum(value, q):
+    """``value`` rounded to the nearest multiple of q where q > 0 (the quantum of a periodic
+    axis, a power of two: the multiple is exact), else ``value`` itself. A drift rounded so
+    moves a fixed-point coordinate by whole quanta, exactly (demflow.geometry.periodic)."""
+    if q > 0.0:
+        return math.floor(value / q + 0.5) * q
+    return value
+
+
 def separation_sq(i, j, x, radius):
     """(|x_j - x_i|^2, R_i + R_j) of rows i and j (m^2, m): the pair overlaps when the first
     is below the square of the second (and not zero: coincident centres have no normal)."""
@@ -433,4 +442,4 @@ def separation_sq(i, j, x, radius):
 ROW_FUNCTIONS = (cell_of, neighbours_of, sort_row, computed_pairs, entry_of, mirrors_of,
                  remap_row, overlapping, overlap_pair,
                  pair, clear_entry, pair_at_entry, pair_pass_row, gather_pass_row, gather_contacts_row,
-                 separation_sq, guard_row)
+                 separation_sq, guard_row, on_quantum)

@@ -1,20 +1,29 @@
-"""Ghost particles: exact copies of other ranks' particles near this rank's own.
+"""Ghost particles: exact copies of other ranks' particles near this rank's own, and the
+periodic images of any rank's particles (its own included).
 
 At a rebuild every rank publishes the bounding box of its owned particles; each rank sends to
 every other rank the owned particles within 2 r_max + skin of that box (a pair closer than
-r_i + r_j + skin has both partners within that distance of each other's box). The send
-lists are kept until the next rebuild; on every other step only x, v and omega travel, with
-one ``Alltoallv`` of fixed counts. The boxes are those of the particles themselves, not the
-RCB boxes: between repartitions particles may drift out of their RCB box.
+r_i + r_j + skin has both partners within that distance of each other's box). With periodic
+axes each shift s of the period (:meth:`PeriodicBox.shifts`) is tried too: a particle whose
+image x + s lies within that distance of a box (this rank's own among them) is sent with its
+x shifted by s, keeping its global id. The send lists are kept until the next rebuild; on
+every other step only x, v and omega travel, with one ``Alltoallv`` of fixed counts. The
+boxes are those of the particles themselves, not the RCB boxes: between repartitions
+particles may drift out of their RCB box.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from mpi4py import MPI
 
 from ..state import Particles
-from .migrate import _displ
+
+
+def _displ(sizes) -> np.ndarray:
+    """The displacements of consecutive blocks of these sizes (an Alltoallv layout)."""
+    d = np.zeros(len(sizes), dtype=np.int64)
+    np.cumsum(sizes[:-1], out=d[1:])
+    return d
 
 
 def owned_bounds(p: Particles) -> np.ndarray:
@@ -27,23 +36,72 @@ def _bounds_of(x: np.ndarray) -> np.ndarray:
     return np.stack([x.min(axis=0), x.max(axis=0)])
 
 
-def select_ghosts(x: np.ndarray, bounds: np.ndarray, rank: int, halo: float):
-    """For every rank q != rank, the indices of points within ``halo`` of q's box."""
+def select_ghosts(x: np.ndarray, bounds: np.ndarray, rank: int, halo: float, shifts=None):
+    """For every rank q, the indices of the points whose image x + s lies within ``halo``
+    of q's box, and each one's shift s: over the zero shift (q != rank only) and then each
+    periodic shift in turn (``shifts``: (n_shifts, 3), zero first; None: none)."""
     from ..kernels.cells import halo_mask
 
-    mask = halo_mask(np.ascontiguousarray(x, dtype=np.float64),
-                     np.ascontiguousarray(bounds, dtype=np.float64), rank, float(halo))
-    return [np.flatnonzero(mask[:, q]).astype(np.int64, copy=False)
-            for q in range(bounds.shape[0])]
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    bounds = np.ascontiguousarray(bounds, dtype=np.float64)
+    shifts = np.zeros((1, 3)) if shifts is None else np.asarray(shifts, dtype=np.float64)
+    picked = [[] for _ in range(bounds.shape[0])]
+    for t, s in enumerate(shifts):
+        # the zero shift skips this rank's box (its own particles); an image may not
+        mask = halo_mask(x + s if t else x, bounds, rank if t == 0 else -1, float(halo))
+        for q in range(bounds.shape[0]):
+            rows = np.flatnonzero(mask[:, q]).astype(np.int64, copy=False)
+            if len(rows):
+                picked[q].append((rows, np.broadcast_to(s, (len(rows), 3))))
+    send, shift = [], []
+    for q in range(bounds.shape[0]):
+        send.append(np.concatenate([r for r, _ in picked[q]]) if picked[q]
+                    else np.zeros(0, dtype=np.int64))
+        shift.append(np.concatenate([s for _, s in picked[q]]) if picked[q]
+                     else np.zeros((0, 3)))
+    return send, shift
+
+
+class SelfComm:
+    """The ghost exchange's communicator on one rank without MPI: what it sends comes back
+    to itself (periodic images)."""
+
+    rank, size = 0, 1
+
+    @staticmethod
+    def allgather(value):
+        return [value]
+
+    @staticmethod
+    def Alltoall(send, recv):
+        recv[...] = send
+
+    @staticmethod
+    def Alltoallv(send, recv):
+        recv[0][...] = send[0]
+
+
+def _double(comm):
+    """MPI.DOUBLE for a real communicator (mpi4py is imported only then)."""
+    if isinstance(comm, SelfComm):
+        return None
+    from mpi4py import MPI
+
+    return MPI.DOUBLE
 
 
 class GhostExchanger:
     """Chooses ghosts at rebuilds and refreshes them every step."""
 
-    def __init__(self, comm, halo: float):
-        self.comm = comm
+    def __init__(self, comm, halo: float, periodic=None):
+        self.comm = comm if comm is not None else SelfComm()
+        comm = self.comm
+        self.double = _double(comm)
         self.halo = halo
+        self.periodic = periodic
+        self.shifts = periodic.shifts() if periodic is not None else None
         self.send = [np.zeros(0, dtype=np.int64)] * comm.size
+        self.send_shift = None    # (rows sent, 3) m: each sent row's image shift, periodic
         self.recv_counts = np.zeros(comm.size, dtype=np.int64)
         self.version = 0          # changes whenever the send lists do
         self._plan = None         # the step refresh's rows, buffers and layouts, per version
@@ -55,7 +113,8 @@ class GhostExchanger:
         n = p.n_owned
         x = p.owned("x").astype(np.float64)
         bounds = np.array(comm.allgather(_bounds_of(x)))
-        self.send = select_ghosts(x, bounds, comm.rank, self.halo)
+        self.send, shift = select_ghosts(x, bounds, comm.rank, self.halo, self.shifts)
+        self.send_shift = np.concatenate(shift) if self.shifts is not None else None
         send_counts = np.array([len(s) for s in self.send], dtype=np.int64)
         self.recv_counts = np.empty_like(send_counts)
         comm.Alltoall(send_counts, self.recv_counts)
@@ -79,8 +138,9 @@ class GhostExchanger:
                                  (s_sizes, _displ(s_sizes)), (r_sizes, _displ(r_sizes)))
         _, rows, sendbuf, recvbuf, s_layout, r_layout = plan
         pack_motion(rows, p.x, p.v, p.omega, sendbuf)
-        self.comm.Alltoallv([sendbuf.ravel(), s_layout, MPI.DOUBLE],
-                            [recvbuf.ravel(), r_layout, MPI.DOUBLE])
+        self.shift_positions(sendbuf, 0)
+        self.comm.Alltoallv([sendbuf.ravel(), s_layout, self.double],
+                            [recvbuf.ravel(), r_layout, self.double])
         unpack_motion(recvbuf, p.n_owned, p.x, p.v, p.omega)
 
     @staticmethod
@@ -95,9 +155,17 @@ class GhostExchanger:
     def send_rows(self) -> np.ndarray:
         return np.concatenate(self.send) if self.send else np.zeros(0, dtype=np.int64)
 
+    def shift_positions(self, rows: np.ndarray, column: int) -> None:
+        """Add each sent row's image shift to its position, columns ``column`` to
+        ``column`` + 2 of the packed rows (float64; exact on the periodic quantum)."""
+        if self.send_shift is not None and rows.shape[0]:
+            rows[:, column:column + 3] += self.send_shift
+
     def _exchange(self, p, names) -> None:
         width = p.row_width(names)
-        recv = self.exchange_rows(p.pack(self.send_rows(), names), width)
+        sendbuf = p.pack(self.send_rows(), names)
+        self.shift_positions(sendbuf, p.row_width(names[:names.index("x")]))
+        recv = self.exchange_rows(sendbuf, width)
         p.unpack_into(recv, p.n_owned, names)
 
     def exchange_rows(self, sendbuf: np.ndarray, width: int) -> np.ndarray:
@@ -107,7 +175,7 @@ class GhostExchanger:
         s_sizes = send_counts * width
         r_sizes = self.recv_counts * width
         self.comm.Alltoallv([np.ascontiguousarray(sendbuf).ravel(), (s_sizes, _displ(s_sizes)),
-                             MPI.DOUBLE], [recvbuf, (r_sizes, _displ(r_sizes)), MPI.DOUBLE])
+                             self.double], [recvbuf, (r_sizes, _displ(r_sizes)), self.double])
         return recvbuf.reshape(-1, width)
 
     def permuted(self, perm: np.ndarray) -> None:

@@ -15,6 +15,7 @@ from mpi4py import MPI
 
 from ..state import NeighbourList, Particles
 from .comm import id_checksum, verify_checksum
+from .ghosts import _displ
 
 HISTORY_WIDTH = 5   # owner gid, partner gid, spring (3)
 
@@ -94,12 +95,6 @@ def migrate(comm, rows, springs, dest: np.ndarray, history: bool, step: int,
     gid = rows.owned("gid")
     verify_checksum(comm, gid, before, "migration", step)
     return history_as_list(gid, rows.real, hist_in, history, skin)
-
-
-def _displ(sizes):
-    d = np.zeros(len(sizes), dtype=np.int64)
-    np.cumsum(sizes[:-1], out=d[1:])
-    return d
 
 
 def history_as_list(gid: np.ndarray, real, hist: np.ndarray, history: bool,

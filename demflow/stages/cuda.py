@@ -40,7 +40,8 @@ class CudaIntegrateFirst(_OnDevice, IntegrateFirst):
         if n:
             k.verlet_first[k.blocks(n), k.THREADS](n, a["x"], a["v"], a["omega"], a["force"],
                                                    a["torque"], a["inv_mass"], a["inv_inertia"],
-                                                   state.dt, ctx.rotate, a["x_ref"], d.moved)
+                                                   state.dt, ctx.rotate, a["x_ref"],
+                                                   d.quantum, d.moved)
         d.synchronize()
 
 

@@ -30,8 +30,9 @@ class ContactForces(Stage):
         if ctx.scene.neighbour.kernel == "two_pass":
             from ..kernels import specialize
 
-            # ranks of a parallel run may have ghosts at any step: one compilation for all
-            self.with_ghosts = ctx.size > 1
+            # ranks of a parallel run, and any run with periodic images, may have ghosts at
+            # any step: one compilation for all
+            self.with_ghosts = ctx.size > 1 or ctx.periodic is not None
             self.pair_pass = specialize.pair_pass(*specialize.options(self.opt, self.prm),
                                                   ghosts=self.with_ghosts)
 
@@ -43,7 +44,7 @@ class ContactForces(Stage):
         if ctx.scene.neighbour.kernel == "two_pass":
             pb = state.pairs
             if p.n_ghost and not self.with_ghosts:
-                raise RuntimeError("ghosts on a single-rank run: its pair pass skips them")
+                raise RuntimeError("ghosts in a run without ghosts: its pair pass skips them")
             self.pair_pass(nl.n_rows, p.gid, p.x, p.v, p.omega, p.radius, p.mass, p.material,
                            nl.offsets, nl.split, nl.compute_end, p.n_ghost > 0, nl.nbr,
                            nl.slot, t.e_star, t.g_star, self.prm, opt, nl.spring, pb.rows,

@@ -17,13 +17,14 @@ class IntegrateFirst(Stage):
     key = "integrate_first"
     reads = ("x", "v", "omega", "force", "torque", "inv_mass", "inv_inertia")
     writes = ("x", "v", "omega", "moved")
-    doc = "v += F/m dt/2; x += v dt; omega += T/I dt/2; largest displacement since the build"
+    doc = ("v += F/m dt/2; x += v dt (on the periodic quantum along periodic axes); "
+           "omega += T/I dt/2; largest displacement since the build")
 
     @staticmethod
     def _args(state, ctx):
         p = state.particles
         return (p.x, p.v, p.omega, p.force, p.torque, p.inv_mass, p.inv_inertia, state.dt,
-                ctx.rotate, p.x_ref)
+                ctx.rotate, p.x_ref, ctx.quantum)
 
     def warm(self, state, ctx):
         cpu.verlet_first.warm(state.particles.n_owned, *self._args(state, ctx))

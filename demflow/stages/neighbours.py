@@ -85,8 +85,12 @@ class RebuildCheck(Stage):
         """Every owned position finite and inside the domain (NaN compares false)."""
         p = state.particles
         x = p.x[:p.n_owned]
-        lo, hi = ctx.scene.domain.lo, ctx.scene.domain.hi
-        return bool(((x >= np.asarray(lo, dtype=x.dtype)) & (x <= np.asarray(hi, dtype=x.dtype))).all())
+        lo = np.array(ctx.scene.domain.lo, dtype=x.dtype)
+        hi = np.array(ctx.scene.domain.hi, dtype=x.dtype)
+        if ctx.periodic is not None:    # wrapped at this rebuild: only finite is asked
+            lo[list(ctx.periodic.axes)] = -np.inf
+            hi[list(ctx.periodic.axes)] = np.inf
+        return bool(((x >= lo) & (x <= hi)).all())
 
     @staticmethod
     def _host_state(state) -> None:

@@ -309,7 +309,8 @@ class RcbMigrate(Stage):
 
 
 class GhostExchange(Stage):
-    """Ghosts chosen at rebuilds (full rows); x, v, omega refreshed on every other step."""
+    """Ghosts chosen at rebuilds (full rows); x, v, omega refreshed on every other step. With
+    periodic axes the ghosts include the images, also on one rank (which sends to itself)."""
 
     key = "ghost_exchange"
     reads = ("x", "v", "omega")
@@ -318,12 +319,15 @@ class GhostExchange(Stage):
 
     @classmethod
     def needed(cls, scene, ctx):
+        if ctx.get("periodic"):
+            why = "periodic images" + (f" and {ctx['size']} ranks" if ctx["size"] > 1 else "")
+            return True, why
         return _parallel_only(ctx)
 
     def setup(self, state, ctx):
         from ..parallel.ghosts import GhostExchanger
 
-        self.exchanger = GhostExchanger(ctx.comm, 2.0 * ctx.r_max + ctx.skin)
+        self.exchanger = GhostExchanger(ctx.comm, 2.0 * ctx.r_max + ctx.skin, ctx.periodic)
         state.permute_hooks.append(self.exchanger.permuted)
         ctx.ghosts = self.exchanger
 
@@ -372,6 +376,7 @@ class GhostExchange(Stage):
             k.pack_ghost_rows[k.blocks(self._n_send), k.THREADS](
                 self._n_send, self._rows, a["x"], a["v"], a["omega"], self._send_dev)
         self._send_dev.copy_to_host(self._send_host)
+        ex.shift_positions(self._send_host[:self._n_send], 0)     # periodic images
         recv = ex.exchange_rows(self._send_host[:self._n_send], 9)
         if self._n_recv:
             self._recv_dev[:self._n_recv].copy_to_device(np.ascontiguousarray(recv))

@@ -67,7 +67,10 @@ class Snapshots(Stage):
         extra = {}
         for k in self.fields:
             extra[k] = contact_counts(state, ctx) if k == "contacts" else getattr(p, k)[:n]
-        fields = [p.gid[:n], p.x[:n], p.v[:n], p.omega[:n], p.radius[:n]] + list(extra.values())
+        # positions in the domain whatever the rebuild schedule (periodic axes wrap only at
+        # rebuilds)
+        x = p.x[:n] if ctx.periodic is None else ctx.periodic.wrapped(p.x[:n])
+        fields = [p.gid[:n], x, p.v[:n], p.omega[:n], p.radius[:n]] + list(extra.values())
         if self.network and ctx.ghosts is not None:
             # the ghosts' v and omega are those of the step's middle (the last exchange): the
             # network's forces take every partner's at the snapshot, as on one rank

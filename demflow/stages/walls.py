@@ -45,7 +45,7 @@ class Walls(Stage):
             return False, "no walls in the scene"
         w = scene.walls
         parts = []
-        n_planes = 6 * w.box + len(w.planes)
+        n_planes = scene.box_faces + len(w.planes)
         if n_planes:
             parts.append(f"{n_planes} plane(s)")
         if w.cylinders:

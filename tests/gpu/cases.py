@@ -2,7 +2,7 @@
 simulator, ``NUMBA_ENABLE_CUDASIM=1``, which numba reads at import) is chosen before numba
 loads. Each case prints one JSON object; ``test_cuda_backend.py`` asserts on it.
 
-    python tests/gpu/cases.py compare|scan|neighbours|rows|walls
+    python tests/gpu/cases.py compare|scan|neighbours|rows|walls|periodic
 """
 
 from __future__ import annotations
@@ -118,6 +118,37 @@ def case_walls():
     for k in ("x", "v", "omega", "force", "mesh_hist", "loads"):
         scale = np.abs(ref[k]).max()
         res[k] = float(np.abs(dev[k] - ref[k]).max() / scale) if scale > 0 else -1.0
+    res["ids"] = bool(np.array_equal(ref["gid"], dev["gid"]))
+    return res
+
+
+def case_periodic():
+    """A frictional bed periodic along x and y on a floor, gravity tilted along x: images,
+    their refresh on the device, wrapping at rebuilds and the drift on the quantum, with one
+    GPU rank (which sends its images to itself) against the CPU."""
+    d = scene()
+    d.update(domain={"lo": [0, 0, 0], "hi": [0.04, 0.04, 0.04], "periodic": ["x", "y"]},
+             gravity=[4.3, 0.0, -8.8])
+    d["particles"][0]["lattice"]["speed"] = [1.0, 2.0]
+    out = {}
+    for device in ("cpu", "cuda"):
+        sim = make_sim(d, device=device)
+        p = sim.state.particles
+        # a row of spheres 0.1 mm short of the face x = 0.04 m: they cross it in the run
+        p.x[:p.n_owned, 0] += 0.0049
+        sim.ctx.periodic.snap(p.x, p.n_owned)
+        p.x_ref[:] = p.x
+        start = sim.owned_sorted()["x"]
+        sim.run(STEPS)
+        got = {k: v.astype(np.float64) for k, v in sim.owned_sorted().items()}
+        got["builds"] = sim.state.n_builds
+        got["ghosts"] = int(sim.state.particles.n_ghost)
+        got["crossed"] = int((np.abs(got["x"] - start) > 0.02).any(axis=1).sum())
+        out[device] = got
+    ref, dev = out["cpu"], out["cuda"]
+    res = {k: ref[k] for k in ("builds", "ghosts", "crossed")}
+    for k in ("x", "v", "omega", "force"):
+        res[k] = float(np.abs(dev[k] - ref[k]).max() / np.abs(ref[k]).max())
     res["ids"] = bool(np.array_equal(ref["gid"], dev["gid"]))
     return res
 

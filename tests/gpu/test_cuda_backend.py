@@ -142,3 +142,15 @@ def test_cuda_walls_agree_with_cpu(report):
     for k in ("x", "v", "omega", "force", "mesh_hist", "loads"):
         report(f"cuda walls against cpu: {k} (rel. to max)", r[k], 0.0, 1e-9)
         assert 0.0 <= r[k] <= 1e-9, (k, r[k])
+
+
+def test_cuda_periodic_agrees_with_cpu(report):
+    """Periodic along x and y on one GPU rank: the device refreshes its own images (shifted
+    by the period), wraps at rebuilds and drifts on the periodic quantum, and gives the
+    CPU's trajectory to rounding (float64; 1e-9 of the largest value)."""
+    r = case("periodic")
+    assert r["ids"] and r["builds"] >= 2 and r["ghosts"] > 0
+    assert r["crossed"] > 0, "some sphere must cross a periodic face"
+    for k in ("x", "v", "omega", "force"):
+        report(f"cuda periodic against cpu: {k} (rel. to max)", r[k], 0.0, 1e-9)
+        assert 0.0 <= r[k] <= 1e-9, (k, r[k])
