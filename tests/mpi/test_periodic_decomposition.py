@@ -23,7 +23,7 @@ SCENE = {
     "gravity": [9.81 * math.sin(TILT), 0.0, -9.81 * math.cos(TILT)],
     "time": {"dt": 2e-5, "steps": 600},
     "neighbour": {"skin": 0.0004},
-    "output": {"snapshots": {"every": 100}},
+    "output": {"snapshots": {"every": 100}, "checkpoints": {"every": 250, "keep": 3}},
     "parallel": {"repartition": {"period": 60, "check_every": 20, "imbalance_threshold": 0.05}},
     # 768 spheres of d = 2.4 mm filling the lower half, thrown at 0.3 .. 0.8 m/s
     "particles": [{"lattice": {"region": {"lo": [0.0, 0.0, 0.0], "hi": [0.03, 0.02, 0.02]},
@@ -47,6 +47,12 @@ def runs(tmp_path_factory):
             first = f["snapshots"][sorted(f["snapshots"])[0]]["x"][:]
             contacts = f["totals/contacts"][()]
         out[ranks, threads] = (last_snapshot(where), first, contacts, res.stderr)
+    # the one-rank run resumed at 2 ranks from its checkpoint of step 250 (particles outside
+    # their faces until the next rebuild wraps them)
+    res = mpiexec(2, "resume", tmp / "r1t1" / "ckpt" / "step_0000000250.h5", "--out",
+                  tmp / "resumed", "--quiet", timeout=400)
+    assert res.returncode == 0, res.stderr[-3000:]
+    out["resumed"] = last_snapshot(tmp / "resumed")
     return out
 
 
@@ -70,3 +76,11 @@ def test_bit_identical_to_one_rank_one_thread(runs, layout):
     for k in ("x", "v", "omega"):
         assert ref[k].tobytes() == got[k].tobytes(), f"{k} differs at {layout}"
     assert np.array_equal(ref_contacts, got_contacts)
+
+
+def test_resumed_at_two_ranks_continues_the_same_bits(runs):
+    (ref, attrs), _, _, _ = runs[1, 1]
+    got, got_attrs = runs["resumed"]
+    assert got_attrs["step"] == attrs["step"] == 600
+    for k in ("id", "x", "v", "omega"):
+        assert ref[k].tobytes() == got[k].tobytes(), k
