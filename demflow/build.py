@@ -19,7 +19,7 @@ from .config.schema import Scene
 from .pipeline import STEP_ORDER, Pipeline
 from .geometry.periodic import PeriodicBox
 from .geometry.walls import MESH_SLOTS, WallSet, wall_gaps
-from .scenes import INITIAL_BYTES, InitialParticles, generate
+from .scenes import INITIAL_BYTES, InitialParticles, fixed_marks, generate
 from .stages.forces import ContactForces
 from .stages.checkpoint import Checkpoint
 from .stages.guards import Guards
@@ -273,7 +273,7 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
     p.radius[:] = init.radius[mine]
     p.material[:] = init.material[mine]
     tables = physics.contact_tables(scene, dt)
-    p.set_mass_properties(tables.density)
+    p.set_mass_properties(tables.density, init.fixed[mine])
     p.x_ref[:] = p.x
     state = SimState(particles=p, dt=dt)
     out = Path(out_dir) if out_dir is not None else Path(scene.output.dir or f"out/{scene.name}")
@@ -366,7 +366,8 @@ def memory_estimate(sim: Simulation) -> dict:
     lo, inv_h, dims = cells.grid_for(init.x, n, 2.0 * ctx.r_max + ctx.skin)
     cell = cells.cell_index(n, init.x, lo, inv_h, dims)
     start, order = cells.bin_by_cell(cell, int(np.prod(dims)))
-    entries = int(cells.count_neighbours(n, init.x, init.radius, ctx.skin, cell, start, order,
+    entries = int(cells.count_neighbours(n, init.x, init.radius, fixed_marks(init.fixed),
+                                         ctx.skin, cell, start, order,
                                          dims).sum())
     per_entry = (4 if n < 2**31 else 8) + 8 + 1
     if ctx.history:
@@ -419,7 +420,9 @@ def describe(sim: Simulation) -> str:
         lines.append(f"  {mark} {key:<16}{when}  {why}")
     lines.append(f"  rotation: {'integrated' if sim.ctx.rotate else 'off (no friction or rolling resistance: no torque can arise)'}")
     lines.append(f"  contact history: {'per contact, remapped at rebuilds' if sim.ctx.history else 'none'}")
-    mass = float(p.mass[:p.n_owned].sum())
+    m = p.mass[:p.n_owned]
+    mass = float(m[m > 0].sum())
+    n_fixed = int((m < 0).sum())
     t_r = min_rayleigh_time(scene, init)
     impact, impact_note = expected_impact_speed(
         scene, init, scene.time.auto.impact_speed if scene.time.dt == "auto" else None)
@@ -427,7 +430,9 @@ def describe(sim: Simulation) -> str:
                    f"{scene.time.auto.steps_per_contact:g})"}.get(scene.time.dt, "")
     lines += ["", "derived numbers:",
               f"  particles            {init.n:,}",
-              f"  total mass           {mass:.6g} kg",
+              f"  total mass           {mass:.6g} kg" + (
+                  f" (free particles; {n_fixed:,} fixed, {float(-m[m < 0].sum()):.6g} kg)"
+                  if n_fixed else ""),
               f"  radius               {init.radius.min():.6g} .. {init.radius.max():.6g} m",
               f"  time step dt         {dt:.6g} s ({sim.steps:,} steps, {sim.steps * dt:.6g} s)"
               + (f" [{how}]" if how else ""),

@@ -60,11 +60,20 @@ def check_state(path, ck, scene) -> None:
     bad = ~(P["radius"] > 0.0)
     if bad.any():
         refuse("particles/radius", "a radius that is not > 0 m", bad)
-    lo, hi = np.asarray(scene.domain.lo), np.asarray(scene.domain.hi)
+    lo, hi = np.array(scene.domain.lo), np.array(scene.domain.hi)
+    # along a periodic axis a position may lie outside until the next rebuild wraps it
+    lo[list(scene.domain.periodic_axes)] = -np.inf
+    hi[list(scene.domain.periodic_axes)] = np.inf
     bad = ((P["x"] < lo) | (P["x"] > hi)).any(axis=1)
     if bad.any():
         refuse("particles/x", f"a position outside the scene's domain [{list(lo)}, {list(hi)}]",
                bad)
+    bad = (P["fixed"] != 0) & (P["fixed"] != 1)
+    if bad.any():
+        refuse("particles/fixed", "a value other than 0 and 1", bad)
+    bad = (P["fixed"] == 1) & ((P["v"] != 0).any(axis=1) | (P["omega"] != 0).any(axis=1))
+    if bad.any():
+        refuse("particles/fixed", "a fixed particle that moves", bad)
     walls = scene.n_analytic_walls if needs_history(scene) else 0
     if P["wall_spring"].shape[1] != walls:
         raise ConfigError(f"{path}: dataset 'particles/wall_spring' has "
@@ -108,7 +117,7 @@ def resume(path, comm=None, out_dir=None, steps: int | None = None, device=None,
     init = InitialParticles(P["x"].astype(np.float64), P["v"].astype(np.float64),
                             P["omega"].astype(np.float64), P["radius"].astype(np.float64),
                             P["material"].astype(np.int64), np.zeros(n, np.int64),
-                            np.arange(n))
+                            np.arange(n), P["fixed"].astype(bool))
     size = comm.size if comm is not None else 1
     out = Path(out_dir) if out_dir is not None else run_folder_of(path, ck)
     if isinstance(scene.time.dt, float) and scene.time.dt != ck.dt:

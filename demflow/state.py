@@ -134,13 +134,26 @@ class Particles:
             setattr(self, name, new)
         self.n_owned, self.n_ghost = n_owned, n_ghost
 
-    def set_mass_properties(self, density_of_material: np.ndarray) -> None:
-        """m = rho 4/3 pi R^3, I = 2/5 m R^2 (solid sphere)."""
+    def set_mass_properties(self, density_of_material: np.ndarray, fixed=None) -> None:
+        """m = rho 4/3 pi R^3, I = 2/5 m R^2 (solid sphere). A ``fixed`` particle (bool per
+        row) has 1/m = 1/I = 0, so velocity Verlet never moves it, and its mass is stored
+        negated: the sign is how the kernels know it (a contact partner of infinite mass,
+        no wall contact, no gravity, no pair with another fixed particle) with no array or
+        argument of its own; |m| stays its mass."""
         r = self.radius.astype(np.float64)
         m = density_of_material[self.material] * (4.0 / 3.0) * np.pi * r ** 3
         self.mass[:] = m
         self.inv_mass[:] = 1.0 / m
         self.inv_inertia[:] = 1.0 / (0.4 * m * r * r)
+        if fixed is not None and np.any(fixed):
+            self.mass[fixed] = -m[fixed]
+            self.inv_mass[fixed] = 0.0
+            self.inv_inertia[fixed] = 0.0
+
+    @property
+    def fixed(self) -> np.ndarray:
+        """The owned rows that are fixed (bool)."""
+        return self.mass[:self.n_owned] < 0.0
 
 
 @dataclass

@@ -375,11 +375,16 @@ class ParticleFile(Strict):
 
 
 class ParticleSource(Strict):
-    """One source of particles: exactly one of ``lattice``, ``list`` or ``file``."""
+    """One source of particles: exactly one of ``lattice``, ``list`` or ``file``. With
+    ``fixed`` its particles never move (a rough base, a wall made of spheres; LAMMPS' ``fix
+    freeze``): they exert contacts as spheres of infinite mass and inertia (the partner's
+    mass is the contact's effective mass, as at a wall), take no force updates, and two
+    fixed particles have no contact."""
 
     lattice: Optional[Lattice] = None
     list: Optional[List[ExplicitParticle]] = None
     file: Optional[ParticleFile] = None
+    fixed: Bool = False
 
     @model_validator(mode="after")
     def _exactly_one(self):

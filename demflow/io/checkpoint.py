@@ -6,8 +6,9 @@ Layout (schema 2, SI units; particle rows ordered by global id)::
     /                   attrs schema_version, demflow_version, run_id, step, time, dt, scene
                         (YAML), weights (the MPI rank weights), n_ranks, random_state,
                         particle_count, id_sum, id_xor
-    /particles/         id, x, v, omega, force, torque, radius, material, wall_spring,
-                        wall_touch, mesh_hist, mesh_tag (the last two absent in older files)
+    /particles/         id, x, v, omega, force, torque, radius, material, fixed, wall_spring,
+                        wall_touch, mesh_hist, mesh_tag (fixed and the mesh datasets absent in
+                        older files)
     /contacts/          owner (id), partner (id), spring (M, 3): the tangential history
     /walls/mesh_K       (T, 3, 3): mesh K's triangles in its reference pose (m), so that a
                         resumed run needs no STL file
@@ -45,9 +46,10 @@ from .space import ensure_room, shortfall
 SCHEMA_VERSION = 2
 READABLE_SCHEMAS = (1, 2)
 PARTICLE_KEYS = ("id", "x", "v", "omega", "force", "torque", "radius", "material",
-                 "wall_spring", "wall_touch", "mesh_hist", "mesh_tag")
-# datasets that files written before meshes existed lack: read as no mesh slots
-OPTIONAL_KEYS = {"mesh_hist": ((0, 6), "f"), "mesh_tag": ((0,), "i")}
+                 "wall_spring", "wall_touch", "mesh_hist", "mesh_tag", "fixed")
+# datasets that files written before meshes (fixed particles) existed lack: read as no mesh
+# slots (no particle fixed)
+OPTIONAL_KEYS = {"mesh_hist": ((0, 6), "f"), "mesh_tag": ((0,), "i"), "fixed": ((), "i")}
 CONTACT_KEYS = ("owner", "partner", "spring")
 # dtype kind and trailing shape of every dataset (None: any length, checked by resume)
 LAYOUT = {"particles/id": ("i", ()), "particles/x": ("f", (3,)), "particles/v": ("f", (3,)),
@@ -55,13 +57,15 @@ LAYOUT = {"particles/id": ("i", ()), "particles/x": ("f", (3,)), "particles/v": 
           "particles/torque": ("f", (3,)), "particles/radius": ("f", ()),
           "particles/material": ("i", ()), "particles/wall_spring": ("f", (None, 3)),
           "particles/wall_touch": ("i", ()), "particles/mesh_hist": ("f", (None, 6)),
-          "particles/mesh_tag": ("i", (None,)), "contacts/owner": ("i", ()),
+          "particles/mesh_tag": ("i", (None,)), "particles/fixed": ("i", ()),
+          "contacts/owner": ("i", ()),
           "contacts/partner": ("i", ()), "contacts/spring": ("f", (3,))}
 UNITS = {"id": "1", "x": "m", "v": "m/s", "omega": "rad/s", "force": "N", "torque": "N m",
          "radius": "m", "material": "1 (index into the scene's materials)",
          "wall_spring": "m", "wall_touch": "1 (bit q: touching wall q)",
          "mesh_hist": "m (spring, then contact point, per mesh contact slot)",
          "mesh_tag": "1 (mesh index + 1 of each mesh contact slot; 0: free)",
+         "fixed": "1 (1: the particle never moves)",
          "mesh": "m (triangles in the reference pose)",
          "owner": "1 (particle id)", "partner": "1 (particle id)", "spring": "m"}
 # a test hook, "STEP:SECONDS": pause with the temporary file of that step half written
@@ -80,7 +84,7 @@ def local_rows(state, ctx):
             "force": p.force[:n], "torque": p.torque[:n], "radius": p.radius[:n],
             "material": p.material[:n], "wall_spring": p.wall_spring[:n],
             "wall_touch": p.wall_touch[:n], "mesh_hist": p.mesh_hist[:n],
-            "mesh_tag": p.mesh_tag[:n]}
+            "mesh_tag": p.mesh_tag[:n], "fixed": p.fixed.astype(np.int64)}
     from ..parallel.migrate import stored_springs
 
     nl = state.neighbours

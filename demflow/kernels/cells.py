@@ -109,27 +109,28 @@ def nearly_in_order(perm):
 
 
 @parallel_kernel
-def count_neighbours(n_rows, x, radius, skin, cell, start, order, dims):
+def count_neighbours(n_rows, x, radius, mass, skin, cell, start, order, dims):
     counts = np.empty(n_rows, dtype=np.int64)
     none = np.empty(0, dtype=np.int64)
     for i in prange(n_rows):
-        counts[i] = rows.neighbours_of(np.int64(i), x, radius, skin, cell, start, order, dims,
-                                       none, 0, none, none, False, 0)
+        counts[i] = rows.neighbours_of(np.int64(i), x, radius, mass, skin, cell, start, order,
+                                       dims, none, 0, none, none, False, 0)
     return counts
 
 
 @parallel_kernel
-def fill_neighbours(n_rows, x, radius, skin, cell, start, order, dims, gid, offsets, nbr, nbr_gid):
+def fill_neighbours(n_rows, x, radius, mass, skin, cell, start, order, dims, gid, offsets, nbr,
+                    nbr_gid):
     """Fill each row, then sort it by partner global id."""
     for i in prange(n_rows):
-        rows.neighbours_of(np.int64(i), x, radius, skin, cell, start, order, dims, gid,
+        rows.neighbours_of(np.int64(i), x, radius, mass, skin, cell, start, order, dims, gid,
                            offsets[i], nbr, nbr_gid, True, offsets[i + 1])
         rows.sort_row(offsets[i], offsets[i + 1], nbr, nbr_gid)
 
 
 @parallel_kernel
-def fill_chunks(n_rows, n_chunks, x, radius, skin, cell, start, order, dims, gid, base, cap_end,
-                nbr, nbr_gid, row_end, split, n_comp):
+def fill_chunks(n_rows, n_chunks, x, radius, mass, skin, cell, start, order, dims, gid, base,
+                cap_end, nbr, nbr_gid, row_end, split, n_comp):
     """Fill the rows in one pass, without counting them first: the rows are cut into
     ``n_chunks`` consecutive ranges, and range c writes its rows one after the other from
     entry base[c], below cap_end[c] (capacities estimated from the previous list). Each row is
@@ -147,8 +148,8 @@ def fill_chunks(n_rows, n_chunks, x, radius, skin, cell, start, order, dims, gid
         end = cap_end[c]
         full = False
         for i in range(lo, hi):
-            count = rows.neighbours_of(np.int64(i), x, radius, skin, cell, start, order, dims,
-                                       gid, k, nbr, nbr_gid, True, end)
+            count = rows.neighbours_of(np.int64(i), x, radius, mass, skin, cell, start, order,
+                                       dims, gid, k, nbr, nbr_gid, True, end)
             if k + count > end:
                 full = True
                 break

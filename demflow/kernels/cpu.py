@@ -295,13 +295,15 @@ def near_walls(n, x, radius, reach, geo, wall_touch, tri_off, mesh_tag):
 
 @parallel_kernel(min_rows=STREAMING_MIN)
 def body_force(n, mass, g, force, assign):
-    """Gravity: F += m g (N)."""
+    """Gravity: F += m g (N); none on a fixed particle (negative mass), which it could not
+    move."""
     for i in prange(n):
+        m = max(mass[i], 0.0)
         for d in range(3):
             if assign:
-                force[i, d] = mass[i] * g[d]
+                force[i, d] = m * g[d]
             else:
-                force[i, d] += mass[i] * g[d]
+                force[i, d] += m * g[d]
 
 
 @parallel_kernel(min_rows=STREAMING_MIN)
@@ -486,12 +488,15 @@ def mesh_energy(n, x, radius, mat, e_wall, linear, kn, tri_f, tri_i, verts, vert
 @jit
 def body_energies(n, mass, radius, x, v, w, g):
     """(1/2 m v^2, 1/2 I omega^2 with I = 2/5 m R^2, -m g . x) summed over the first n rows
-    (J), in float64, in one pass without temporary arrays."""
+    (J), in float64, in one pass without temporary arrays; fixed particles (negative mass)
+    neither move nor change height, and count for none."""
     ke_t = 0.0
     ke_r = 0.0
     pe = 0.0
     for i in range(n):
         m = np.float64(mass[i])
+        if m < 0.0:
+            continue
         r = np.float64(radius[i])
         vx = np.float64(v[i, 0])
         vy = np.float64(v[i, 1])

@@ -194,20 +194,20 @@ def sort_cells(n_cells, start, order):
 
 
 @cuda.jit(cache=True)
-def count_neighbours(n_rows, x, radius, skin, cell, start, order, dims, counts):
+def count_neighbours(n_rows, x, radius, mass, skin, cell, start, order, dims, counts):
     i = cuda.grid(1)
     if i < n_rows:
-        counts[i] = _neighbours_of(i, x, radius, skin, cell, start, order, dims, counts, 0,
-                                   counts, counts, False, 0)
+        counts[i] = _neighbours_of(i, x, radius, mass, skin, cell, start, order, dims, counts,
+                                   0, counts, counts, False, 0)
 
 
 @cuda.jit(cache=True)
-def fill_neighbours(n_rows, x, radius, skin, cell, start, order, dims, gid, offsets, nbr,
+def fill_neighbours(n_rows, x, radius, mass, skin, cell, start, order, dims, gid, offsets, nbr,
                     nbr_gid):
     """Fill each row, then sort it by partner global id."""
     i = cuda.grid(1)
     if i < n_rows:
-        _neighbours_of(i, x, radius, skin, cell, start, order, dims, gid, offsets[i], nbr,
+        _neighbours_of(i, x, radius, mass, skin, cell, start, order, dims, gid, offsets[i], nbr,
                        nbr_gid, True, offsets[i + 1])
         _sort_row(offsets[i], offsets[i + 1], nbr, nbr_gid)
 
@@ -355,7 +355,7 @@ def wall_forces(n, x, v, w, radius, mass, mat, geo, e_wall, g_wall, prm, opt, wa
                 force[i, d] += res[d]
                 torque[i, d] += res[3 + d]
             if gravity:
-                force[i, d] += mass[i] * g[d]
+                force[i, d] += max(mass[i], 0.0) * g[d]   # none on a fixed particle
 
 
 @cuda.jit(cache=True)
@@ -375,18 +375,19 @@ def analytic_wall_forces(n, x, v, w, radius, mass, mat, geo, e_wall, g_wall, prm
                 force[i, d] += res[d]
                 torque[i, d] += res[3 + d]
             if gravity:
-                force[i, d] += mass[i] * g[d]
+                force[i, d] += max(mass[i], 0.0) * g[d]   # none on a fixed particle
 
 
 @cuda.jit(cache=True)
 def body_force(n, mass, g, force, assign):
     i = cuda.grid(1)
     if i < n:
+        m = max(mass[i], 0.0)      # none on a fixed particle (negative mass)
         for d in range(3):
             if assign:
-                force[i, d] = mass[i] * g[d]
+                force[i, d] = m * g[d]
             else:
-                force[i, d] += mass[i] * g[d]
+                force[i, d] += m * g[d]
 
 
 @cuda.jit(cache=True)

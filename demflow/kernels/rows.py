@@ -44,11 +44,13 @@ def cell_of(i, x, lo, inv_h, dims):
     return c
 
 
-def neighbours_of(i, x, radius, skin, cell, start, order, dims, gid, k, nbr, nbr_gid, fill,
-                  limit):
+def neighbours_of(i, x, radius, mass, skin, cell, start, order, dims, gid, k, nbr, nbr_gid,
+                  fill, limit):
     """Visit the particles j != i of the 27 cells around i's with |x_i - x_j| < r_i + r_j +
     skin: count them, or (``fill``) write them from entry k on, below entry ``limit`` (the
-    count goes on past it, so that the caller sees the overflow). Returns the count.
+    count goes on past it, so that the caller sees the overflow). Returns the count. Two
+    fixed particles (negative ``mass``: :meth:`demflow.state.Particles.set_mass_properties`)
+    are never neighbours.
 
     Along x, the three cells of each of the nine (y, z) rows around i's are consecutive in
     cell order, so one range of ``order`` covers them: nine ranges instead of 27."""
@@ -63,6 +65,7 @@ def neighbours_of(i, x, radius, skin, cell, start, order, dims, gid, k, nbr, nbr
     yi = x[i, 1]
     zi = x[i, 2]
     ri = radius[i]
+    fixed_i = mass[i] < 0.0
     count = 0
     for dz in range(-1, 2):
         z = cz + dz
@@ -75,7 +78,7 @@ def neighbours_of(i, x, radius, skin, cell, start, order, dims, gid, k, nbr, nbr
             row = nx * (y + dims[1] * z)
             for s in range(start[row + lo_x], start[row + hi_x + 1]):
                 j = order[s]
-                if j == i:
+                if j == i or (fixed_i and mass[j] < 0.0):
                     continue
                 rx = x[j, 0] - xi
                 ry = x[j, 1] - yi
@@ -208,9 +211,7 @@ def overlap_pair(a, b, dx, dy, dz, r2, v, w, radius, mass, mat, e_tab, g_tab, pr
     nz = dz * inv_r
     delta = rsum - r
     r_star = ra * rb / rsum
-    ma = mass[a]
-    mb = mass[b]
-    m_star = ma * mb / (ma + mb)
+    m_star = reduced_mass(mass[a], mass[b])
     ia = mat[a]
     ib = mat[b]
     return contact(
@@ -421,6 +422,17 @@ def guard_row(i, x, v, w, radius, gid, lo, hi, geo, offsets, nbr, nbr_gid):
     return c, best
 
 
+def reduced_mass(ma, mb):
+    """m* = m_a m_b / (m_a + m_b) (kg); where one partner is fixed (its mass negative:
+    infinite in the law), the other's mass, as for a wall (and as LAMMPS' pair gran styles
+    with ``fix freeze``)."""
+    if ma < 0.0:
+        return mb
+    if mb < 0.0:
+        return ma
+    return ma * mb / (ma + mb)
+
+
 def on_quantum(value, q):
     """``value`` rounded to the nearest multiple of q where q > 0 (the quantum of a periodic
     axis, a power of two: the multiple is exact), else ``value`` itself. A drift rounded so
@@ -442,4 +454,4 @@ def separation_sq(i, j, x, radius):
 ROW_FUNCTIONS = (cell_of, neighbours_of, sort_row, computed_pairs, entry_of, mirrors_of,
                  remap_row, overlapping, overlap_pair,
                  pair, clear_entry, pair_at_entry, pair_pass_row, gather_pass_row, gather_contacts_row,
-                 separation_sq, guard_row, on_quantum)
+                 separation_sq, guard_row, on_quantum, reduced_mass)

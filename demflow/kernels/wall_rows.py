@@ -274,7 +274,9 @@ def analytic_walls_row(i, x, v, w, radius, mass, mat, geo, e_wall, g_wall, prm, 
     ri = radius[i]
     mi = mat[i]
     touched = wall_touch[i]
-    for q in range(geo.shape[0]):
+    # a fixed particle (negative mass) meets no wall: it would load the wall with forces
+    # that move nothing
+    for q in range(geo.shape[0] if mass[i] > 0.0 else 0):
         gap = slot_gap(i, x, geo, q)
         delta = ri - gap[0]
         bit = np.int64(1) << q
@@ -361,7 +363,8 @@ def mesh_row(i, x, v, w, radius, mass, mat, e_wall, g_wall, prm, opt, tri_f, tri
     cz = x[i, 2]
     slots = mesh_tag.shape[1]
     claimed = np.int64(0)
-    for e in range(tri_off[i], tri_off[i + 1]):
+    # a fixed particle (negative mass) meets no wall
+    for e in range(tri_off[i], tri_off[i + 1] if mass[i] > 0.0 else tri_off[i]):
         t = tri_list[e]
         c = triangle_contact(t, cx, cy, cz, ri, tri_f, tri_i, verts, vert_off, vert_adj)
         if not c[0]:

@@ -32,6 +32,11 @@ class InitialParticles:
     material: np.ndarray
     source: np.ndarray   # index of the particle source of each particle
     local: np.ndarray    # index within its source
+    fixed: np.ndarray = None   # bool: the particle never moves (None: none is fixed)
+
+    def __post_init__(self):
+        if self.fixed is None:
+            self.fixed = np.zeros(self.radius.shape[0], dtype=bool)
 
     @property
     def n(self) -> int:
@@ -41,7 +46,7 @@ class InitialParticles:
 # bytes per particle that exist whatever the contacts: the initial arrays every rank holds
 # while it builds (x, v, omega, radius, material, source, local) and the state's own
 # per-particle fields (22 reals and 3 int64; demflow.state.PARTICLE_FIELDS)
-INITIAL_BYTES = 9 * 8 + 4 * 8
+INITIAL_BYTES = 9 * 8 + 4 * 8 + 1
 STATE_BYTES = {"float64": 22 * 8 + 3 * 8, "float32": 22 * 4 + 3 * 8}
 
 
@@ -100,10 +105,20 @@ def generate(scene: Scene, base_dir: Path, source_name: str) -> InitialParticles
             F = src.file
             x, v, w, r = read_particle_file(F.path, F.group, base_dir, where)
             mat = np.full(r.shape[0], names.index(F.material))
-        parts.append((x, v, w, r, mat, np.full(r.shape[0], s), np.arange(r.shape[0])))
-    cols = [np.concatenate([p[k] for p in parts]) for k in range(7)]
+        if src.fixed:
+            moving = np.nonzero((v != 0.0).any(axis=1) | (w != 0.0).any(axis=1))[0]
+            if len(moving):
+                raise ConfigError(
+                    f"{where}: fixed particles never move; expected zero velocity and angular "
+                    f"velocity; got v = {v[moving[0]].tolist()} m/s, omega = "
+                    f"{w[moving[0]].tolist()} rad/s for its particle {int(moving[0])} "
+                    f"({len(moving)} moving): give no speed, or drop 'fixed'")
+        parts.append((x, v, w, r, mat, np.full(r.shape[0], s), np.arange(r.shape[0]),
+                      np.full(r.shape[0], src.fixed)))
+    cols = [np.concatenate([p[k] for p in parts]) for k in range(8)]
     init = InitialParticles(cols[0].reshape(-1, 3), cols[1].reshape(-1, 3), cols[2].reshape(-1, 3),
-                            cols[3], cols[4].astype(np.int64), cols[5], cols[6])
+                            cols[3], cols[4].astype(np.int64), cols[5], cols[6],
+                            cols[7].astype(bool))
     check(scene, init, source_name)
     return init
 
@@ -160,7 +175,7 @@ def check(scene: Scene, init: InitialParticles, source_name: str) -> None:
             problems.append(f"... and {len(over) - MAX_LISTED} more against wall {q}")
     if problems:
         raise ConfigError(problems)
-    pairs = overlapping_pairs(init.x, init.radius, tol)
+    pairs = overlapping_pairs(init.x, init.radius, tol, init.fixed)
     for i, j, frac in pairs[:MAX_LISTED]:
         what = "coincides with" if frac >= 1.0 else "overlaps"
         amount = "" if frac >= 1.0 else f" by {frac:.3g} of the smaller radius"
@@ -171,23 +186,31 @@ def check(scene: Scene, init: InitialParticles, source_name: str) -> None:
         _raise(problems, len(pairs) - MAX_LISTED)
 
 
-def overlapping_pairs(x, radius, tol):
-    """Pairs (i, j, overlap / min radius) with i < j whose overlap exceeds tol min(r_i, r_j)."""
+def fixed_marks(fixed: np.ndarray) -> np.ndarray:
+    """-1 for a fixed particle, 1 for a free one: the sign the state's mass carries
+    (:meth:`demflow.state.Particles.set_mass_properties`), which the list build reads."""
+    return np.where(fixed, -1.0, 1.0)
+
+
+def overlapping_pairs(x, radius, tol, fixed=None):
+    """Pairs (i, j, overlap / min radius) with i < j whose overlap exceeds tol min(r_i, r_j);
+    two ``fixed`` particles are no pair (they never touch in the run)."""
     from ..kernels import cells
 
     n = x.shape[0]
+    mark = fixed_marks(fixed if fixed is not None else np.zeros(n, dtype=bool))
     lo, inv_h, dims = cells.grid_for(x, n, 2.0 * float(radius.max()))
     cell = cells.cell_index(n, x, lo, inv_h, dims)
     start, order = cells.bin_by_cell(cell, int(np.prod(dims)))
-    counts = cells.count_neighbours(n, x, radius, 0.0, cell, start, order, dims)
+    counts = cells.count_neighbours(n, x, radius, mark, 0.0, cell, start, order, dims)
     if counts.sum() == 0:
         return []
     offsets = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(counts, out=offsets[1:])
     nbr = np.empty(offsets[-1], dtype=np.int64)
     nbr_gid = np.empty_like(nbr)
-    cells.fill_neighbours(n, x, radius, 0.0, cell, start, order, dims, np.arange(n), offsets,
-                          nbr, nbr_gid)
+    cells.fill_neighbours(n, x, radius, mark, 0.0, cell, start, order, dims, np.arange(n),
+                          offsets, nbr, nbr_gid)
     row = np.repeat(np.arange(n), counts)
     keep = row < nbr
     i, j = row[keep], nbr[keep]

@@ -136,17 +136,18 @@ class CudaContactSearch(_OnDevice, ContactSearch):
         a = d.arrays
         counts = cuda.device_array(max(n, 1), dtype=np.int64)
         if n:
-            k.count_neighbours[k.blocks(n), k.THREADS](n, a["x"], a["radius"], self.skin, cell,
-                                                       start, order, g_dims, counts)
+            k.count_neighbours[k.blocks(n), k.THREADS](n, a["x"], a["radius"], a["mass"],
+                                                       self.skin, cell, start, order, g_dims,
+                                                       counts)
         offsets = k.exclusive_scan(counts, n)
         m = int(offsets[n:n + 1].copy_to_host()[0])
         nbr = cuda.device_array(max(m, 1), dtype=np.int64)
         nbr_gid = cuda.device_array(max(m, 1), dtype=np.int64)
         mirror = cuda.device_array(max(m, 1), dtype=np.int64)
         if n:
-            k.fill_neighbours[k.blocks(n), k.THREADS](n, a["x"], a["radius"], self.skin, cell,
-                                                      start, order, g_dims, a["gid"], offsets,
-                                                      nbr, nbr_gid)
+            k.fill_neighbours[k.blocks(n), k.THREADS](n, a["x"], a["radius"], a["mass"],
+                                                      self.skin, cell, start, order, g_dims,
+                                                      a["gid"], offsets, nbr, nbr_gid)
             k.find_mirrors[k.blocks(n), k.THREADS](n, a["gid"], offsets, nbr, nbr_gid, mirror)
         spring = cuda.to_device(np.zeros((m if ctx.history else 0, 3), dtype=d.real))
         touching = cuda.to_device(np.zeros(m, dtype=np.int8))

@@ -154,7 +154,7 @@ class ContactSearch(Stage):
         # row indices in 32 bits where they fit: less memory and traffic per entry; global
         # ids keep 64
         index = np.int32 if p.n_total < 2 ** 31 else np.int64
-        grid = (p.x, p.radius, self.skin, cell, start, order, dims)
+        grid = (p.x, p.radius, p.mass, self.skin, cell, start, order, dims)
         filled = self._fill_once(n, p.gid, grid, index)
         if filled is None:
             # no earlier list to size the rows from, or a range outgrew its estimate: count
@@ -217,7 +217,7 @@ class ContactSearch(Stage):
         p = state.particles
         index = np.int32 if p.n_total < 2 ** 31 else np.int64
         none = np.zeros(0, dtype=np.int64)
-        grid = (p.x, p.radius, self.skin, none, none, none, np.ones(3, dtype=np.int64))
+        grid = (p.x, p.radius, p.mass, self.skin, none, none, none, np.ones(3, dtype=np.int64))
         one = np.zeros(1, dtype=np.int64)
         cells.fill_chunks.warm(p.n_owned, 1, *grid, p.gid, one, one, np.zeros(0, dtype=index),
                                none, none, none, none)

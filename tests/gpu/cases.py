@@ -123,13 +123,19 @@ def case_walls():
 
 
 def case_periodic():
-    """A frictional bed periodic along x and y on a floor, gravity tilted along x: images,
-    their refresh on the device, wrapping at rebuilds and the drift on the quantum, with one
-    GPU rank (which sends its images to itself) against the CPU."""
+    """A frictional bed periodic along x and y on a rough base of fixed spheres, gravity
+    tilted along x: images, their refresh on the device, wrapping at rebuilds, the drift on
+    the quantum and fixed partners, with one GPU rank (which sends its images to itself)
+    against the CPU."""
     d = scene()
     d.update(domain={"lo": [0, 0, 0], "hi": [0.04, 0.04, 0.04], "periodic": ["x", "y"]},
              gravity=[4.3, 0.0, -8.8])
-    d["particles"][0]["lattice"]["speed"] = [1.0, 2.0]
+    bed = d["particles"][0]["lattice"]
+    bed.update(speed=[1.0, 2.0], region={"lo": [0, 0, 0.0101], "hi": [0.04, 0.04, 0.0301]},
+               cells=[4, 4, 2])
+    d["particles"].insert(0, {"lattice": {"region": {"lo": [0, 0, 0], "hi": [0.04, 0.04, 0.01]},
+                                          "cells": [4, 4, 1], "diameter_fraction": 1.0,
+                                          "material": "m"}, "fixed": True})
     out = {}
     for device in ("cpu", "cuda"):
         sim = make_sim(d, device=device)

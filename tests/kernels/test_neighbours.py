@@ -23,17 +23,20 @@ def random_packing(n, box, r_lo, r_hi, seed):
     return np.array(xs), np.array(rs)
 
 
-def build_list(x, radius, skin, gid):
+def build_list(x, radius, skin, gid, mass=None):
+    """The list of the cell grid; ``mass`` negative marks fixed particles (default: none)."""
     n = x.shape[0]
+    mass = np.ones(n) if mass is None else mass
     lo, inv_h, dims = cells.grid_for(x, n, 2 * radius.max() + skin)
     cell = cells.cell_index(n, x, lo, inv_h, dims)
     start, order = cells.bin_by_cell(cell, int(np.prod(dims)))
-    counts = cells.count_neighbours(n, x, radius, skin, cell, start, order, dims)
+    counts = cells.count_neighbours(n, x, radius, mass, skin, cell, start, order, dims)
     offsets = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(counts, out=offsets[1:])
     nbr = np.empty(offsets[-1], dtype=np.int64)
     nbr_gid = np.empty_like(nbr)
-    cells.fill_neighbours(n, x, radius, skin, cell, start, order, dims, gid, offsets, nbr, nbr_gid)
+    cells.fill_neighbours(n, x, radius, mass, skin, cell, start, order, dims, gid, offsets, nbr,
+                          nbr_gid)
     return offsets, nbr, nbr_gid
 
 
@@ -98,8 +101,8 @@ def one_pass_list(x, radius, skin, gid, n_rows, room):
     nbr = np.full(cap_end[-1], -7, dtype=np.int32)
     nbr_gid = np.full(cap_end[-1], -7, dtype=np.int64)
     row_end, split, n_comp = (np.empty(n_rows, dtype=np.int64) for _ in range(3))
-    used = cells.fill_chunks(n_rows, len(room), x, radius, skin, cell, start, order, dims, gid,
-                             base, cap_end, nbr, nbr_gid, row_end, split, n_comp)
+    used = cells.fill_chunks(n_rows, len(room), x, radius, np.ones(n), skin, cell, start, order,
+                             dims, gid, base, cap_end, nbr, nbr_gid, row_end, split, n_comp)
     if (used < 0).any():
         return used, None, None, None, None, None
     offsets = np.empty(n_rows + 1, dtype=np.int64)
@@ -164,3 +167,22 @@ def test_contact_search_stage_matches_brute_force(tmp_path):
     ref = cells.brute_force_neighbours(x_now, radius, 0.0003, np.arange(2500))
     for i in range(2500):
         assert list(nl.nbr_gid[nl.offsets[i]:nl.offsets[i + 1]]) == ref[p.gid[i]]
+
+
+def test_two_fixed_particles_are_never_neighbours():
+    """A third of the particles fixed (negative mass): the list holds exactly the brute-force
+    pairs within r_i + r_j + skin of which at most one partner is fixed."""
+    x, radius = random_packing(600, 0.015, 0.0004, 0.0012, 5)
+    n = x.shape[0]
+    fixed = np.random.default_rng(5).random(n) < 1 / 3
+    mass = np.where(fixed, -1.0, 1.0)
+    skin = 0.0005
+    offsets, nbr, _ = build_list(x, radius, skin, np.arange(n, dtype=np.int64), mass)
+    d = np.linalg.norm(x[:, None] - x[None], axis=2)
+    near = (d < radius[:, None] + radius[None] + skin) & ~np.eye(n, dtype=bool)
+    want = near & ~(fixed[:, None] & fixed[None])
+    got = np.zeros_like(near)
+    for i in range(n):
+        got[i, nbr[offsets[i]:offsets[i + 1]]] = True
+    assert (near & fixed[:, None] & fixed[None]).any(), "fixed pairs must be near each other"
+    assert np.array_equal(got, want)

@@ -1,8 +1,9 @@
-"""Decomposition and thread invariance with periodic boundaries, under real mpiexec: a
-frictional bed on a floor, periodic along x and y, driven by gravity tilted by 26 degrees
-(a chute), gives the same bits at 1, 2, 3 and 4 ranks and at 1 and 2 threads (DESIGN 2.1).
-Particles cross the periodic faces (they wrap at rebuilds), pairs meet across them through
-images, and the ranks repartition while they do."""
+"""Decomposition and thread invariance with periodic boundaries and fixed particles, under
+real mpiexec: a frictional bed on a rough base of fixed spheres, periodic along x and y,
+driven by gravity tilted by 26 degrees (a chute), gives the same bits at 1, 2, 3 and 4 ranks
+and at 1 and 2 threads (DESIGN 2.1). Particles cross the periodic faces (they wrap at
+rebuilds), pairs meet across them through images, the base stays where it was, and the
+ranks repartition while the bed flows."""
 
 import math
 import re
@@ -25,8 +26,12 @@ SCENE = {
     "neighbour": {"skin": 0.0004},
     "output": {"snapshots": {"every": 100}, "checkpoints": {"every": 250, "keep": 3}},
     "parallel": {"repartition": {"period": 60, "check_every": 20, "imbalance_threshold": 0.05}},
-    # 768 spheres of d = 2.4 mm filling the lower half, thrown at 0.3 .. 0.8 m/s
-    "particles": [{"lattice": {"region": {"lo": [0.0, 0.0, 0.0], "hi": [0.03, 0.02, 0.02]},
+    # a base of 96 fixed spheres of d = 2.5 mm, touching, on the floor; above it 768 spheres
+    # of d = 2.4 mm, thrown at 0.3 .. 0.8 m/s
+    "particles": [{"lattice": {"region": {"lo": [0.0, 0.0, 0.0], "hi": [0.03, 0.02, 0.0025]},
+                               "cells": [12, 8, 1], "diameter_fraction": 1.0,
+                               "material": "m"}, "fixed": True},
+                  {"lattice": {"region": {"lo": [0.0, 0.0, 0.0026], "hi": [0.03, 0.02, 0.0226]},
                                "cells": [12, 8, 8], "diameter_fraction": 0.95,
                                "speed": [0.3, 0.8], "seed": 4, "material": "m"}}],
 }
@@ -65,6 +70,9 @@ def test_particles_cross_the_faces_and_ranks_repartition(runs):
     assert last["x"][:, 0].min() >= 0.0 and last["x"][:, 0].max() < 0.03   # wrapped
     # a particle that crossed x = 0.03 m is back near x = 0: its x fell
     assert (last["x"][:, 0] < first[:, 0] - 0.02).sum() >= 5
+    base = last["id"] < 96
+    assert np.array_equal(last["x"][base], first[base]) and (last["v"][base] == 0).all()
+    assert last["x"][~base, 2].min() > 0.0025, "the bed rests on the base"
     assert int(re.search(r"(\d+) repartitions", log).group(1)) >= 3
 
 
