@@ -62,11 +62,16 @@ def contact_tables(scene: Scene, dt: float) -> ContactTables:
     g_wall = np.array([laws.effective_shear_modulus(a.youngs_modulus, a.poisson_ratio, e_w, nu_w)
                        for a in mats])
     c = scene.contact
-    prm = np.zeros(6)
+    prm = np.zeros(8)
     if c.law == "linear":
         prm[cpu.P_KN] = c.stiffness.normal
         prm[cpu.P_KT] = c.stiffness.tangential or 2.0 / 7.0 * c.stiffness.normal
-    prm[cpu.P_BETA] = laws.damping_beta(c.restitution)
+    if c.damping is not None:     # LAMMPS' gamma_n, gamma_t: restitution plays no part
+        prm[cpu.P_DAMP_N] = c.damping.normal
+        prm[cpu.P_DAMP_T] = (c.damping.tangential if c.damping.tangential is not None
+                             else 0.5 * c.damping.normal)
+    else:
+        prm[cpu.P_BETA] = laws.damping_beta(c.restitution)
     prm[cpu.P_MU] = c.friction
     prm[cpu.P_MUR] = c.rolling_friction
     prm[cpu.P_DT] = dt

@@ -81,6 +81,16 @@ class LinearStiffness(Strict):
         default=None, description="N/m; default 2/7 of the normal stiffness")
 
 
+class LinearDamping(Strict):
+    """Damping coefficients of the linear law per unit effective mass, in 1/s: the normal
+    and tangential dashpots are m* gamma_n and m* gamma_t (kg/s), as ``gamma_n`` and
+    ``gamma_t`` of LAMMPS' ``pair gran/hooke/history``."""
+
+    normal: NonNegativeFloat = Field(description="1/s")
+    tangential: Optional[NonNegativeFloat] = Field(
+        default=None, description="1/s; default half the normal (LAMMPS' NULL)")
+
+
 class Contact(Strict):
     """Contact law between particles and between particles and walls.
 
@@ -102,11 +112,21 @@ class Contact(Strict):
         description="total: |elastic + damping| <= mu |Fn| (LAMMPS granular); "
                     "elastic: only the spring is capped (LIGGGHTS tangential history)")
     stiffness: Optional[LinearStiffness] = None
+    damping: Optional[LinearDamping] = Field(
+        default=None, description="linear law only: damping per unit effective mass (1/s) "
+                                  "in place of the restitution's")
 
     @model_validator(mode="after")
     def _law_parameters(self):
         if self.law == "linear" and self.stiffness is None:
             raise ValueError("the linear law needs 'stiffness: {normal: <N/m>}'")
+        if self.damping is not None:
+            if self.law != "linear":
+                raise ValueError("'damping' (coefficients per unit mass) belongs to the linear "
+                                 "law; Hertz-Mindlin damps from the restitution")
+            if "restitution" in self.model_fields_set:
+                raise ValueError("give 'restitution' or 'damping', not both: each sets the "
+                                 "dashpots")
         if self.law == "hertz_mindlin" and self.stiffness is not None:
             raise ValueError("'stiffness' belongs to the linear law; Hertz-Mindlin derives it "
                              "from the materials")

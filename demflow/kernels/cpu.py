@@ -26,7 +26,8 @@ from .dispatch import STREAMING_MIN, jit, parallel_kernel
 from . import jitable  # noqa: F401  (registers the law and row functions)
 from . import laws, rows, wall_rows
 from .rows import (O_CAP_TOTAL, O_CLIP, O_DAMP, O_HISTORY, O_LAW, O_UPDATE,  # noqa: F401
-                   P_BETA, P_DT, P_KN, P_KT, P_MU, P_MUR, STATUS_COINCIDENT, STATUS_OK)
+                   P_BETA, P_DAMP_N, P_DAMP_T, P_DT, P_KN, P_KT, P_MU, P_MUR, STATUS_COINCIDENT,
+                   STATUS_OK)
 
 
 # The contact and wall kernels keep their row bodies in their loops (the CUDA backend runs the

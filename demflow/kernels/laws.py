@@ -71,14 +71,18 @@ def hertz_coefficients(e_star, g_star, r_star, m_star, delta, beta):
     return kn, kt, gamma_n, gamma_t
 
 
-def linear_coefficients(k_normal, k_tangential, m_star, beta):
-    """Linear spring-dashpot: constant kn, kt (N/m); gamma = -2 beta sqrt(k m*) (kg/s).
+def linear_coefficients(k_normal, k_tangential, m_star, beta, damp_n, damp_t):
+    """Linear spring-dashpot: constant kn, kt (N/m); gamma = -2 beta sqrt(k m*) (kg/s) from
+    the restitution, plus m* times the damping coefficients per unit effective mass
+    ``damp_n``, ``damp_t`` (1/s) of LAMMPS' ``pair gran/hooke/history`` (gamma_n, gamma_t
+    there). A scene gives one or the other; the unused one is 0 and adds nothing.
 
     With attraction allowed the restitution coefficient is exactly e
-    (damped harmonic oscillator, e = exp(-pi zeta / sqrt(1 - zeta^2)), zeta = -beta).
+    (damped harmonic oscillator, e = exp(-pi zeta / sqrt(1 - zeta^2)), zeta = -beta); with
+    damping coefficients, zeta = damp_n / (2 sqrt(kn / m*)).
     """
-    gamma_n = -2.0 * beta * math.sqrt(k_normal * m_star)
-    gamma_t = -2.0 * beta * math.sqrt(k_tangential * m_star)
+    gamma_n = -2.0 * beta * math.sqrt(k_normal * m_star) + m_star * damp_n
+    gamma_t = -2.0 * beta * math.sqrt(k_tangential * m_star) + m_star * damp_t
     return k_normal, k_tangential, gamma_n, gamma_t
 
 
@@ -173,8 +177,8 @@ def rolling_torque(wx, wy, wz, rolling_friction, r_star, fn):
     return scale * wx, scale * wy, scale * wz
 
 
-def contact(law, e_star, g_star, r_star, m_star, k_normal, k_tangential, beta, friction,
-            rolling_friction, clip, damping, history, update, cap_total, dt,
+def contact(law, e_star, g_star, r_star, m_star, k_normal, k_tangential, beta, damp_n, damp_t,
+            friction, rolling_friction, clip, damping, history, update, cap_total, dt,
             n, delta, lever_a, lever_b, v, wa, wb, spring):
     """One contact in canonical orientation: force on ``a``, torques on ``a`` and ``b``, spring.
 
@@ -197,7 +201,8 @@ def contact(law, e_star, g_star, r_star, m_star, k_normal, k_tangential, beta, f
     if law == LAW_HERTZ:
         kn, kt, gamma_n, gamma_t = hertz_coefficients(e_star, g_star, r_star, m_star, delta, beta)
     else:
-        kn, kt, gamma_n, gamma_t = linear_coefficients(k_normal, k_tangential, m_star, beta)
+        kn, kt, gamma_n, gamma_t = linear_coefficients(k_normal, k_tangential, m_star, beta,
+                                                       damp_n, damp_t)
     # velocity of a relative to b at the contact point: v + wa x (lever_a n) + wb x (lever_b n)
     cx = lever_a * wax + lever_b * wbx
     cy = lever_a * way + lever_b * wby

@@ -19,7 +19,7 @@ import numpy as np
 from .laws import contact
 
 from .params import (O_CAP_TOTAL, O_CLIP, O_DAMP, O_HISTORY, O_LAW, O_UPDATE,  # noqa: F401
-                     P_BETA, P_DT, P_KN, P_KT, P_MU, P_MUR)
+                     P_BETA, P_DAMP_N, P_DAMP_T, P_DT, P_KN, P_KT, P_MU, P_MUR)
 from .wall_rows import slot_gap
 
 # status codes written by the contact rows (status[0]); status[1] holds a particle global id
@@ -216,8 +216,8 @@ def overlap_pair(a, b, dx, dy, dz, r2, v, w, radius, mass, mat, e_tab, g_tab, pr
     ib = mat[b]
     return contact(
         opt[O_LAW], e_tab[ia, ib], g_tab[ia, ib], r_star, m_star, prm[P_KN], prm[P_KT],
-        prm[P_BETA], prm[P_MU], prm[P_MUR], opt[O_CLIP] != 0, opt[O_DAMP] != 0,
-        opt[O_HISTORY] != 0, opt[O_UPDATE] != 0, opt[O_CAP_TOTAL] != 0, prm[P_DT],
+        prm[P_BETA], prm[P_DAMP_N], prm[P_DAMP_T], prm[P_MU], prm[P_MUR], opt[O_CLIP] != 0,
+        opt[O_DAMP] != 0, opt[O_HISTORY] != 0, opt[O_UPDATE] != 0, opt[O_CAP_TOTAL] != 0, prm[P_DT],
         (nx, ny, nz), delta, ra - 0.5 * delta, rb - 0.5 * delta,
         (v[a, 0] - v[b, 0], v[a, 1] - v[b, 1], v[a, 2] - v[b, 2]),
         (w[a, 0], w[a, 1], w[a, 2]), (w[b, 0], w[b, 1], w[b, 2]), (sx, sy, sz))

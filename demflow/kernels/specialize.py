@@ -31,12 +31,12 @@ _FRICTION = True
 _ROLLING = False
 
 
-def _fixed_contact(law, e_star, g_star, r_star, m_star, k_normal, k_tangential, beta, friction,
-                   rolling_friction, clip, damping, history, update, cap_total, dt,
-                   n, delta, lever_a, lever_b, v, wa, wb, spring):
+def _fixed_contact(law, e_star, g_star, r_star, m_star, k_normal, k_tangential, beta, damp_n,
+                   damp_t, friction, rolling_friction, clip, damping, history, update,
+                   cap_total, dt, n, delta, lever_a, lever_b, v, wa, wb, spring):
     """:func:`laws.contact` with the fixed options of this clone in place of the given."""
     return laws.contact(_LAW, e_star, g_star, r_star, m_star, k_normal, k_tangential, beta,
-                        friction if _FRICTION else 0.0,
+                        damp_n, damp_t, friction if _FRICTION else 0.0,
                         rolling_friction if _ROLLING else 0.0, _CLIP, _DAMP, _HISTORY, update,
                         _CAP_TOTAL, dt, n, delta, lever_a, lever_b, v, wa, wb, spring)
 

@@ -37,7 +37,7 @@ import numpy as np
 
 from .laws import contact
 from .params import (O_CAP_TOTAL, O_CLIP, O_DAMP, O_HISTORY, O_LAW, O_UPDATE, P_BETA, P_DT,
-                     P_KN, P_KT, P_MU, P_MUR)
+                     P_DAMP_N, P_DAMP_T, P_KN, P_KT, P_MU, P_MUR)
 
 # columns of geo (analytic walls)
 G_KIND = 0          # K_PLANE or K_CYLINDER
@@ -234,8 +234,8 @@ def wall_law(i, v, w, radius, mass, mi, e_wall, g_wall, prm, opt, history, n, de
     vw = wall_velocity(q[0], q[1], q[2], vel, omega, origin)
     return contact(
         opt[O_LAW], e_wall[mi], g_wall[mi], ri, mass[i], prm[P_KN], prm[P_KT], prm[P_BETA],
-        prm[P_MU], prm[P_MUR], opt[O_CLIP] != 0, opt[O_DAMP] != 0, history,
-        opt[O_UPDATE] != 0, opt[O_CAP_TOTAL] != 0, prm[P_DT], n, delta, ri - 0.5 * delta, 0.0,
+        prm[P_DAMP_N], prm[P_DAMP_T], prm[P_MU], prm[P_MUR], opt[O_CLIP] != 0,
+        opt[O_DAMP] != 0, history, opt[O_UPDATE] != 0, opt[O_CAP_TOTAL] != 0, prm[P_DT], n, delta, ri - 0.5 * delta, 0.0,
         (v[i, 0] - vw[0], v[i, 1] - vw[1], v[i, 2] - vw[2]), (w[i, 0], w[i, 1], w[i, 2]),
         omega, spring)
 

@@ -171,3 +171,54 @@ def test_float32_impact_within_float32_tolerance(report):
     report("float32 sphere-sphere max overlap (m)", rec[:, 0].max(), d_max, 0.01)
     assert rec[:, 0].max() == pytest.approx(d_max, rel=0.01)
     assert (rec[:, 0] > 0).sum() * dt == pytest.approx(t_c, rel=0.01)
+
+
+@pytest.mark.parametrize("partner", ["sphere", "wall"])
+def test_linear_law_with_damping_coefficients(partner, report):
+    """The linear law with LAMMPS' damping coefficients per unit effective mass
+    (``contact.damping``, pair gran/hooke/history's gamma_n): the dashpot is m* gamma_n, so
+    the impact is a damped oscillator of m* (m/2 for two spheres, m at a wall) with
+    zeta = gamma_n / (2 sqrt(kn/m*)): e = exp(-pi zeta / sqrt(1 - zeta^2)) and
+    t_c = pi / (sqrt(kn/m*) sqrt(1 - zeta^2)), exactly with attraction allowed (to O(dt):
+    the tolerances of the restitution-damped law above)."""
+    kn, gamma_n = 2.0e3, 100.0         # N/m, 1/s: e = 0.77 (spheres), 0.70 (wall)
+    m_star = MASS / 2 if partner == "sphere" else MASS
+    w0 = math.sqrt(kn / m_star)
+    zeta = gamma_n / (2 * w0)
+    e = math.exp(-math.pi * zeta / math.sqrt(1 - zeta ** 2))
+    t_c = math.pi / (w0 * math.sqrt(1 - zeta ** 2))
+    dt = t_c / 2000
+    if partner == "sphere":
+        extra = {"particles": [{"list": [particle((-R - 1e-6, 0, 0), R, (V, 0, 0)),
+                                         particle((R + 1e-6, 0, 0), R, (-V, 0, 0))]}]}
+    else:
+        extra = {"walls": {"planes": [{"point": [R + 1e-6, 0, 0], "normal": [-1, 0, 0]}]},
+                 "particles": [{"list": [particle((0, 0, 0), R, (2 * V, 0, 0))]}]}
+    d = scene_dict(
+        contact={"law": "linear", "damping": {"normal": gamma_n}, "clip_attraction": False,
+                 "stiffness": {"normal": kn}},
+        time={"dt": dt, "steps": 1}, **extra)
+    del d["contact"]["restitution"]        # the damping coefficient replaces it
+    sim = make_sim(d)
+    n = int(2 * t_c / dt)
+    rec = np.array(steps(sim, n, lambda s: (s.state.particles.v[0, 0],
+                                            np.abs(s.state.particles.force[0, 0]))))
+    t_contact = (rec[:, 1] > 0).sum() * dt
+    out = abs(rec[-1, 0]) / (2 * V) if partner == "wall" else abs(rec[-1, 0]) / V
+    report(f"linear law, damping coefficient, {partner}: restitution", out, e, 0.005)
+    report(f"linear law, damping coefficient, {partner}: contact time (s)", t_contact, t_c,
+           0.01)
+    assert e < 0.9, "the damping must be felt"
+    assert out == pytest.approx(e, rel=0.005)
+    assert t_contact == pytest.approx(t_c, rel=0.01)
+
+
+def test_damping_coefficients_need_the_linear_law_and_no_restitution():
+    from demflow.errors import ConfigError
+
+    base = {"law": "linear", "stiffness": {"normal": 1e3}, "damping": {"normal": 10.0}}
+    for bad in ({"restitution": 0.5}, {"law": "hertz_mindlin", "stiffness": None}):
+        d = scene_dict(particles=[{"list": [particle((0, 0, 0), R)]}])
+        d["contact"] = {k: v for k, v in {**base, **bad}.items() if v is not None}
+        with pytest.raises(ConfigError, match="damping|restitution"):
+            make_sim(d)
