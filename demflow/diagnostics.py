@@ -94,20 +94,9 @@ def elastic_energy(state, ctx) -> float:
     nl = state.neighbours
     if nl is None or not nl.n_entries:
         return 0.0
-    if ctx.scene.contact.law == "linear":
-        return _linear_pair_energy(p, nl, float(t.prm[cpu.P_KN]))
-    return float(cpu.hertz_pair_energy(nl.n_rows, p.gid, p.x, p.radius, p.material,
-                                       nl.offsets, nl.nbr, nl.nbr_gid, t.e_star))
-
-
-def _linear_pair_energy(p, nl, kn):
-    row = np.repeat(np.arange(nl.n_rows), np.diff(nl.offsets))
-    j = nl.nbr
-    keep = p.gid[row] < nl.nbr_gid
-    row, j = row[keep], j[keep]
-    dist = np.linalg.norm(p.x[row].astype(np.float64) - p.x[j], axis=1)
-    delta = np.maximum(p.radius[row] + p.radius[j] - dist, 0.0)
-    return float(np.sum(0.5 * kn * delta ** 2))
+    return float(cpu.pair_energy(nl.n_rows, p.gid, p.x, p.radius, p.material, nl.offsets,
+                                 nl.nbr, nl.nbr_gid, t.e_star, ctx.scene.contact.law == "linear",
+                                 float(t.prm[cpu.P_KN])))
 
 
 def warm(state, ctx) -> None:
@@ -119,9 +108,8 @@ def warm(state, ctx) -> None:
     none = np.zeros(0, dtype=np.int64)
     cpu.body_energies(0, p.mass, p.radius, p.x, p.v, p.omega, np.zeros(3))
     cpu.count_overlapping(0, p.gid, p.x, p.radius, offsets, nbr, none)
-    if ctx.scene.contact.law != "linear":
-        cpu.hertz_pair_energy(0, p.gid, p.x, p.radius, p.material, offsets, nbr, none,
-                              t.e_star)
+    cpu.pair_energy(0, p.gid, p.x, p.radius, p.material, offsets, nbr, none, t.e_star,
+                    ctx.scene.contact.law == "linear", float(t.prm[cpu.P_KN]))
     if ctx.walls.any:
         cpu.wall_energy(0, p.x, p.radius, p.material, ctx.walls.geo, t.e_wall,
                         ctx.scene.contact.law == "linear", float(t.prm[cpu.P_KN]))

@@ -58,3 +58,12 @@ def test_hopper_and_drum_have_their_geometry():
     drum, _ = load_scene(root / "drum.yaml")
     assert drum.walls.cylinders[0].motion.omega > 0
     assert all(p.motion is not None for p in drum.walls.planes)
+
+
+def test_chute_is_periodic_on_a_fixed_base():
+    from demflow.config import load_scene
+
+    chute, _ = load_scene(Path(__file__).parent.parent / "configs" / "chute.yaml")
+    assert chute.domain.periodic == ["x", "y"]
+    assert chute.particles[0].fixed and not chute.particles[1].fixed
+    assert chute.gravity[0] > 0 and chute.walls.box

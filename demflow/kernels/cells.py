@@ -341,6 +341,20 @@ def unpack_motion(buf, start, x, v, w):
 
 
 @jit
+def copy_images(rows, shift, start, x, v, w):
+    """Rows start, start + 1, ... take x (shifted by ``shift``, m), v and omega of the rows
+    ``rows``: one rank's periodic images of its own particles, in one pass (the values
+    :func:`pack_motion`, the shift and :func:`unpack_motion` would give)."""
+    for t in range(rows.shape[0]):
+        i = rows[t]
+        g = start + t
+        for d in range(3):
+            x[g, d] = np.float64(x[i, d]) + shift[t, d]
+            v[g, d] = v[i, d]
+            w[g, d] = w[i, d]
+
+
+@jit
 def halo_mask(x, bounds, rank, halo):
     """mask[i, q] = 1 where point i lies within ``halo`` (m) of box q (q != rank, finite box):
     the Euclidean distance from the point to the box, max(lo - x, x - hi, 0) per axis."""

@@ -421,8 +421,10 @@ def contact_network(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_g
 
 
 @jit
-def hertz_pair_energy(n_rows, gid, x, radius, mat, offsets, nbr, nbr_gid, e_tab):
-    """Elastic energy of all Hertz particle-particle contacts, 8/15 E* sqrt(R*) delta^2.5 (J)."""
+def pair_energy(n_rows, gid, x, radius, mat, offsets, nbr, nbr_gid, e_tab, linear, kn):
+    """Elastic energy of the particle-particle contacts (J): 8/15 E* sqrt(R*) delta^2.5
+    (Hertz, :func:`laws.hertz_elastic_energy`) or 1/2 kn delta^2 (``linear``), each pair
+    once, by its lower id. One pass, no temporary arrays."""
     total = 0.0
     for i in range(n_rows):
         gi = gid[i]
@@ -434,8 +436,11 @@ def hertz_pair_energy(n_rows, gid, x, radius, mat, offsets, nbr, nbr_gid, e_tab)
                         + (x[j, 2] - x[i, 2]) ** 2)
             delta = radius[i] + radius[j] - r
             if delta > 0.0:
-                r_star = radius[i] * radius[j] / (radius[i] + radius[j])
-                total += laws.hertz_elastic_energy(e_tab[mat[i], mat[j]], r_star, delta)
+                if linear:
+                    total += 0.5 * kn * delta * delta
+                else:
+                    r_star = radius[i] * radius[j] / (radius[i] + radius[j])
+                    total += laws.hertz_elastic_energy(e_tab[mat[i], mat[j]], r_star, delta)
     return total
 
 

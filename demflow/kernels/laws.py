@@ -81,8 +81,11 @@ def linear_coefficients(k_normal, k_tangential, m_star, beta, damp_n, damp_t):
     (damped harmonic oscillator, e = exp(-pi zeta / sqrt(1 - zeta^2)), zeta = -beta); with
     damping coefficients, zeta = damp_n / (2 sqrt(kn / m*)).
     """
-    gamma_n = -2.0 * beta * math.sqrt(k_normal * m_star) + m_star * damp_n
-    gamma_t = -2.0 * beta * math.sqrt(k_tangential * m_star) + m_star * damp_t
+    gamma_n = m_star * damp_n
+    gamma_t = m_star * damp_t
+    if beta != 0.0:     # the restitution's dashpots (two square roots a contact)
+        gamma_n = -2.0 * beta * math.sqrt(k_normal * m_star) + gamma_n
+        gamma_t = -2.0 * beta * math.sqrt(k_tangential * m_star) + gamma_t
     return k_normal, k_tangential, gamma_n, gamma_t
 
 

@@ -126,8 +126,11 @@ class GhostExchanger:
     def refresh(self, p: Particles) -> None:
         """x, v and omega of the ghosts, through buffers kept from one rebuild to the next
         (no allocation per step)."""
-        from ..kernels.cells import pack_motion, unpack_motion
+        from ..kernels.cells import copy_images, pack_motion, unpack_motion
 
+        if isinstance(self.comm, SelfComm):     # one rank: its images of its own rows
+            copy_images(self.send[0], self.send_shift, p.n_owned, p.x, p.v, p.omega)
+            return
         plan = self._plan
         if plan is None or plan[0] != self.version:
             rows = self.send_rows()
@@ -146,9 +149,10 @@ class GhostExchanger:
     @staticmethod
     def warm(p: Particles) -> None:
         """Compile the step refresh's kernels (on no rows)."""
-        from ..kernels.cells import pack_motion, unpack_motion
+        from ..kernels.cells import copy_images, pack_motion, unpack_motion
 
         none = np.empty((0, 9))
+        copy_images(np.zeros(0, dtype=np.int64), np.zeros((0, 3)), p.n_owned, p.x, p.v, p.omega)
         pack_motion(np.zeros(0, dtype=np.int64), p.x, p.v, p.omega, none)
         unpack_motion(none, p.n_owned, p.x, p.v, p.omega)
 
