@@ -19,8 +19,8 @@ loop (all particles counted, the base too, for both), as a ratio of runs made on
 other, alternating. Known difference of the laws: LAMMPS takes the contact velocity and the
 torque lever at the full radius, demflow at R - delta/2 (delta/R ~ 1e-5 here).
 
-Writes benchmarks/flows.md (the chute section), benchmarks/flows_chute.png and
-benchmarks/flows_chute.json.
+Writes benchmarks/flows_chute.md, benchmarks/flows_chute.png and
+benchmarks/flows_chute.json (benchmarks/flows.md sums up the flow benchmarks).
 """
 
 from __future__ import annotations
@@ -243,7 +243,7 @@ def main():
              f"{max(ratios):.3f}; {len(ratios)} alternating pair(s); target >= 1).", "",
              "![chute](flows_chute.png)", ""]
     text = "\n".join(lines) + "\n"
-    (out / "flows.md").write_text(text)
+    (out / "flows_chute.md").write_text(text)
     print(text)
 
 
