@@ -27,6 +27,8 @@ from .stages.integrate import IntegrateFinal, IntegrateFirst
 from .stages.neighbours import ContactSearch, HistoryRemap, RebuildCheck
 from .stages.parallel import (DecideRepartition, EmulatedSlowdown, GhostExchange, MeasureLoad,
                               RcbMigrate)
+from .errors import ConfigError
+from .stages.flows import FlowState, Insert, OutletCount, Outlets
 from .stages.periodic import PeriodicWrap
 from .stages.rerun_log import RerunLog
 from .stages.snapshots import Snapshots
@@ -35,8 +37,9 @@ from .stages.walls import Gravity, Walls
 from .state import NeighbourList, Particles, RunContext, SimState
 
 # registered stage classes; their order in the step is STEP_ORDER
-REGISTRY = {cls.key: cls for cls in (IntegrateFirst, RebuildCheck, MeasureLoad,
-                                     DecideRepartition, PeriodicWrap, RcbMigrate, GhostExchange, ContactSearch, HistoryRemap,
+REGISTRY = {cls.key: cls for cls in (IntegrateFirst, Insert, RebuildCheck, MeasureLoad,
+                                     DecideRepartition, Outlets, OutletCount, PeriodicWrap,
+                                     RcbMigrate, GhostExchange, ContactSearch, HistoryRemap,
                                      ContactForces, Walls, Gravity, IntegrateFinal,
                                      EmulatedSlowdown, Guards, Thermo, Snapshots, Checkpoint,
                                      RerunLog)}
@@ -219,13 +222,15 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
           out_dir: str | Path | None = None, init: InitialParticles | None = None,
           replace: dict | None = None, comm=None, weights=None,
           device: str | None = None, overwrite: bool = False,
-          dt: float | None = None, meshes=None, resumed: bool = False) -> Simulation:
+          dt: float | None = None, meshes=None, resumed: bool = False,
+          flows=None) -> Simulation:
     """Build the simulation of a validated scene on this rank of ``comm`` (None: one rank).
     ``replace`` maps stage keys to stage objects; ``device`` is cpu, cuda or auto (default:
     the scene's ``parallel.devices``, else cpu); ``dt`` overrides the scene's (s); ``meshes``
     gives the placed triangles of ``walls.meshes`` (a checkpoint's), else they are read from
     their files; ``resumed`` says that ``init`` comes from a checkpoint (its particles may rest
-    on the walls, and the initial-overlap checks are not made)."""
+    on the walls, and the initial-overlap checks are not made); ``flows`` the insertion
+    and outlet counters to continue from (:class:`demflow.stages.flows.FlowState`)."""
     from .device import choose_device
     from .memory import return_large_blocks
 
@@ -236,12 +241,17 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
     rank = comm.rank if comm is not None else 0
     if init is None:
         init = generate(scene, base, scene_path)
+    # the particles the time step and the grid serve: these and those insertions will add
+    sized = init.with_inserted_sizes(scene)
     # a resumed run keeps the dt its run chose at its start (dt: auto and rayleigh_fraction
     # derive it from the initial particles, which a checkpoint no longer holds)
-    dt = time_step(scene, init) if dt is None else float(dt)
+    dt = time_step(scene, sized) if dt is None else float(dt)
     on = choose_device(device, scene, comm)
+    if on != "cpu" and (scene.outlets.any or any(s.insert is not None for s in scene.particles)):
+        raise ConfigError("insertion sources and outlets run on the CPU backend; a GPU rank "
+                          "cannot take them yet: run with --device cpu")
     real = np.float64 if scene.precision == "float64" else np.float32
-    r_max = float(init.radius.max())
+    r_max = float(sized.radius.max())
     skin = float(scene.neighbour.skin if scene.neighbour.skin is not None else 0.2 * r_max)
     periodic = PeriodicBox.from_scene(scene, r_max, skin, real)
     if periodic is not None:
@@ -266,7 +276,7 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
         mine = np.arange(init.n)
     p = Particles(len(mine), real=real, n_walls=walls.n_analytic, wall_history=history,
                   mesh_slots=MESH_SLOTS if walls.mesh is not None else 0)
-    p.gid[:] = mine
+    p.gid[:] = init.gid[mine]
     p.x[:] = init.x[mine]
     p.v[:] = init.v[mine]
     p.omega[:] = init.omega[mine]
@@ -285,11 +295,13 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
                      overwrite=overwrite)
     ctx.r_max = r_max
     ctx.n_particles = init.n
+    ctx.flows = (flows if flows is not None else
+                 FlowState(int(init.gid[-1]) + 1 if init.n else 0))
     ctx.skin = skin
     ctx.periodic = periodic
     ctx.quantum = periodic.q if periodic is not None else np.zeros(3)
     state.neighbours = NeighbourList.empty(p.n_owned, p.real, history, ctx.skin)
-    facts = {"n_particles": init.n, "n_walls": walls.n_walls, "size": size,
+    facts = {"n_particles": sized.n, "n_walls": walls.n_walls, "size": size,
              "periodic": periodic is not None}
     stages, reasons = [], {}
     for key in STEP_ORDER:
@@ -390,8 +402,10 @@ MIN_STEPS_PER_CONTACT = 20.0
 
 
 def dt_warnings(scene: Scene, init: InitialParticles, dt: float) -> list[str]:
-    """What is wrong with dt against the Rayleigh time and the contact time, in words."""
+    """What is wrong with dt against the Rayleigh time and the contact time, in words (the
+    particles insertions will add counted)."""
     out = []
+    init = init.with_inserted_sizes(scene)
     t_r = min_rayleigh_time(scene, init)
     if dt > RAYLEIGH_LIMIT * t_r:
         out.append(f"dt = {dt:.3g} s is {dt / t_r:.2f} of the Rayleigh time T_R = {t_r:.3g} s; "
@@ -406,6 +420,22 @@ def dt_warnings(scene: Scene, init: InitialParticles, dt: float) -> list[str]:
                        f"m/s) in only {t_c / dt:.1f} steps (fewer than "
                        f"{MIN_STEPS_PER_CONTACT:g})")
     return out
+
+
+def inserted_note(scene) -> str:
+    """What the insertion sources add, in words."""
+    parts = []
+    for s, src in enumerate(scene.particles):
+        ins = src.insert
+        if ins is None:
+            continue
+        rate = f"{ins.rate:g} /s" if ins.rate is not None else f"{ins.mass_rate:g} kg/s"
+        until = [f"{ins.count:,} spheres"] if ins.count is not None else []
+        until += [f"{ins.mass:g} kg"] if ins.mass is not None else []
+        until += [f"t = {ins.until:g} s"] if ins.until is not None else []
+        parts.append(f"particles[{s}]: {rate} from t = {ins.start:g} s every "
+                     f"{ins.interval:g} s until " + (" or ".join(until) or "the end"))
+    return "; ".join(parts)
 
 
 def describe(sim: Simulation) -> str:
@@ -423,13 +453,17 @@ def describe(sim: Simulation) -> str:
     m = p.mass[:p.n_owned]
     mass = float(m[m > 0].sum())
     n_fixed = int((m < 0).sum())
+    n_initial = init.n
+    init = init.with_inserted_sizes(scene)     # the particles to come count for the numbers
     t_r = min_rayleigh_time(scene, init)
     impact, impact_note = expected_impact_speed(
         scene, init, scene.time.auto.impact_speed if scene.time.dt == "auto" else None)
     how = {"auto": f"auto: min({scene.time.auto.rayleigh_fraction} T_R, t_c/"
                    f"{scene.time.auto.steps_per_contact:g})"}.get(scene.time.dt, "")
     lines += ["", "derived numbers:",
-              f"  particles            {init.n:,}",
+              f"  particles            {n_initial:,}" + (
+                  f" at the start; insertions add {inserted_note(scene)}"
+                  if init.n > n_initial else ""),
               f"  total mass           {mass:.6g} kg" + (
                   f" (free particles; {n_fixed:,} fixed, {float(-m[m < 0].sum()):.6g} kg)"
                   if n_fixed else ""),
@@ -438,6 +472,12 @@ def describe(sim: Simulation) -> str:
               + (f" [{how}]" if how else ""),
               f"  Rayleigh time T_R    {t_r:.6g} s (dt = {dt / t_r:.3g} T_R)"]
     warnings = dt_warnings(scene, init, dt)
+    if sim.ctx.scene.outlets.any:
+        o = sim.ctx.scene.outlets
+        lines.append("  outlets              " + ", ".join(
+            ([f"open faces {', '.join(o.faces)}"] if o.faces else [])
+            + ([f"{len(o.regions)} region(s)"] if o.regions else []))
+            + " (removed counts and mass in snapshots.h5 /totals)")
     if impact > 0.0:
         t_c, name = smallest_contact_time(scene, init, impact)
         lines.append(f"  contact time t_c     {t_c:.6g} s at {impact:.3g} m/s ({impact_note}; "

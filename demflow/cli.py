@@ -313,11 +313,12 @@ def _execute(make_sim, steps, quiet, comm):
 
             loop = comm.allreduce(loop, op=MPI.MAX)
         done = sim.state.step - (sim.ctx.last_step - n)
-        rate = done * n_all / loop if loop > 0 else float("nan")
+        # the particles of each step (insertion and outlets change their number)
+        rate = sim.ctx.particle_steps / loop if loop > 0 else float("nan")
         from .diagnostics import totals
 
         final = totals(sim.state, sim.ctx)
-        per = 2.0 * final["contacts"] / max(n_all, 1)
+        per = 2.0 * final["contacts"] / max(sim.ctx.n_particles, 1)
         if sim.ctx.stop_requested:
             written = "checkpoint written" if "checkpoint" in sim.pipeline else \
                 "no checkpoint (the scene has no output.checkpoints)"

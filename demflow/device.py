@@ -58,6 +58,9 @@ class DeviceMirror:
         # reductions read back by the host, with host buffers made once (no per-step allocation)
         self.moved = put(np.zeros(1))               # max |x - x_ref|^2 of integrate_first
         self.quantum = put(np.asarray(ctx.quantum, dtype=np.float64))   # periodic quantum (m)
+        box = ctx.periodic
+        self.period_lo = put(box.lo if box is not None else np.zeros(3))      # m
+        self.period_length = put(box.length if box is not None else np.zeros(3))
         self.guard_out = put(np.zeros(2))           # max guard code, max overlap ratio
         self.zeros = np.zeros(2)
         self.host_moved = np.zeros(1)

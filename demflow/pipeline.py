@@ -3,9 +3,12 @@
 One step, in the order of the published method (velocity Verlet split around the forces)::
 
     integrate_first     kernel 5a  v += F/m dt/2, x += v dt, omega += T/I dt/2
+    insert              (insertion sources) new spheres placed; forces a rebuild
+    outlets             (outlets) particles past open faces or in regions go; forces a rebuild
     rebuild_check       has any particle moved more than skin/2 since the last build?
     measure_load        (MPI) per-rank kernel time since the last decision
     decide_repartition  (MPI) lambda > threshold, skin used up or fixed period -> rebuild
+    outlet_count        (outlets, rebuild steps) the removed particles counted over ranks
     periodic_wrap       (periodic, rebuild steps) positions wrapped into the domain
     rcb_migrate         (MPI, rebuild steps) weighted RCB cuts; particles + history migrate
     ghost_exchange      (MPI or periodic) positions and velocities of ghosts and images
@@ -39,8 +42,8 @@ from . import signals
 
 # every key of the step skeleton, in order; MPI, checkpoint and rerun stages take their place here
 STEP_ORDER = (
-    "integrate_first", "rebuild_check", "measure_load", "decide_repartition", "periodic_wrap",
-    "rcb_migrate", "ghost_exchange", "contact_search", "history_remap", "contact_forces", "walls", "gravity",
+    "integrate_first", "insert", "outlets", "rebuild_check", "measure_load",
+    "decide_repartition", "outlet_count", "periodic_wrap", "rcb_migrate", "ghost_exchange", "contact_search", "history_remap", "contact_forces", "walls", "gravity",
     "integrate_final", "emulated_slowdown", "guards", "thermo", "snapshots", "checkpoint",
     "rerun_log",
 )
@@ -232,6 +235,7 @@ class Pipeline:
                 t0, c0 = wall(), cpu()
                 self.run_stage(s, state, ctx)
                 timers.add(s.key, wall() - t0, cpu() - c0)
+        ctx.particle_steps += ctx.n_particles
 
     @staticmethod
     def run_stage(s, state, ctx) -> None:

@@ -17,6 +17,7 @@ from .config import parse_scene
 from .errors import ConfigError
 from .io.checkpoint import read_checkpoint
 from .parallel.migrate import HISTORY_WIDTH, history_as_list
+from .stages.flows import FlowState
 from .scenes import InitialParticles
 
 
@@ -48,11 +49,20 @@ def check_state(path, ck, scene) -> None:
         raise ConfigError(f"{path}: dataset '{name}': {what} (row {k}, particle id "
                           f"{int(P['id'][k])}); the file is damaged")
 
-    if not np.array_equal(P["id"], np.arange(n)):
+    ids = P["id"]
+    # ascending ids; with insertion and outlets they need not be 0 .. N-1
+    if n and (ids[0] < 0 or not (np.diff(ids) > 0).all()):
+        raise ConfigError(f"{path}: dataset 'particles/id': particle ids are not distinct, "
+                          f"ascending and >= 0: the file is corrupted")
+    flows = ck.flows is not None
+    if n == 0 and not any(src.insert is not None for src in scene.particles):
+        raise ConfigError(f"{path}: the checkpoint holds no particle")
+    if n and not flows and not np.array_equal(ids, np.arange(n)):
         raise ConfigError(f"{path}: dataset 'particles/id': particle ids are not 0 .. N-1 in "
                           f"order: the file is corrupted")
-    if n == 0:
-        raise ConfigError(f"{path}: the checkpoint holds no particle")
+    if flows and n and ids[-1] >= ck.flows["next_gid"]:
+        raise ConfigError(f"{path}: particle id {int(ids[-1])} is not below the next id "
+                          f"{ck.flows['next_gid']} of attribute 'flows': the file is damaged")
     n_mat = len(scene.materials)
     bad = (P["material"] < 0) | (P["material"] >= n_mat)
     if bad.any():
@@ -117,7 +127,7 @@ def resume(path, comm=None, out_dir=None, steps: int | None = None, device=None,
     init = InitialParticles(P["x"].astype(np.float64), P["v"].astype(np.float64),
                             P["omega"].astype(np.float64), P["radius"].astype(np.float64),
                             P["material"].astype(np.int64), np.zeros(n, np.int64),
-                            np.arange(n), P["fixed"].astype(bool))
+                            np.arange(n), P["fixed"].astype(bool), P["id"].astype(np.int64))
     size = comm.size if comm is not None else 1
     out = Path(out_dir) if out_dir is not None else run_folder_of(path, ck)
     if isinstance(scene.time.dt, float) and scene.time.dt != ck.dt:
@@ -125,7 +135,8 @@ def resume(path, comm=None, out_dir=None, steps: int | None = None, device=None,
                           f"checkpoint was written with dt = {ck.dt!r} s")
     sim = build(scene, ck.scene_text, ck.scene_path, out_dir=out, init=init, comm=comm,
                 weights=ck.weights if size == ck.n_ranks else None, device=device, dt=ck.dt,
-                meshes=ck.meshes or None, resumed=True)
+                meshes=ck.meshes or None, resumed=True,
+                flows=FlowState.from_dict(ck.flows) if ck.flows is not None else None)
     st, p, mine = sim.state, sim.state.particles, sim.mine
     st.step, st.time = ck.step, ck.time
     k = p.n_owned
@@ -139,7 +150,7 @@ def resume(path, comm=None, out_dir=None, steps: int | None = None, device=None,
     sim.ctx.walls.pose(ck.time)
     sim.ctx.walls.mark_built()
     owner, partner, spring = ck.contacts
-    keep = np.isin(owner, mine)
+    keep = np.isin(owner, p.gid[:k])
     hist = np.zeros((int(keep.sum()), HISTORY_WIDTH))
     hist[:, 0], hist[:, 1], hist[:, 2:] = owner[keep], partner[keep], spring[keep]
     st.neighbours = history_as_list(p.gid[:p.n_owned], p.real, hist, sim.ctx.history,

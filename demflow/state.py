@@ -134,21 +134,25 @@ class Particles:
             setattr(self, name, new)
         self.n_owned, self.n_ghost = n_owned, n_ghost
 
-    def set_mass_properties(self, density_of_material: np.ndarray, fixed=None) -> None:
+    def set_mass_properties(self, density_of_material: np.ndarray, fixed=None,
+                            rows=slice(None)) -> None:
         """m = rho 4/3 pi R^3, I = 2/5 m R^2 (solid sphere). A ``fixed`` particle (bool per
         row) has 1/m = 1/I = 0, so velocity Verlet never moves it, and its mass is stored
         negated: the sign is how the kernels know it (a contact partner of infinite mass,
         no wall contact, no gravity, no pair with another fixed particle) with no array or
-        argument of its own; |m| stays its mass."""
-        r = self.radius.astype(np.float64)
-        m = density_of_material[self.material] * (4.0 / 3.0) * np.pi * r ** 3
-        self.mass[:] = m
-        self.inv_mass[:] = 1.0 / m
-        self.inv_inertia[:] = 1.0 / (0.4 * m * r * r)
+        argument of its own; |m| stays its mass. ``rows``: the rows to set (default all),
+        ``fixed`` given for those rows."""
+        r = self.radius[rows].astype(np.float64)
+        m = density_of_material[self.material[rows]] * (4.0 / 3.0) * np.pi * r ** 3
+        mass, inv_mass, inv_inertia = m, 1.0 / m, 1.0 / (0.4 * m * r * r)
         if fixed is not None and np.any(fixed):
-            self.mass[fixed] = -m[fixed]
-            self.inv_mass[fixed] = 0.0
-            self.inv_inertia[fixed] = 0.0
+            fixed = np.asarray(fixed, dtype=bool)
+            mass = np.where(fixed, -m, m)
+            inv_mass = np.where(fixed, 0.0, inv_mass)
+            inv_inertia = np.where(fixed, 0.0, inv_inertia)
+        self.mass[rows] = mass
+        self.inv_mass[rows] = inv_mass
+        self.inv_inertia[rows] = inv_inertia
 
     @property
     def fixed(self) -> np.ndarray:
@@ -265,6 +269,7 @@ class SimState:
     rebuild: bool = True
     repartition: bool = False
     moved_sq: float = 0.0       # largest squared displacement since the last build (m^2)
+    rebuild_due: bool = False   # the owned rows changed (insertion): rebuild at this step
     n_builds: int = 0
     status: np.ndarray = field(default_factory=lambda: np.zeros(2, dtype=np.int64))
     # called with the permutation whenever the owned rows are re-ordered
@@ -308,6 +313,8 @@ class RunContext:
     loads: np.ndarray = None
     boxes: np.ndarray = None
     ghosts: object = None      # the GhostExchanger (MPI): outputs refresh the ghosts with it
+    flows: object = None       # stages.flows.FlowState: insertion and outlet counters
+    particle_steps: float = 0.0    # particles summed over the steps run (insertion changes n)
     history_log: list = field(default_factory=list)   # (step, lambda, loads, new weights)
     lambda_log: list = field(default_factory=list)    # (step, lambda) at every check
     # seconds of each stage in the set-up force evaluation (Pipeline.prime), this rank

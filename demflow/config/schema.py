@@ -187,7 +187,23 @@ class Plane(Strict):
         return _unit_vector(n)
 
 
-class Cylinder(Strict):
+class _Axial(Strict):
+    """The checks of a shape about an axis: ``axis`` made a unit vector, ``length`` [lo, hi]
+    (where given) ordered."""
+
+    @field_validator("axis", check_fields=False)
+    @classmethod
+    def _unit(cls, n):
+        return _unit_vector(n)
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if self.length is not None and not self.length[1] > self.length[0]:
+            raise ValueError(f"length = {list(self.length)}: the second bound must be greater")
+        return self
+
+
+class Cylinder(_Axial):
     """A cylindrical wall: the axis through ``point`` along ``axis``, radius ``radius`` (m);
     particles ``inside`` it (a silo, a drum) or outside it (a post). ``length`` [lo, hi]
     bounds it along the axis, measured from ``point`` (m); without it the cylinder is
@@ -199,17 +215,6 @@ class Cylinder(Strict):
     inside: Bool = True
     length: Optional[tuple[FiniteFloat, FiniteFloat]] = None
     motion: Optional[Motion] = None
-
-    @field_validator("axis")
-    @classmethod
-    def _unit(cls, n):
-        return _unit_vector(n)
-
-    @model_validator(mode="after")
-    def _ordered(self):
-        if self.length is not None and not self.length[1] > self.length[0]:
-            raise ValueError(f"length = {list(self.length)}: the second bound must be greater")
-        return self
 
 
 class Rotation(Strict):
@@ -394,8 +399,77 @@ class ParticleFile(Strict):
     group: Optional[Text] = Field(default=None, description="HDF5 group holding the datasets")
 
 
+class RegionCylinder(_Axial):
+    """A cylinder: the axis through ``point`` along ``axis``, ``radius`` (m), from
+    length[0] to length[1] along the axis from ``point`` (m)."""
+
+    point: FiniteVec3
+    axis: FiniteVec3
+    radius: PositiveFloat
+    length: tuple[FiniteFloat, FiniteFloat]
+
+
+class Region(Strict):
+    """A region of space: exactly one of ``box`` and ``cylinder``."""
+
+    box: Optional[Box] = None
+    cylinder: Optional[RegionCylinder] = None
+
+    @model_validator(mode="after")
+    def _exactly_one(self):
+        if (self.box is None) == (self.cylinder is None):
+            raise ValueError("a region is exactly one of 'box' and 'cylinder'")
+        return self
+
+
+class Insertion(Strict):
+    """Particles added while the run goes (:mod:`demflow.scenes.insertion`): every
+    ``interval`` seconds from ``start``, an insertion places its share of ``rate``
+    (particles/s) or ``mass_rate`` (kg/s) in ``region``, each sphere whole inside it and
+    overlapping no particle and no wall, with ``velocity`` (m/s) and radii of ``radius`` (m,
+    or a distribution); it stops at ``count`` particles, ``mass`` (kg) or time ``until``
+    (s), whichever comes first (none given: at the end of the run). Candidates come from a
+    stream seeded with (``seed``, insertion number), the same on every rank; at most
+    ``attempts`` candidates per sphere wanted are tried, and an insertion that finds too
+    little room places what fits, says so in the log, and the next one tries again."""
+
+    region: Region
+    rate: Optional[PositiveFloat] = Field(default=None, description="particles/s")
+    mass_rate: Optional[PositiveFloat] = Field(default=None, description="kg/s")
+    count: Optional[Annotated[Int, Field(ge=1)]] = None
+    mass: Optional[PositiveFloat] = Field(default=None, description="kg")
+    until: Optional[PositiveFloat] = Field(default=None, description="s")
+    start: NonNegativeFloat = Field(default=0.0, description="s")
+    interval: PositiveFloat = Field(default=0.01, description="s between insertions")
+    velocity: FiniteVec3 = (0.0, 0.0, 0.0)
+    radius: Union[PositiveFloat, SizeDistribution]
+    material: Text
+    seed: Annotated[Int, Field(ge=0)] = 0
+    attempts: Annotated[Int, Field(ge=1)] = 20
+
+    @model_validator(mode="after")
+    def _one_rate(self):
+        if (self.rate is None) == (self.mass_rate is None):
+            raise ValueError("give exactly one of 'rate' (particles/s) and 'mass_rate' (kg/s)")
+        if self.until is not None and not self.until > self.start:
+            raise ValueError(f"until = {self.until} s must be after start = {self.start} s")
+        return self
+
+    @property
+    def largest(self) -> float:
+        return float(self.radius) if isinstance(self.radius, float) else self.radius.largest
+
+    @property
+    def smallest(self) -> float:
+        r = self.radius
+        if isinstance(r, float):
+            return float(r)
+        return float(min(r.values)) if r.kind == "discrete" else float(r.min)
+
+
 class ParticleSource(Strict):
-    """One source of particles: exactly one of ``lattice``, ``list`` or ``file``. With
+    """One source of particles: exactly one of ``lattice``, ``list``, ``file`` or ``insert``
+    (particles added during the run). With
     ``fixed`` its particles never move (a rough base, a wall made of spheres; LAMMPS' ``fix
     freeze``): they exert contacts as spheres of infinite mass and inertia (the partner's
     mass is the contact's effective mass, as at a wall), take no force updates, and two
@@ -404,15 +478,43 @@ class ParticleSource(Strict):
     lattice: Optional[Lattice] = None
     list: Optional[List[ExplicitParticle]] = None
     file: Optional[ParticleFile] = None
+    insert: Optional[Insertion] = None
     fixed: Bool = False
 
     @model_validator(mode="after")
     def _exactly_one(self):
-        given = [k for k in ("lattice", "list", "file") if getattr(self, k) is not None]
+        given = [k for k in ("lattice", "list", "file", "insert") if getattr(self, k) is not None]
         if len(given) != 1:
             raise ValueError("each particle source needs exactly one of 'lattice', 'list', "
-                             f"'file' (got {given or 'none'})")
+                             f"'file', 'insert' (got {given or 'none'})")
+        if self.fixed and self.insert is not None and any(self.insert.velocity):
+            raise ValueError("fixed particles never move: an insertion of fixed particles "
+                             "takes no velocity")
         return self
+
+
+Face = Literal["x-lo", "x-hi", "y-lo", "y-hi", "z-lo", "z-hi"]
+
+
+class Outlets(Strict):
+    """Where particles leave a run (:mod:`demflow.stages.flows`): past an open face of the
+    domain (``faces``; ``walls.box`` puts no plane there), or inside one of ``regions``.
+    They are removed at the next list rebuild (within skin/2 of travel), counted, and their
+    mass summed in the snapshots' totals, ``timings.h5`` and the thermo log."""
+
+    faces: List[Face] = Field(default_factory=list)
+    regions: List[Region] = Field(default_factory=list)
+
+    @field_validator("faces")
+    @classmethod
+    def _distinct(cls, faces):
+        if len(set(faces)) != len(faces):
+            raise ValueError(f"faces = {list(faces)} names a face twice")
+        return faces
+
+    @property
+    def any(self) -> bool:
+        return bool(self.faces or self.regions)
 
 
 class Snapshots(Strict):
@@ -546,15 +648,23 @@ class Scene(Strict):
     neighbour: Neighbour = Field(default_factory=Neighbour)
     precision: Literal["float64", "float32"] = "float64"
     particles: list[ParticleSource]
+    outlets: Outlets = Field(default_factory=Outlets)
     output: Output = Field(default_factory=Output)
     checks: Checks = Field(default_factory=Checks)
     guards: Guards = Field(default_factory=Guards)
     parallel: Parallel = Field(default_factory=Parallel)
 
+    def box_face_names(self) -> list[str]:
+        """The faces of ``walls.box`` (``x-lo`` ..): not on a periodic axis, not open."""
+        if not self.walls.box:
+            return []
+        return [f"{a}-{side}" for a in "xyz" if a not in self.domain.periodic
+                for side in ("lo", "hi") if f"{a}-{side}" not in self.outlets.faces]
+
     @property
     def box_faces(self) -> int:
-        """The planes of ``walls.box``: two per axis that is not periodic."""
-        return (6 - 2 * len(self.domain.periodic)) if self.walls.box else 0
+        """The planes of ``walls.box``: the faces neither periodic nor open."""
+        return len(self.box_face_names())
 
     @property
     def n_analytic_walls(self) -> int:
@@ -567,4 +677,8 @@ class Scene(Strict):
             raise ValueError("at least one material is needed")
         if not self.particles:
             raise ValueError("at least one particle source is needed")
+        periodic_open = [f for f in self.outlets.faces if f[0] in self.domain.periodic]
+        if periodic_open:
+            raise ValueError(f"outlets.faces {periodic_open}: a face of a periodic axis "
+                             f"cannot be open")
         return self

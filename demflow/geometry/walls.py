@@ -28,10 +28,11 @@ def analytic_walls(scene):
     rows, motions, names = [], [], []
     if scene.walls.box:
         lo, hi = scene.domain.lo, scene.domain.hi
+        faces = scene.box_face_names()      # none where the domain repeats or is open
         for d, axis in enumerate("xyz"):
-            if d in scene.domain.periodic_axes:    # no faces where the domain repeats
-                continue
             for point, sign, side in ((lo, 1.0, "lo"), (hi, -1.0, "hi")):
+                if f"{axis}-{side}" not in faces:
+                    continue
                 e = [0.0, 0.0, 0.0]
                 e[d] = sign
                 rows.append(_plane_row(point, e))
@@ -189,6 +190,26 @@ class WallSet:
             worst = max(worst, float(np.max(np.linalg.norm(self.mesh.verts - self._built_verts,
                                                            axis=1))))
         return worst
+
+    def overlapping(self, x: np.ndarray, radius: np.ndarray) -> np.ndarray:
+        """Whether each sphere (centres x (n, 3), radii (n,), m) overlaps a wall in its
+        present pose: closer to a plane, a cylinder or a triangle than its radius."""
+        x = np.asarray(x, dtype=np.float64)
+        hit = np.zeros(x.shape[0], dtype=bool)
+        if x.shape[0] == 0:
+            return hit
+        for q in range(self.geo.shape[0]):
+            hit |= wall_gaps(self.geo, q, x) < radius
+        if self.mesh is not None:
+            from ..kernels.mesh_search import TriangleGrid, nearest_triangles
+
+            grid = TriangleGrid(self.mesh.tri_f, self.scene.domain.lo, self.scene.domain.hi,
+                                float(radius.max()))
+            offsets, tris = grid.candidates(x.shape[0], x, radius, 0.0)
+            if tris.size:
+                dist, _ = nearest_triangles(x.shape[0], x, offsets, tris, self.mesh.tri_f)
+                hit |= dist < radius
+        return hit
 
     def check_initial(self, x, radius, tol: float, r_max: float) -> None:
         """Refuse particles that overlap a mesh by more than ``tol`` of their radius at the

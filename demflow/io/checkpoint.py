@@ -219,7 +219,10 @@ def _attributes(f, state, ctx, checksum) -> None:
     a["scene_path"] = str(ctx.scene_path)
     a["weights"] = np.asarray(ctx.weights, dtype=np.float64)
     a["n_ranks"] = ctx.size
-    a["random_state"] = "none: random numbers are drawn only by the initial lattice"
+    a["random_state"] = ("counter-based: the lattices draw from their seeds, insertion k of a "
+                         "source from (seed, 2, k); no generator state to keep")
+    if getattr(ctx, "flows", None) is not None:
+        a["flows"] = json.dumps(ctx.flows.as_dict())
     a["particle_count"], a["id_sum"], a["id_xor"] = checksum
     a["attributes_checksum"] = np.uint64(attributes_checksum(
         a["run_id"], state.step, state.time, state.dt, ctx.scene_text, a["weights"], ctx.size))
@@ -335,10 +338,29 @@ class Checkpoint:
     contacts: tuple
     run_id: str = ""
     meshes: list = None
+    flows: dict = None          # the insertion and outlet counters (stages.flows.FlowState)
 
 
 def _refuse(path, what):
     raise ConfigError(f"{path}: {what}")
+
+
+def _flows(path, a) -> dict:
+    """The attribute 'flows' (JSON: next_gid, inserted [[count, kg], ..], removed, removed_mass),
+    checked."""
+    text = _attr(path, a, "flows", str)
+    try:
+        d = json.loads(text)
+        ok = (isinstance(d["next_gid"], int) and d["next_gid"] >= 0
+              and isinstance(d["removed"], int) and d["removed"] >= 0
+              and float(d["removed_mass"]) >= 0.0
+              and all(int(c) >= 0 and float(m) >= 0.0 for c, m in d["inserted"]))
+    except (ValueError, KeyError, TypeError):
+        ok = False
+    if not ok:
+        _refuse(path, f"attribute 'flows' = {text[:200]!r}; expected the insertion and outlet "
+                      f"counters (JSON): the file is damaged")
+    return d
 
 
 def _attr(path, a, name, kind):
@@ -489,10 +511,11 @@ def read_checkpoint(path) -> Checkpoint:
                 _refuse(path, "the attributes (scene, step, time, dt, weights) do not match "
                               "their checksum 'attributes_checksum': the file was damaged "
                               "after it was written")
+            flows = _flows(path, a) if "flows" in a else None
             return Checkpoint(path, step, time_, dt, scene,
                               _attr(path, a, "scene_path", str) if "scene_path" in a
                               else "<checkpoint>", weights.astype(np.float64), n_ranks,
-                              parts, contacts, run_id, meshes)
+                              parts, contacts, run_id, meshes, flows)
     except ConfigError:
         raise
     except Exception as exc:      # h5py raises many kinds on damaged files

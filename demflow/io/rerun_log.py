@@ -159,7 +159,9 @@ def timing_units(name: str) -> str:
             "step": "1", "lambda": "1", "weight": "1 (share of the particles' cost)",
             "owned": "1 (particles)", "ghosts": "1 (particles)",
             "wall_load": "N (force on each wall: columns 0-2), N m (torque about its reference "
-                         "point: columns 3-5)"}.get(name, "1")
+                         "point: columns 3-5)",
+            "flows": "1, kg, 1, kg (spheres inserted, their mass, particles removed, their "
+                     "mass, so far)"}.get(name, "1")
 
 
 class TimingFile:

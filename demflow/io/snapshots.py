@@ -45,6 +45,10 @@ UNITS = {"id": "1", "x": "m", "v": "m/s", "omega": "rad/s", "radius": "m", "forc
                       "point: columns 3-5)"}
 TOTAL_KEYS = ("step", "time", "ke_trans", "ke_rot", "pe_grav", "pe_elastic", "contacts",
               "wall_contacts")
+# totals of scenes with insertion sources or outlets (cumulative since the run began)
+FLOW_KEYS = ("inserted", "inserted_mass", "removed", "removed_mass")
+UNITS.update({"inserted": "1 (spheres inserted so far)", "inserted_mass": "kg",
+              "removed": "1 (particles removed by the outlets so far)", "removed_mass": "kg"})
 
 
 class SnapshotWriter:
@@ -159,9 +163,14 @@ class SnapshotWriter:
         g.attrs["step"] = step
         g.attrs["time"] = time
         row = dict(totals, step=step, time=time)
-        for k in TOTAL_KEYS:
+        for k in TOTAL_KEYS + tuple(k for k in FLOW_KEYS if k in row):
             g.attrs[k] = row[k]
-            ds = self.file["totals"][k]
+            ds = self.file["totals"].get(k)
+            if ds is None:          # a flow total: present from the first snapshot on
+                ds = self.file["totals"].create_dataset(
+                    k, shape=(0,), maxshape=(None,),
+                    dtype=np.int64 if k in ("inserted", "removed") else np.float64)
+                ds.attrs["units"] = UNITS[k]
             ds.resize((ds.shape[0] + 1,))
             if self.writes_sidecar:       # one writer for the one new element
                 ds[-1] = row[k]
@@ -324,7 +333,7 @@ def _trim(f, from_step: int) -> int:
     for name in later:
         del snaps[name]
     keep = int(np.sum(f["totals/step"][:] < from_step))
-    for k in TOTAL_KEYS:
+    for k in TOTAL_KEYS + tuple(k for k in FLOW_KEYS if k in f["totals"]):
         f["totals"][k].resize((keep,))
     if "wall_load" in f["totals"]:
         ds = f["totals/wall_load"]

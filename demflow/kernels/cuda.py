@@ -414,6 +414,22 @@ def verlet_first(n, x, v, w, force, torque, inv_mass, inv_inertia, dt, rotate, x
 
 
 @cuda.jit(cache=True)
+def wrap_rows(n, x, lo, length):
+    """Move each of the first n rows into [lo, lo + L) along the periodic axes (length > 0),
+    by whole periods (exact on the quantum): demflow.geometry.periodic.wrap_rows."""
+    i = cuda.grid(1)
+    if i >= n:
+        return
+    for a in range(3):
+        period = length[a]
+        if period > 0.0:
+            while x[i, a] < lo[a]:
+                x[i, a] += period
+            while x[i, a] >= lo[a] + period:
+                x[i, a] -= period
+
+
+@cuda.jit(cache=True)
 def verlet_final(n, v, w, force, torque, inv_mass, inv_inertia, dt, rotate):
     i = cuda.grid(1)
     if i >= n:

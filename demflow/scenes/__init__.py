@@ -33,10 +33,41 @@ class InitialParticles:
     source: np.ndarray   # index of the particle source of each particle
     local: np.ndarray    # index within its source
     fixed: np.ndarray = None   # bool: the particle never moves (None: none is fixed)
+    gid: np.ndarray = None     # global ids, ascending (None: the rows, 0 .. n - 1)
 
     def __post_init__(self):
         if self.fixed is None:
             self.fixed = np.zeros(self.radius.shape[0], dtype=bool)
+        if self.gid is None:
+            self.gid = np.arange(self.radius.shape[0], dtype=np.int64)
+
+    def with_inserted_sizes(self, scene) -> "InitialParticles":
+        """These particles and, for each insertion source, a sphere of its smallest and one
+        of its largest radius, at rest at its region's centre: what the time step, the grid
+        and the derived numbers must serve, the particles to come included."""
+        from .insertion import region_bounds
+
+        extra = []
+        names = list(scene.materials)
+        for s, src in enumerate(scene.particles):
+            if src.insert is None:
+                continue
+            lo, hi = region_bounds(src.insert.region)
+            for r in (src.insert.smallest, src.insert.largest):
+                extra.append((0.5 * (lo + hi), np.asarray(src.insert.velocity, dtype=float), r,
+                              names.index(src.insert.material), s))
+        if not extra:
+            return self
+        x = np.array([e[0] for e in extra])
+        v = np.array([e[1] for e in extra])
+        return InitialParticles(
+            np.vstack([self.x, x]), np.vstack([self.v, v]),
+            np.vstack([self.omega, np.zeros_like(x)]),
+            np.concatenate([self.radius, [e[2] for e in extra]]),
+            np.concatenate([self.material, [e[3] for e in extra]]).astype(np.int64),
+            np.concatenate([self.source, [e[4] for e in extra]]).astype(np.int64),
+            np.concatenate([self.local, np.zeros(len(extra), np.int64)]),
+            np.concatenate([self.fixed, np.zeros(len(extra), bool)]))
 
     @property
     def n(self) -> int:
@@ -59,7 +90,7 @@ def generated_count(scene: Scene) -> int | None:
             n += int(c[0]) * int(c[1]) * int(c[2])     # Python ints: no overflow
         elif src.list is not None:
             n += len(src.list)
-        else:
+        elif src.file is not None:
             return None
     return n
 
@@ -89,6 +120,8 @@ def generate(scene: Scene, base_dir: Path, source_name: str) -> InitialParticles
     parts = []
     for s, src in enumerate(scene.particles):
         where = f"{source_name}: in key '{format_path(('particles', s))}'"
+        if src.insert is not None:        # its particles come during the run
+            continue
         if src.lattice is not None:
             L = src.lattice
             x, v, r = lattice_packing(L.region.lo, L.region.hi, L.cells, L.diameter_fraction,
@@ -115,6 +148,10 @@ def generate(scene: Scene, base_dir: Path, source_name: str) -> InitialParticles
                     f"({len(moving)} moving): give no speed, or drop 'fixed'")
         parts.append((x, v, w, r, mat, np.full(r.shape[0], s), np.arange(r.shape[0]),
                       np.full(r.shape[0], src.fixed)))
+    if not parts:      # insertion sources alone: the run starts empty
+        parts.append((np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0),
+                      np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
+                      np.zeros(0, bool)))
     cols = [np.concatenate([p[k] for p in parts]) for k in range(8)]
     init = InitialParticles(cols[0].reshape(-1, 3), cols[1].reshape(-1, 3), cols[2].reshape(-1, 3),
                             cols[3], cols[4].astype(np.int64), cols[5], cols[6],
@@ -141,6 +178,8 @@ def check(scene: Scene, init: InitialParticles, source_name: str) -> None:
     """Reject non-physical initial states; every message names the offending source."""
     problems = []
     if init.n == 0:
+        if any(src.insert is not None for src in scene.particles):
+            return       # a run that starts empty and fills by insertion
         raise ConfigError(f"{source_name}: in key 'particles': the sources hold no particle")
     finite = (np.isfinite(init.x).all(1) & np.isfinite(init.v).all(1)
               & np.isfinite(init.omega).all(1) & np.isfinite(init.radius))

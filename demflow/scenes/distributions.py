@@ -39,7 +39,11 @@ def _truncated(draw, n, lo, hi, rng):
 
 def sample_radii(spec, n: int, seed: int) -> np.ndarray:
     """n radii (m) of the distribution ``spec``, from the stream seeded with (seed, 1)."""
-    rng = np.random.Generator(np.random.PCG64([int(seed), RADIUS_STREAM]))
+    return draw_radii(spec, n, np.random.Generator(np.random.PCG64([int(seed), RADIUS_STREAM])))
+
+
+def draw_radii(spec, n: int, rng) -> np.ndarray:
+    """n radii (m) of the distribution ``spec``, drawn from the generator ``rng``."""
     if spec.kind == "uniform":
         return rng.uniform(spec.min, spec.max, size=n)
     if spec.kind == "normal":

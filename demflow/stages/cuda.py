@@ -18,6 +18,7 @@ from .forces import ContactForces
 from .guards import Guards, raise_agreed
 from .integrate import IntegrateFinal, IntegrateFirst
 from .neighbours import ContactSearch, HistoryRemap, RebuildCheck
+from .periodic import PeriodicWrap
 from .walls import Gravity, Walls
 
 
@@ -42,6 +43,16 @@ class CudaIntegrateFirst(_OnDevice, IntegrateFirst):
                                                    a["torque"], a["inv_mass"], a["inv_inertia"],
                                                    state.dt, ctx.rotate, a["x_ref"],
                                                    d.quantum, d.moved)
+        d.synchronize()
+
+
+class CudaPeriodicWrap(_OnDevice, PeriodicWrap):
+    def run(self, state, ctx):
+        d = state.device
+        n = d.n_owned
+        if n:
+            k.wrap_rows[k.blocks(n), k.THREADS](n, d.arrays["x"], d.period_lo,
+                                                d.period_length)
         d.synchronize()
 
 
@@ -315,5 +326,5 @@ class CudaGuards(_OnDevice, Guards):
 
 
 CUDA_STAGES = {cls.key: cls for cls in (
-    CudaIntegrateFirst, CudaRebuildCheck, CudaContactSearch, CudaHistoryRemap, CudaContactForces,
-    CudaWalls, CudaGravity, CudaIntegrateFinal, CudaGuards)}
+    CudaIntegrateFirst, CudaRebuildCheck, CudaPeriodicWrap, CudaContactSearch, CudaHistoryRemap,
+    CudaContactForces, CudaWalls, CudaGravity, CudaIntegrateFinal, CudaGuards)}

@@ -69,11 +69,11 @@ class StateScan:
     with the first offending particle, as the arguments of a PhysicsError."""
 
     def __init__(self, ctx):
-        self.lo = np.array(ctx.scene.domain.lo, dtype=np.float64)
-        self.hi = np.array(ctx.scene.domain.hi, dtype=np.float64)
-        if ctx.periodic is not None:    # a particle leaving there comes back (wrapped)
-            self.lo[list(ctx.periodic.axes)] = -np.inf
-            self.hi[list(ctx.periodic.axes)] = np.inf
+        from .flows import domain_bounds
+
+        # a particle leaving through a periodic face comes back (wrapped), one leaving
+        # through an open face is removed
+        self.lo, self.hi = domain_bounds(ctx.scene)
         self.limit = ctx.scene.guards.max_overlap
         self.code = np.zeros(0, dtype=np.int8)
         self.ratio = np.zeros(0)

@@ -49,6 +49,9 @@ class RebuildCheck(Stage):
     def run(self, state, ctx):
         half = 0.5 * state.neighbours.skin
         moved = float(state.moved_sq)
+        if state.rebuild_due:      # particles inserted: a step that every rank knows
+            moved = np.inf
+            state.rebuild_due = False
         if not math.isfinite(moved):
             moved = math.inf       # NaN would compare false everywhere, also in MPI_MAX
         if ctx.walls.moving:       # a wall that moved skin/2 also ends the list's validity
@@ -83,14 +86,13 @@ class RebuildCheck(Stage):
     @staticmethod
     def _positions_inside(state, ctx) -> bool:
         """Every owned position finite and inside the domain (NaN compares false)."""
+        from .flows import domain_bounds
+
         p = state.particles
         x = p.x[:p.n_owned]
-        lo = np.array(ctx.scene.domain.lo, dtype=x.dtype)
-        hi = np.array(ctx.scene.domain.hi, dtype=x.dtype)
-        if ctx.periodic is not None:    # wrapped at this rebuild: only finite is asked
-            lo[list(ctx.periodic.axes)] = -np.inf
-            hi[list(ctx.periodic.axes)] = np.inf
-        return bool(((x >= lo) & (x <= hi)).all())
+        # periodic axes wrap and open faces remove at this rebuild: only finite is asked
+        lo, hi = domain_bounds(ctx.scene)
+        return bool(((x >= lo.astype(x.dtype)) & (x <= hi.astype(x.dtype))).all())
 
     @staticmethod
     def _host_state(state) -> None:

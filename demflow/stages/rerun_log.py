@@ -206,8 +206,14 @@ class RerunLog(Stage):
                       "ghosts": [rw["ghosts"] for rw in rows],
                       "communication": [rw["comm"] for rw in rows],
                       "wait": [rw["wait"] for rw in rows]})
-        self.timing.append(state.step, state.time, ctx.lam, table,
-                           None if load is None else {"wall_load": load})
+        whole = {} if load is None else {"wall_load": load}
+        f = ctx.flows
+        if f is not None and (ctx.scene.outlets.any or
+                              any(s.insert is not None for s in ctx.scene.particles)):
+            whole["flows"] = np.array([sum(c for c, _ in f.inserted),
+                                       sum(m for _, m in f.inserted), f.removed, f.removed_mass],
+                                      dtype=float)
+        self.timing.append(state.step, state.time, ctx.lam, table, whole or None)
         return weights
 
     def teardown(self, state, ctx):
