@@ -35,7 +35,8 @@ def scenes(n: int, steps: int):
     height = 2.0 * side
     base = {
         "domain": {"lo": [0, 0, 0], "hi": [side, side, height]},
-        "materials": {"b": {"density": 2500.0, "youngs_modulus": 5e6, "poisson_ratio": 0.25}},
+        # stiff enough for the fall from the top (2.8 m/s at the floor: overlaps below 0.1)
+        "materials": {"b": {"density": 2500.0, "youngs_modulus": 5e7, "poisson_ratio": 0.25}},
         "contact": {"restitution": 0.5, "friction": 0.5},
         "walls": {"box": True}, "gravity": [0.0, 0.0, -9.81],
         "time": {"dt": DT, "steps": steps}, "neighbour": {"skin": 0.0003},

@@ -159,20 +159,48 @@ class InsertionPlan:
         return sample_in_region(self.spec.region, radius, rng), radius
 
 
-@jit
 def overlapping_any(cx, cr, x, r, n):
-    """blocked[c] = 1 where candidate c (centre cx[c], radius cr[c]) overlaps one of the
-    first n spheres (x, r): |x_j - cx_c| < r_j + cr_c."""
+    """blocked[c] = 1 (int8) where candidate c (centre cx[c], radius cr[c]) overlaps one of
+    the first n spheres (x, r): |x_j - cx_c| < r_j + cr_c. The spheres are binned on a cell
+    grid of edge >= the largest r_j + cr_c, so each candidate visits its 27 cells only."""
+    from ..kernels import cells
+
+    if n == 0 or cx.shape[0] == 0:
+        return np.zeros(cx.shape[0], dtype=np.int8)
+    x = np.ascontiguousarray(x[:n], dtype=np.float64)
+    r = np.ascontiguousarray(r[:n], dtype=np.float64)
+    lo, inv_h, dims = cells.grid_for(x, n, float(r.max() + cr.max()))
+    start, order = cells.bin_by_cell(cells.cell_index(n, x, lo, inv_h, dims),
+                                     int(np.prod(dims)))
+    return _blocked_on_grid(cx, cr, x, r, lo, inv_h, dims, start, order)
+
+
+@jit
+def _blocked_on_grid(cx, cr, x, r, lo, inv_h, dims, start, order):
     blocked = np.zeros(cx.shape[0], dtype=np.int8)
     for c in range(cx.shape[0]):
-        for j in range(n):
-            d2 = 0.0
-            for a in range(3):
-                e = np.float64(x[j, a]) - cx[c, a]
-                d2 += e * e
-            s = np.float64(r[j]) + cr[c]
-            if d2 < s * s:
-                blocked[c] = 1
+        k = np.empty(3, dtype=np.int64)
+        for a in range(3):      # the candidate's cell, clamped as the grid clamps points
+            k[a] = min(max(int((cx[c, a] - lo[a]) * inv_h[a]), 0), dims[a] - 1)
+        for iz in range(max(k[2] - 1, 0), min(k[2] + 2, dims[2])):
+            for iy in range(max(k[1] - 1, 0), min(k[1] + 2, dims[1])):
+                for ix in range(max(k[0] - 1, 0), min(k[0] + 2, dims[0])):
+                    cell = ix + dims[0] * (iy + dims[1] * iz)
+                    for s in range(start[cell], start[cell + 1]):
+                        j = order[s]
+                        d2 = 0.0
+                        for a in range(3):
+                            e = x[j, a] - cx[c, a]
+                            d2 += e * e
+                        sr = r[j] + cr[c]
+                        if d2 < sr * sr:
+                            blocked[c] = 1
+                            break
+                    if blocked[c]:
+                        break
+                if blocked[c]:
+                    break
+            if blocked[c]:
                 break
     return blocked
 

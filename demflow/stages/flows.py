@@ -121,10 +121,15 @@ class Insert(Stage):
             ctx.flows.inserted = [[0, 0.0] for _ in self.plans]
 
     def warm(self, state, ctx):
-        from ..scenes.insertion import accept_in_order, overlapping_any
+        from ..scenes.insertion import accept_in_order
 
         none = np.zeros((0, 3))
-        overlapping_any(none, np.zeros(0), state.particles.x, state.particles.radius, 0)
+        from ..scenes.insertion import _blocked_on_grid
+
+        one = np.zeros((1, 3))
+        _blocked_on_grid(one, np.ones(1), one, np.ones(1), np.zeros(3), np.ones(3),
+                         np.ones(3, dtype=np.int64), np.zeros(2, dtype=np.int64),
+                         np.zeros(1, dtype=np.int64))
         accept_in_order(none, np.zeros(0), np.zeros(0, dtype=np.int8), 1)
 
     def run(self, state, ctx):
@@ -173,8 +178,7 @@ class Insert(Stage):
         c_lo, c_hi = cx.min(axis=0) - reach, cx.max(axis=0) + reach
         x = p.x[:n]
         near = np.flatnonzero(((x >= c_lo) & (x <= c_hi)).all(axis=1))
-        hit = overlapping_any(cx, cr, np.ascontiguousarray(x[near]),
-                              np.ascontiguousarray(p.radius[:n][near]), len(near))
+        hit = overlapping_any(cx, cr, x[near], p.radius[:n][near], len(near))
         blocked = blocked.astype(np.int8) | hit
         if ctx.size > 1:
             from mpi4py import MPI
