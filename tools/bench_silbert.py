@@ -1,11 +1,12 @@
 """Steady chute flow against Silbert et al. (Phys. Rev. E 64 (2001) 051302): the packing
 fraction in the bulk and Bagnold's velocity profile.
 
-    python tools/bench_silbert.py [--angle 24] [--layers 20] [--time 120] [--threads 2]
+    python tools/bench_silbert.py [--angle 22] [--layers 20] [--time 100] [--threads 2]
 
-The law, units and spheres of LAMMPS' chute benchmark (tools/bench_chute.py: kn = 2e5,
-gamma_n = 50, mu = 0.5, d = 1, density 1, gravity 1, dt = 1e-4; LJ-style units taken as SI
-numbers), in a cell periodic along x and y of 10 d x 10 d on a rough base: fixed spheres
+Silbert et al.'s law and units: kn = 2e5, kt = 2/7 kn, gamma_n = 50, gamma_t = gamma_n / 2
+(tangential damping on, unlike LAMMPS' benchmark), mu = 0.5, d = 1, m = 1 (density 6/pi:
+e = 0.88 between two spheres), gravity 1, dt = 1e-4 (LJ-style units taken as SI numbers),
+in a cell periodic along x and y of 10 d x 10 d on a rough base: fixed spheres
 at random positions on the floor, two per d^2 (they may overlap: two fixed spheres have no
 contact), under ``layers`` d of flowing spheres. The flow starts from a loose lattice and
 runs ``time`` (s) at ``angle`` degrees; the profiles are averaged over the snapshots of its
@@ -62,10 +63,11 @@ def write_inputs(folder: Path, angle: float, layers: int, end: float, seed: int 
         "name": "silbert",
         "domain": {"lo": [0.0, 0.0, 0.0], "hi": [L, L, float(layers) * 1.05 + 40.0],
                    "periodic": ["x", "y"]},
-        "materials": {"lj": {"density": 1.0, "youngs_modulus": 1.0e5, "poisson_ratio": 0.25}},
+        "materials": {"lj": {"density": 6.0 / math.pi, "youngs_modulus": 1.0e5,
+                             "poisson_ratio": 0.25}},
         "contact": {"law": "linear", "stiffness": {"normal": KN},
                     "damping": {"normal": GAMMA_N}, "friction": MU,
-                    "tangential_damping": False, "coulomb_cap": "total",
+                    "tangential_damping": True, "coulomb_cap": "total",
                     "clip_attraction": False},
         "walls": {"box": True},
         "gravity": [math.sin(a), 0.0, -math.cos(a)],
@@ -120,9 +122,9 @@ def bagnold_fit(z, v):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--angle", type=float, default=24.0)
+    ap.add_argument("--angle", type=float, default=22.0)
     ap.add_argument("--layers", type=int, default=20)
-    ap.add_argument("--time", type=float, default=120.0)
+    ap.add_argument("--time", type=float, default=100.0)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", default=str(ROOT / "benchmarks"))
     args = ap.parse_args()
