@@ -135,6 +135,9 @@ class Simulation:
     init: InitialParticles
     started: bool = False
     mine: np.ndarray = None       # the global ids this rank took from the initial state
+    # the initial particles and a sphere of each insertion's extreme radii: what the time
+    # step, the grid and the derived numbers serve (init itself without insertions)
+    sized: InitialParticles = None
 
     resumed: bool = False
     claimed: bool = False         # the output folder is this run's (claim_output)
@@ -156,7 +159,7 @@ class Simulation:
     def start(self, n_steps: int) -> None:
         # the whole scene's initial arrays (about 100 B per particle, on every rank) serve
         # only the build and describe(): freed before the state's first list is built
-        self.init = None
+        self.init = self.sized = None
         if not self.claimed and self.writes_output():
             self.claim_output()
         self.ctx.last_step = self.state.step + n_steps
@@ -320,7 +323,7 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
     ctx.stage_keys = [s.key for s in stages]
     ctx.assigning_force_stage = next((s.key for s in stages if s.key in FORCE_WRITERS), "")
     pipeline = Pipeline(stages, INITIAL_FIELDS)
-    sim = Simulation(pipeline, state, ctx, reasons, n_steps(scene, dt), init)
+    sim = Simulation(pipeline, state, ctx, reasons, n_steps(scene, dt), init, sized=sized)
     sim.mine = mine
     sim.process_bytes = before
     return sim
@@ -402,10 +405,10 @@ MIN_STEPS_PER_CONTACT = 20.0
 
 
 def dt_warnings(scene: Scene, init: InitialParticles, dt: float) -> list[str]:
-    """What is wrong with dt against the Rayleigh time and the contact time, in words (the
-    particles insertions will add counted)."""
+    """What is wrong with dt against the Rayleigh time and the contact time, in words;
+    ``init``: the particles dt serves, those insertions will add among them
+    (:attr:`Simulation.sized`)."""
     out = []
-    init = init.with_inserted_sizes(scene)
     t_r = min_rayleigh_time(scene, init)
     if dt > RAYLEIGH_LIMIT * t_r:
         out.append(f"dt = {dt:.3g} s is {dt / t_r:.2f} of the Rayleigh time T_R = {t_r:.3g} s; "
@@ -454,7 +457,7 @@ def describe(sim: Simulation) -> str:
     mass = float(m[m > 0].sum())
     n_fixed = int((m < 0).sum())
     n_initial = init.n
-    init = init.with_inserted_sizes(scene)     # the particles to come count for the numbers
+    init = sim.sized     # the particles to come count for the numbers
     t_r = min_rayleigh_time(scene, init)
     impact, impact_note = expected_impact_speed(
         scene, init, scene.time.auto.impact_speed if scene.time.dt == "auto" else None)

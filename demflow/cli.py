@@ -280,7 +280,7 @@ def _execute(make_sim, steps, quiet, comm):
             f"{', '.join(sim.pipeline.keys)}")
         from .build import dt_warnings
 
-        for w in dt_warnings(sim.ctx.scene, sim.init, sim.state.dt):
+        for w in dt_warnings(sim.ctx.scene, sim.sized, sim.state.dt):
             say(f"warning: {w}")
         sim.ctx.command = _command_line()
         sim.claim_output(say=say)

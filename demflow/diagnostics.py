@@ -54,15 +54,8 @@ def totals(state, ctx) -> dict:
         sums = ctx.comm.allreduce(np.array([float(out[k]) for k in keys]), op=MPI.SUM)
         out = {k: (int(v) if k in ("contacts", "wall_contacts") else float(v))
                for k, v in zip(keys, sums)}
-    flows = getattr(ctx, "flows", None)
-    scene = ctx.scene
-    if flows is not None and any(s.insert is not None for s in scene.particles):
-        # the same on every rank: not summed
-        out["inserted"] = int(sum(c for c, _ in flows.inserted))
-        out["inserted_mass"] = float(sum(m for _, m in flows.inserted))
-    if flows is not None and scene.outlets.any:
-        out["removed"] = int(flows.removed)
-        out["removed_mass"] = float(flows.removed_mass)
+    if ctx.flows is not None:       # the same on every rank: not summed
+        out.update(ctx.flows.totals(ctx.scene))
     return out
 
 

@@ -98,7 +98,6 @@ class GhostExchanger:
         comm = self.comm
         self.double = _double(comm)
         self.halo = halo
-        self.periodic = periodic
         self.shifts = periodic.shifts() if periodic is not None else None
         self.send = [np.zeros(0, dtype=np.int64)] * comm.size
         self.send_shift = None    # (rows sent, 3) m: each sent row's image shift, periodic

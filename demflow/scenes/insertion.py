@@ -41,24 +41,6 @@ def region_bounds(region):
     return ends.min(axis=0) - reach, ends.max(axis=0) + reach
 
 
-def inside_region(region, x: np.ndarray, margin=0.0) -> np.ndarray:
-    """Whether each point (n, 3) lies in the region shrunk by ``margin`` (m; scalar or per
-    point)."""
-    x = np.asarray(x, dtype=np.float64)
-    margin = np.broadcast_to(np.asarray(margin, dtype=np.float64), (x.shape[0],))
-    if region.box is not None:
-        lo = np.asarray(region.box.lo) + margin[:, None]
-        hi = np.asarray(region.box.hi) - margin[:, None]
-        return ((x >= lo) & (x <= hi)).all(axis=1)
-    c = region.cylinder
-    a = np.asarray(c.axis)
-    rel = x - np.asarray(c.point)
-    along = rel @ a
-    radial = np.linalg.norm(rel - along[:, None] * a, axis=1)
-    return ((along >= c.length[0] + margin) & (along <= c.length[1] - margin)
-            & (radial <= c.radius - margin))
-
-
 def _frame(axis):
     """Two unit vectors orthogonal to ``axis`` and to each other."""
     a = np.asarray(axis, dtype=np.float64)
@@ -175,33 +157,39 @@ def overlapping_any(cx, cr, x, r, n):
     return _blocked_on_grid(cx, cr, x, r, lo, inv_h, dims, start, order)
 
 
+@jit(inline=True)
+def _overlap(xa, ra, a, xb, rb, b):
+    """Whether sphere a of (xa, ra) and sphere b of (xb, rb) overlap: |x_a - x_b| < r_a + r_b."""
+    d2 = 0.0
+    for d in range(3):
+        e = xa[a, d] - xb[b, d]
+        d2 += e * e
+    s = ra[a] + rb[b]
+    return d2 < s * s
+
+
+@jit(inline=True)
+def _meets_grid(c, cx, cr, x, r, k, dims, start, order):
+    """Whether candidate c overlaps a sphere of the 27 cells around cell k."""
+    for iz in range(max(k[2] - 1, 0), min(k[2] + 2, dims[2])):
+        for iy in range(max(k[1] - 1, 0), min(k[1] + 2, dims[1])):
+            for ix in range(max(k[0] - 1, 0), min(k[0] + 2, dims[0])):
+                cell = ix + dims[0] * (iy + dims[1] * iz)
+                for s in range(start[cell], start[cell + 1]):
+                    if _overlap(cx, cr, c, x, r, order[s]):
+                        return True
+    return False
+
+
 @jit
 def _blocked_on_grid(cx, cr, x, r, lo, inv_h, dims, start, order):
     blocked = np.zeros(cx.shape[0], dtype=np.int8)
+    k = np.empty(3, dtype=np.int64)
     for c in range(cx.shape[0]):
-        k = np.empty(3, dtype=np.int64)
         for a in range(3):      # the candidate's cell, clamped as the grid clamps points
             k[a] = min(max(int((cx[c, a] - lo[a]) * inv_h[a]), 0), dims[a] - 1)
-        for iz in range(max(k[2] - 1, 0), min(k[2] + 2, dims[2])):
-            for iy in range(max(k[1] - 1, 0), min(k[1] + 2, dims[1])):
-                for ix in range(max(k[0] - 1, 0), min(k[0] + 2, dims[0])):
-                    cell = ix + dims[0] * (iy + dims[1] * iz)
-                    for s in range(start[cell], start[cell + 1]):
-                        j = order[s]
-                        d2 = 0.0
-                        for a in range(3):
-                            e = x[j, a] - cx[c, a]
-                            d2 += e * e
-                        sr = r[j] + cr[c]
-                        if d2 < sr * sr:
-                            blocked[c] = 1
-                            break
-                    if blocked[c]:
-                        break
-                if blocked[c]:
-                    break
-            if blocked[c]:
-                break
+        if _meets_grid(c, cx, cr, x, r, k, dims, start, order):
+            blocked[c] = 1
     return blocked
 
 
@@ -219,13 +207,7 @@ def accept_in_order(cx, cr, blocked, attempts):
                 continue
             ok = True
             for t in range(m):
-                o = out[t]
-                d2 = 0.0
-                for a in range(3):
-                    e = cx[o, a] - cx[c, a]
-                    d2 += e * e
-                s = cr[o] + cr[c]
-                if d2 < s * s:
+                if _overlap(cx, cr, out[t], cx, cr, c):
                     ok = False
                     break
             if ok:

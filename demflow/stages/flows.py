@@ -39,6 +39,19 @@ class FlowState:
         return {"next_gid": self.next_gid, "inserted": self.inserted, "removed": self.removed,
                 "removed_mass": self.removed_mass}
 
+    def totals(self, scene) -> dict:
+        """The counters a scene's outputs report (the same on every rank): inserted and
+        inserted_mass (kg) with insertion sources, removed and removed_mass (kg) with
+        outlets."""
+        out = {}
+        if any(s.insert is not None for s in scene.particles):
+            out["inserted"] = int(sum(c for c, _ in self.inserted))
+            out["inserted_mass"] = float(sum(m for _, m in self.inserted))
+        if scene.outlets.any:
+            out["removed"] = int(self.removed)
+            out["removed_mass"] = float(self.removed_mass)
+        return out
+
     @classmethod
     def from_dict(cls, d: dict) -> "FlowState":
         return cls(int(d["next_gid"]), [[int(c), float(m)] for c, m in d["inserted"]],
@@ -319,7 +332,7 @@ def open_faces(scene):
     return [("xyz".index(f[0]), 0 if f.endswith("lo") else 1) for f in scene.outlets.faces]
 
 
-def domain_bounds(scene, periodic=None):
+def domain_bounds(scene):
     """(lo, hi) (m) a particle may reach without a guard's report: -inf/+inf along a
     periodic axis (it wraps at the next rebuild) and beyond an open face (it is removed
     there)."""

@@ -49,7 +49,7 @@ class RebuildCheck(Stage):
     def run(self, state, ctx):
         half = 0.5 * state.neighbours.skin
         moved = float(state.moved_sq)
-        if state.rebuild_due:      # particles inserted: a step that every rank knows
+        if state.rebuild_due:      # particles inserted or removed: the rows changed
             moved = np.inf
             state.rebuild_due = False
         if not math.isfinite(moved):

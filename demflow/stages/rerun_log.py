@@ -207,11 +207,10 @@ class RerunLog(Stage):
                       "communication": [rw["comm"] for rw in rows],
                       "wait": [rw["wait"] for rw in rows]})
         whole = {} if load is None else {"wall_load": load}
-        f = ctx.flows
-        if f is not None and (ctx.scene.outlets.any or
-                              any(s.insert is not None for s in ctx.scene.particles)):
-            whole["flows"] = np.array([sum(c for c, _ in f.inserted),
-                                       sum(m for _, m in f.inserted), f.removed, f.removed_mass],
+        flows = ctx.flows.totals(ctx.scene) if ctx.flows is not None else {}
+        if flows:       # the columns of timing_units("flows"), 0 where the scene has none
+            whole["flows"] = np.array([flows.get(k, 0) for k in ("inserted", "inserted_mass",
+                                                                 "removed", "removed_mass")],
                                       dtype=float)
         self.timing.append(state.step, state.time, ctx.lam, table, whole or None)
         return weights
