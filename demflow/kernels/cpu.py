@@ -86,20 +86,23 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, compute_e
         tx = 0.0
         ty = 0.0
         tz = 0.0
-        for k in range(offsets[i], last):
+        for e in range(offsets[i], last):
+            # the arrays are indexed with unsigned integers: numba wraps a signed index that
+            # may be negative around the array's end, a test and an add per index (the pass
+            # ran 5-8 % faster so on the chute benchmark, same bits); e, i, j stay signed for
+            # the comparisons (int64 and uint64 unify to float)
+            k = np.uint64(e)
             j = nbr[k]
-            higher = with_ghosts and k >= mid       # j has the higher id: i is the pair's a
+            higher = with_ghosts and e >= mid       # j has the higher id: i is the pair's a
             if higher and j < n_rows:
                 continue  # computed by j
-            s = slot[k]
-            # int64 on both sides: the prange index may be unsigned, and int64/uint64 unify
-            # to float
+            s = np.uint64(slot[k])
             if higher:
-                a = np.int64(i)
-                b = np.int64(j)
+                a = np.uint64(i)
+                b = np.uint64(j)
             else:
-                a = np.int64(j)
-                b = np.int64(i)
+                a = np.uint64(j)
+                b = np.uint64(i)
             dx = x[b, 0] - x[a, 0]
             dy = x[b, 1] - x[a, 1]
             dz = x[b, 2] - x[a, 2]
