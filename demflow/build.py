@@ -27,7 +27,6 @@ from .stages.integrate import IntegrateFinal, IntegrateFirst
 from .stages.neighbours import ContactSearch, HistoryRemap, RebuildCheck
 from .stages.parallel import (DecideRepartition, EmulatedSlowdown, GhostExchange, MeasureLoad,
                               RcbMigrate)
-from .errors import ConfigError
 from .stages.flows import FlowState, Insert, OutletCount, Outlets
 from .stages.periodic import PeriodicWrap
 from .stages.rerun_log import RerunLog
@@ -250,9 +249,6 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
     # derive it from the initial particles, which a checkpoint no longer holds)
     dt = time_step(scene, sized) if dt is None else float(dt)
     on = choose_device(device, scene, comm)
-    if on != "cpu" and (scene.outlets.any or any(s.insert is not None for s in scene.particles)):
-        raise ConfigError("insertion sources and outlets run on the CPU backend; a GPU rank "
-                          "cannot take them yet: run with --device cpu")
     real = np.float64 if scene.precision == "float64" else np.float32
     r_max = float(sized.radius.max())
     skin = float(scene.neighbour.skin if scene.neighbour.skin is not None else 0.2 * r_max)

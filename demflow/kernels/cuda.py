@@ -66,6 +66,7 @@ _wall_row = _DEV["wall_row"]
 _analytic_walls_row = _DEV["analytic_walls_row"]
 _guard_row = _DEV["guard_row"]
 _on_quantum = _DEV["on_quantum"]
+_leaving = _DEV["leaving"]
 
 
 def blocks(n: int, threads: int = THREADS) -> int:
@@ -411,6 +412,14 @@ def verlet_first(n, x, v, w, force, torque, inv_mass, inv_inertia, dt, rotate, x
         b = half * inv_inertia[i]
         for d in range(3):
             w[i, d] += b * torque[i, d]
+
+
+@cuda.jit(cache=True)
+def count_leaving(n, x, lo, hi, boxes, cylinders, count):
+    """count[0] += the rows of the first n that an outlet takes (rows.leaving)."""
+    i = cuda.grid(1)
+    if i < n and _leaving(i, x, lo, hi, boxes, cylinders):
+        cuda.atomic.add(count, 0, 1)
 
 
 @cuda.jit(cache=True)

@@ -442,6 +442,36 @@ def on_quantum(value, q):
     return value
 
 
+def leaving(i, x, lo, hi, boxes, cylinders):
+    """Whether row i's centre is past an open face (x_a < lo_a or x_a > hi_a; -inf, +inf
+    where the face is closed), inside a box region (boxes (B, 2, 3), m) or inside a cylinder
+    region (cylinders (C, 9): point, unit axis, radius, length lo, hi; m): an outlet takes
+    it (demflow.stages.flows)."""
+    gone = False
+    for a in range(3):
+        if x[i, a] < lo[a] or x[i, a] > hi[a]:
+            gone = True
+    for b in range(boxes.shape[0]):
+        inside = True
+        for a in range(3):
+            if x[i, a] < boxes[b, 0, a] or x[i, a] > boxes[b, 1, a]:
+                inside = False
+        if inside:
+            gone = True
+    for c in range(cylinders.shape[0]):
+        rx = x[i, 0] - cylinders[c, 0]
+        ry = x[i, 1] - cylinders[c, 1]
+        rz = x[i, 2] - cylinders[c, 2]
+        t = rx * cylinders[c, 3] + ry * cylinders[c, 4] + rz * cylinders[c, 5]
+        px = rx - t * cylinders[c, 3]
+        py = ry - t * cylinders[c, 4]
+        pz = rz - t * cylinders[c, 5]
+        if (cylinders[c, 7] <= t and t <= cylinders[c, 8]
+                and px * px + py * py + pz * pz <= cylinders[c, 6] * cylinders[c, 6]):
+            gone = True
+    return gone
+
+
 def separation_sq(i, j, x, radius):
     """(|x_j - x_i|^2, R_i + R_j) of rows i and j (m^2, m): the pair overlaps when the first
     is below the square of the second (and not zero: coincident centres have no normal)."""
@@ -454,4 +484,4 @@ def separation_sq(i, j, x, radius):
 ROW_FUNCTIONS = (cell_of, neighbours_of, sort_row, computed_pairs, entry_of, mirrors_of,
                  remap_row, overlapping, overlap_pair,
                  pair, clear_entry, pair_at_entry, pair_pass_row, gather_pass_row, gather_contacts_row,
-                 separation_sq, guard_row, on_quantum, reduced_mass)
+                 separation_sq, guard_row, on_quantum, reduced_mass, leaving)

@@ -14,6 +14,7 @@ from numba import cuda
 from ..errors import PhysicsError
 from ..kernels import cpu
 from ..kernels import cuda as k
+from .flows import Outlets, host_changed, host_current
 from .forces import ContactForces
 from .guards import Guards, raise_agreed
 from .integrate import IntegrateFinal, IntegrateFirst
@@ -325,6 +326,37 @@ class CudaGuards(_OnDevice, Guards):
         raise_agreed(ctx, failure)
 
 
+class CudaOutlets(Outlets):
+    """On a GPU rank the device counts, every step, the rows an outlet takes (the CPU's row
+    function); only at a step with some do the data cross to the host, where the CPU stage
+    removes them and the rows that remain go back to the device."""
+
+    device_aware = True
+
+    def setup(self, state, ctx):
+        Outlets.setup(self, state, ctx)
+        put = cuda.to_device
+        self.d_lo, self.d_hi = put(self.lo), put(self.hi)
+        self.d_boxes, self.d_cylinders = put(self.boxes), put(self.cylinders)
+        self.d_count = put(np.zeros(1, dtype=np.int64))
+        self.h_count = np.zeros(1, dtype=np.int64)
+        self.zero = np.zeros(1, dtype=np.int64)
+
+    def run(self, state, ctx):
+        d = state.device
+        n = d.n_owned
+        if n == 0:
+            return
+        self.d_count.copy_to_device(self.zero)
+        k.count_leaving[k.blocks(n), k.THREADS](n, d.arrays["x"], self.d_lo, self.d_hi,
+                                                self.d_boxes, self.d_cylinders, self.d_count)
+        if self.d_count.copy_to_host(self.h_count)[0] == 0:
+            return
+        host_current(state)
+        Outlets.run(self, state, ctx)
+        host_changed(state)
+
+
 CUDA_STAGES = {cls.key: cls for cls in (
     CudaIntegrateFirst, CudaRebuildCheck, CudaPeriodicWrap, CudaContactSearch, CudaHistoryRemap,
-    CudaContactForces, CudaWalls, CudaGravity, CudaIntegrateFinal, CudaGuards)}
+    CudaContactForces, CudaWalls, CudaGravity, CudaIntegrateFinal, CudaGuards, CudaOutlets)}

@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..kernels import jitable  # noqa: F401  (registers the row functions)
+from ..kernels import rows
 from ..kernels.dispatch import jit
 from ..pipeline import OnRebuild, Stage
 
@@ -91,6 +93,23 @@ def replace_rows(state, ctx, keep: np.ndarray, new: dict | None = None) -> None:
     state.rebuild_due = True
 
 
+def host_current(state) -> None:
+    """On a GPU rank, bring the particle data to the host before a flow changes them: a
+    download only where the device holds newer data (at an insertion or removal step, not
+    every step)."""
+    d = state.device
+    if d is not None and d.device_dirty and not d.host_dirty:
+        d.download(state)
+
+
+def host_changed(state) -> None:
+    """On a GPU rank, the host's rows changed: they go to the device at once, so that the
+    stages that work on the device rows (a GPU rank's migration and ghost exchange, which
+    no upload precedes) find them there."""
+    if state.device is not None:
+        state.device.upload(state)
+
+
 def _owner_of(ctx, x: np.ndarray) -> np.ndarray:
     """The rank that takes each new particle: the first RCB box holding it (the boxes tile
     the domain), rank 0 where none does (it migrates at the next repartition)."""
@@ -109,6 +128,8 @@ class Insert(Stage):
     reads = ("x", "radius")
     writes = ("particles", "neighbours")
     doc = "insertion sources: spheres placed in their regions at their rates"
+    # on a GPU rank the data cross to the host at insertion steps only (host_current)
+    device_aware = True
 
     @classmethod
     def needed(cls, scene, ctx):
@@ -146,11 +167,13 @@ class Insert(Stage):
         accept_in_order(none, np.zeros(0), np.zeros(0, dtype=np.int8), 1)
 
     def run(self, state, ctx):
+        due = [(q, plan, plan.event(state.step)) for q, plan in enumerate(self.plans)]
+        due = [(q, plan, k) for q, plan, k in due if k >= 0]
+        if not due:
+            return
+        host_current(state)
         new = []
-        for q, plan in enumerate(self.plans):
-            k = plan.event(state.step)
-            if k < 0:
-                continue
+        for q, plan, k in due:
             done = ctx.flows.inserted[q]
             wanted = plan.wanted(k, done[0], done[1])
             if wanted == 0:
@@ -170,6 +193,7 @@ class Insert(Stage):
         mine = take["owner"] == ctx.rank
         replace_rows(state, ctx, np.arange(state.particles.n_owned),
                      {k: v[mine] for k, v in take.items()})
+        host_changed(state)
 
     def _insert(self, state, ctx, plan, k: int, wanted: int) -> dict:
         from ..scenes.insertion import accept_in_order, overlapping_any
@@ -212,34 +236,11 @@ class Insert(Stage):
 
 @jit
 def leaving_rows(n, x, lo, hi, boxes, cylinders):
-    """The rows (ascending) of the first n whose centre is past an open face (x_a < lo_a or
-    x_a > hi_a; -inf, +inf where the face is closed), inside a box region (boxes (B, 2, 3))
-    or inside a cylinder region (cylinders (C, 9): point, unit axis, radius, length lo, hi)."""
+    """The rows (ascending) of the first n that an outlet takes (:func:`rows.leaving`)."""
     out = np.empty(n, dtype=np.int64)
     m = 0
     for i in range(n):
-        gone = False
-        for a in range(3):
-            if x[i, a] < lo[a] or x[i, a] > hi[a]:
-                gone = True
-        for b in range(boxes.shape[0]):
-            inside = True
-            for a in range(3):
-                if x[i, a] < boxes[b, 0, a] or x[i, a] > boxes[b, 1, a]:
-                    inside = False
-            gone = gone or inside
-        for c in range(cylinders.shape[0]):
-            rx = x[i, 0] - cylinders[c, 0]
-            ry = x[i, 1] - cylinders[c, 1]
-            rz = x[i, 2] - cylinders[c, 2]
-            t = rx * cylinders[c, 3] + ry * cylinders[c, 4] + rz * cylinders[c, 5]
-            px = rx - t * cylinders[c, 3]
-            py = ry - t * cylinders[c, 4]
-            pz = rz - t * cylinders[c, 5]
-            if (cylinders[c, 7] <= t <= cylinders[c, 8]
-                    and px * px + py * py + pz * pz <= cylinders[c, 6] * cylinders[c, 6]):
-                gone = True
-        if gone:
+        if rows.leaving(i, x, lo, hi, boxes, cylinders):
             out[m] = i
             m += 1
     return out[:m]

@@ -2,7 +2,7 @@
 simulator, ``NUMBA_ENABLE_CUDASIM=1``, which numba reads at import) is chosen before numba
 loads. Each case prints one JSON object; ``test_cuda_backend.py`` asserts on it.
 
-    python tests/gpu/cases.py compare|scan|neighbours|rows|walls|periodic
+    python tests/gpu/cases.py compare|scan|neighbours|rows|walls|periodic|flows
 """
 
 from __future__ import annotations
@@ -156,6 +156,48 @@ def case_periodic():
     for k in ("x", "v", "omega", "force"):
         res[k] = float(np.abs(dev[k] - ref[k]).max() / np.abs(ref[k]).max())
     res["ids"] = bool(np.array_equal(ref["gid"], dev["gid"]))
+    return res
+
+
+def flow_scene():
+    """A bed of 32 spheres, and an insertion source above it that adds 4 spheres every 5
+    steps (radii 0.8-1.2 mm, falling at 10 m/s) until 40; an outlet box between the two
+    takes the falling spheres (an open face x-hi is declared too). One thermo line, at the
+    end: each thermo line reads the state on the host."""
+    d = scene()
+    d["walls"] = {"box": True}
+    d["outlets"] = {"faces": ["x-hi"],
+                    "regions": [{"box": {"lo": [0.0, 0.0, 0.018], "hi": [0.04, 0.04, 0.026]}}]}
+    d["output"] = {"thermo": STEPS}
+    bed = d["particles"][0]["lattice"]
+    bed.update(region={"lo": [0, 0, 0], "hi": [0.04, 0.04, 0.015]}, cells=[4, 4, 2],
+               diameter_fraction=0.9, speed=[1.0, 2.0])
+    d["particles"].append({"insert": {
+        "region": {"box": {"lo": [0.004, 0.004, 0.027], "hi": [0.036, 0.036, 0.035]}},
+        "rate": 40000.0, "count": 40, "interval": 1.0e-4, "velocity": [0.0, 0.0, -10.0],
+        "radius": {"kind": "uniform", "min": 0.0008, "max": 0.0012}, "material": "m",
+        "seed": 4}})
+    return d
+
+
+def case_flows():
+    """Insertion and outlets on one GPU rank against the CPU: the same spheres inserted and
+    removed at the same steps (ids, counts, masses), the same trajectories to rounding, and
+    the state crossing to the host only at the steps that insert or remove."""
+    out = {}
+    for device in ("cpu", "cuda"):
+        sim = make_sim(flow_scene(), device=device)
+        sim.run(STEPS)
+        got = {k: v.astype(np.float64) for k, v in sim.owned_sorted().items()}
+        got["totals"] = sim.ctx.flows.totals(sim.ctx.scene)
+        got["downloads"] = sim.state.device.downloads if sim.state.device is not None else 0
+        out[device] = got
+    ref, dev = out["cpu"], out["cuda"]
+    res = {"totals": ref["totals"], "totals_equal": ref["totals"] == dev["totals"],
+           "n": int(len(ref["gid"])), "downloads": dev["downloads"],
+           "ids": bool(np.array_equal(ref["gid"], dev["gid"]))}
+    for k in ("x", "v", "omega", "force"):
+        res[k] = float(np.abs(dev[k] - ref[k]).max() / np.abs(ref[k]).max())
     return res
 
 

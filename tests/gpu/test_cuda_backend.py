@@ -154,3 +154,19 @@ def test_cuda_periodic_agrees_with_cpu(report):
     for k in ("x", "v", "omega", "force"):
         report(f"cuda periodic against cpu: {k} (rel. to max)", r[k], 0.0, 1e-9)
         assert 0.0 <= r[k] <= 1e-9, (k, r[k])
+
+
+def test_cuda_flows_agree_with_cpu(report):
+    """Insertion and outlets on one GPU rank: the same spheres inserted and removed (ids,
+    counts and masses exactly equal: both use the same candidates and the same row test),
+    the CPU's trajectories to rounding (float64; 1e-9 of the largest value), and the state
+    downloaded only at the steps that insert or remove, not at every step."""
+    r = case("flows")
+    t = r["totals"]
+    assert r["ids"] and r["totals_equal"], r
+    assert t["inserted"] > 0 and t["removed"] > 0, t
+    # 40 steps, an insertion every 5 (8) and the removal steps (at most one per removal)
+    assert r["downloads"] <= 8 + t["removed"] < 40, r
+    for k in ("x", "v", "omega", "force"):
+        report(f"cuda flows against cpu: {k} (rel. to max)", r[k], 0.0, 1e-9)
+        assert 0.0 <= r[k] <= 1e-9, (k, r[k])
