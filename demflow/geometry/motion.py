@@ -10,17 +10,22 @@ formula.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 
 def rotation_matrix(axis, angle: float) -> np.ndarray:
     """The matrix of a rotation by ``angle`` (rad) about the unit vector ``axis``
-    (Rodrigues: R = I + sin(a) K + (1 - cos(a)) K^2, K the cross-product matrix of the axis)."""
-    a = np.asarray(axis, dtype=np.float64)
-    k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
+    (Rodrigues: R = I + sin(a) K + (1 - cos(a)) K^2, K the cross-product matrix of the axis;
+    K^2 = a a^T - I for a unit axis). Written out in floats: the walls are posed every step,
+    and the same formula in 3 x 3 array operations cost 25 us a call."""
+    x, y, z = float(axis[0]), float(axis[1]), float(axis[2])
+    s = math.sin(angle)
+    c = 1.0 - math.cos(angle)
+    return np.array([[1.0 + c * (x * x - 1.0), c * x * y - s * z, c * x * z + s * y],
+                     [c * x * y + s * z, 1.0 + c * (y * y - 1.0), c * y * z - s * x],
+                     [c * x * z - s * y, c * y * z + s * x, 1.0 + c * (z * z - 1.0)]])
 
 
 @dataclass(frozen=True)
@@ -34,6 +39,8 @@ class RigidMotion:
     origin: np.ndarray
     start: float = 0.0
     stop: float = math.inf
+    # the last transform asked for, (t, R, shift): a step poses each wall more than once
+    _last: list = field(default_factory=list, compare=False, repr=False)
 
     @classmethod
     def from_scene(cls, motion, default_axis=None, default_origin=None) -> "RigidMotion | None":
@@ -59,8 +66,13 @@ class RigidMotion:
 
     def transform(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(R, shift): a reference point p is at R (p - O) + O + shift at time t."""
+        last = self._last
+        if last and last[0] == t:
+            return last[1], last[2]
         tau = self.elapsed(t)
-        return rotation_matrix(self.axis, self.omega * tau), self.velocity * tau
+        r, shift = rotation_matrix(self.axis, self.omega * tau), self.velocity * tau
+        last[:] = [t, r, shift]
+        return r, shift
 
     def place(self, points: np.ndarray, t: float) -> np.ndarray:
         """Reference points (n, 3) at time t."""

@@ -141,8 +141,10 @@ class WallSet:
                 continue
             ref = self.ref_geo[q]
             g = self.geo[q]
-            g[W.G_POINT:W.G_POINT + 3] = motion.place(ref[None, W.G_POINT:W.G_POINT + 3], t)[0]
-            g[W.G_DIR:W.G_DIR + 3] = motion.turn(ref[None, W.G_DIR:W.G_DIR + 3], t)[0]
+            r, shift = motion.transform(t)
+            o = motion.origin
+            g[W.G_POINT:W.G_POINT + 3] = r @ (ref[W.G_POINT:W.G_POINT + 3] - o) + o + shift
+            g[W.G_DIR:W.G_DIR + 3] = r @ ref[W.G_DIR:W.G_DIR + 3]
             vel, omega, origin = motion.rates(t)
             g[W.G_VEL:W.G_VEL + 3] = vel
             g[W.G_OMEGA:W.G_OMEGA + 3] = omega
@@ -160,31 +162,35 @@ class WallSet:
         list build: a rebuild is due when it passes skin/2, as for particles."""
         if not self.moving:
             return 0.0
-        lo = np.asarray(self.scene.domain.lo)
-        hi = np.asarray(self.scene.domain.hi)
-        corners = np.array([[a, b, c] for a in (lo[0], hi[0]) for b in (lo[1], hi[1])
-                            for c in (lo[2], hi[2])])
+        if not hasattr(self, "_corners"):
+            lo = np.asarray(self.scene.domain.lo)
+            hi = np.asarray(self.scene.domain.hi)
+            self._corners = np.array([[a, b, c] for a in (lo[0], hi[0]) for b in (lo[1], hi[1])
+                                      for c in (lo[2], hi[2])])
+        corners = self._corners
         worst = 0.0
         for q, motion in enumerate(self.motions):
             if motion is None:
                 continue
-            old, new = self._built_geo[q], self.geo[q]
-            step = new[W.G_POINT:W.G_POINT + 3] - old[W.G_POINT:W.G_POINT + 3]
-            axis = new[W.G_DIR:W.G_DIR + 3]
-            along = float(step @ axis)
+            # in floats: this runs every step, on a few walls
+            old, new = self._built_geo[q].tolist(), self.geo[q].tolist()
+            p0, p1 = W.G_POINT, W.G_DIR
+            step = [new[p0 + a] - old[p0 + a] for a in range(3)]
+            axis = new[p1:p1 + 3]
+            along = step[0] * axis[0] + step[1] * axis[1] + step[2] * axis[2]
             # a plane moves only along its normal, an infinite cylinder only across its axis:
             # a conveyor's plane or a drum turning about its own axis stays where it is
             if new[W.G_KIND] == W.K_PLANE:
                 shift = abs(along)
             elif math.isfinite(new[W.G_LO]):       # its ends move with it
-                shift = float(np.linalg.norm(step))
+                shift = math.sqrt(sum(c * c for c in step))
             else:
-                shift = float(np.linalg.norm(step - along * axis))
-            turn = float(np.linalg.norm(axis - old[W.G_DIR:W.G_DIR + 3]))
+                shift = math.sqrt(sum((step[a] - along * axis[a]) ** 2 for a in range(3)))
+            turn = math.sqrt(sum((axis[a] - old[p1 + a]) ** 2 for a in range(3)))
             if turn == 0.0:
                 worst = max(worst, shift)
                 continue
-            reach = float(np.max(np.linalg.norm(corners - new[W.G_POINT:W.G_POINT + 3], axis=1)))
+            reach = float(np.max(np.linalg.norm(corners - self.geo[q, p0:p0 + 3], axis=1)))
             worst = max(worst, shift + turn * reach)
         if self.mesh is not None and self.mesh.moving:
             worst = max(worst, float(np.max(np.linalg.norm(self.mesh.verts - self._built_verts,
