@@ -58,17 +58,28 @@ def scenes(n: int, steps: int):
     return pour, lat, cells ** 3
 
 
-def run(folder: Path, name: str, threads: int) -> dict:
-    env = dict(os.environ, NUMBA_NUM_THREADS=str(threads))
-    res = subprocess.run([sys.executable, "-m", "demflow", "run", f"{name}.yaml", "--out", name,
-                          "--quiet", "--overwrite", "--threads", str(threads)], cwd=folder,
-                         env=env, capture_output=True, text=True, timeout=7200)
-    if res.returncode != 0:
-        raise RuntimeError(res.stderr[-3000:])
+def run(folder: Path, name: str, threads: int, again: bool = True) -> dict:
+    """One run's loop time, rate, list builds and time per stage (``again`` False: read the
+    log of the last run)."""
+    if again:
+        env = dict(os.environ, NUMBA_NUM_THREADS=str(threads))
+        res = subprocess.run([sys.executable, "-m", "demflow", "run", f"{name}.yaml", "--out",
+                              name, "--quiet", "--overwrite", "--threads", str(threads)],
+                             cwd=folder, env=env, capture_output=True, text=True, timeout=7200)
+        if res.returncode != 0:
+            raise RuntimeError(res.stderr[-3000:])
     log = (folder / name / "log.txt").read_text()
     seconds, rate = loop_rate(log)
-    m = re.search(r"^\s+insert\s+([\d.]+) s", log, re.M)
-    return {"seconds": seconds, "rate": rate, "insert_s": float(m.group(1)) if m else 0.0}
+    table = log[log.index("time per stage"):].split("\n")[1:]
+    stages = {}
+    for line in table:
+        m = re.match(r"^\s+(\w[\w ]*?)\s+([\d.]+) s", line)
+        if not m:
+            break
+        stages[m.group(1)] = float(m.group(2))
+    builds = int(re.search(r"([\d,]+) neighbour-list builds", log).group(1).replace(",", ""))
+    return {"seconds": seconds, "rate": rate, "insert_s": stages.get("insert", 0.0),
+            "builds": builds, "stages": stages}
 
 
 def main():
@@ -77,13 +88,14 @@ def main():
     ap.add_argument("--steps", type=int, default=20_000)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", default=str(ROOT / "benchmarks"))
+    ap.add_argument("--report", action="store_true", help="no runs: report the last ones")
     args = ap.parse_args()
     WORK.mkdir(parents=True, exist_ok=True)
     pour, lat, n_lattice = scenes(args.n, args.steps)
     for name, scene in (("pour", pour), ("lattice", lat)):
         (WORK / f"{name}.yaml").write_text(yaml.safe_dump(scene, sort_keys=False))
-    p = run(WORK, "pour", args.threads)
-    q = run(WORK, "lattice", args.threads)
+    p = run(WORK, "pour", args.threads, not args.report)
+    q = run(WORK, "lattice", args.threads, not args.report)
     result = {"n_pour": args.n, "n_lattice": n_lattice, "steps": args.steps, "pour": p,
               "lattice": q, "time_ratio": p["seconds"] / q["seconds"],
               "insert_share": p["insert_s"] / p["seconds"]}
@@ -98,9 +110,14 @@ def main():
         f"| pour | {args.n:,} (inserted) | {p['seconds']:.2f} | {p['insert_s']:.2f} | "
         f"{p['rate']:.4g} |",
         f"| lattice | {n_lattice:,} | {q['seconds']:.2f} | - | {q['rate']:.4g} |", "",
-        f"The pour's time loop took {result['time_ratio']:.3f} of the lattice's (it holds "
-        f"fewer spheres in its first half); the insertion stage took "
-        f"{100 * result['insert_share']:.2f} % of it.", ""])
+        f"The pour's time loop took {result['time_ratio']:.3f} of the lattice's; the insertion "
+        f"stage took {100 * result['insert_share']:.2f} % of it. List builds: pour "
+        f"{p['builds']:,}, lattice {q['builds']:,} (each insertion forces one, and the "
+        "inserted spheres enter moving).", "",
+        "| stage | pour (s) | lattice (s) |", "|---|---|---|"]
+        + [f"| {k} | {p['stages'].get(k, 0.0):.2f} | {q['stages'].get(k, 0.0):.2f} |"
+           for k in sorted(set(p["stages"]) | set(q["stages"]),
+                           key=lambda k: -p["stages"].get(k, 0.0))] + [""])
     (out / "flows_pour.md").write_text(text)
     print(text)
 
