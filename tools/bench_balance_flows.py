@@ -1,0 +1,187 @@
+"""The balancer where the load moves: a silo discharge on 4 emulated ranks of speeds
+(1, 1, 0.5, 0.25), weighted against unweighted repartitioning against a static partition, beside
+one rank alone. Writes benchmarks/balance_flows.md, balance_flows.png and
+balance_flows_runs.json.
+
+    python tools/bench_balance_flows.py [--pairs 2] [--time 0.4] [--ratio 8.5]
+
+The scene is tools/bench_beverloo.py's flat-bottomed silo (about 7,800 spheres of 2.4-3.0 mm,
+an orifice of ``ratio`` mean diameters). It settles once on one rank with the shutter closed;
+the settled spheres (positions, velocities, spins) then start each timed run, in which the
+shutter opens at t = 0 and the silo discharges for ``time`` seconds: the particles move from
+the silo down through the orifice onto the floor, and a partition made at the start is soon
+wrong. The modes, each on the same 4 ranks (the ``parallel.slow`` test aid makes rank r
+(1, 1, 2, 4) times slower; where ranks outnumber the cores a slowed rank spins as
+tools/bench_balance.py explains):
+
+* weighted: repartition by the measured loads, every 1,000 steps or when the imbalance
+  lambda = (L_max - L_avg) / L_max exceeds 0.1 (checked every 100 steps);
+* unweighted: the same triggers, equal-count partitions;
+* static: one weighted repartition from the first measured loads, none after.
+
+The ideal gain of weighting, from the speeds: equal shares make a step last N/P / s_min, shares
+by speed N / sum(s); the rank speeds measured in the weighted run's first repartition (the
+particles each held over their kernel time) are shown beside the nominal ones. The time of
+one rank alone (1 thread, not slowed) is the fastest rank's: a mixed run should beat it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import yaml
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_balance  # noqa: E402
+import bench_beverloo  # noqa: E402
+from benchinfo import ROOT, command_line, header, loop_rate  # noqa: E402
+
+WORK = ROOT / "out" / "balance_flows"
+SPEEDS = bench_balance.SPEEDS
+
+
+def settle(ratio: float) -> Path:
+    """The silo settled with the shutter closed (one rank), as a particle file."""
+    sys.path.insert(0, str(ROOT / "tests" / "geometry"))
+    from meshes import write_stl
+
+    WORK.mkdir(parents=True, exist_ok=True)
+    write_stl(WORK / "plate.stl", bench_beverloo.plate(0.5 * ratio * bench_beverloo.D_MEAN))
+    d = bench_beverloo.scene(ratio, "plate.stl")
+    d["name"] = "silo-settle"
+    d["time"] = {"dt": bench_beverloo.DT, "end_time": bench_beverloo.T_OPEN}
+    d["output"] = {"checkpoints": {"every": 0, "keep": 1}}
+    path = WORK / "settle.yaml"
+    path.write_text(yaml.safe_dump(d, sort_keys=False))
+    bed = WORK / "settled.h5"
+    if bed.exists():
+        return bed
+    env = dict(os.environ, NUMBA_NUM_THREADS=str(os.cpu_count() or 1))
+    res = subprocess.run([sys.executable, "-m", "demflow", "run", str(path), "--quiet",
+                          "--overwrite", "--out", str(WORK / "settle")], env=env,
+                         capture_output=True, text=True, cwd=ROOT)
+    if res.returncode != 0:
+        raise SystemExit(res.stderr[-3000:])
+    ckpt = sorted((WORK / "settle" / "ckpt").glob("*.h5"))[-1]
+    with h5py.File(ckpt) as f, h5py.File(bed, "w") as g:
+        for k in ("x", "v", "omega", "radius"):
+            g[k] = f[f"particles/{k}"][:]
+    return bed
+
+
+def discharge(ratio, bed, seconds, mode=None, slow=None, wait="sleep") -> dict:
+    d = bench_beverloo.scene(ratio, str(WORK / "plate.stl"))
+    d["name"] = "silo-discharge"
+    d["walls"]["planes"][0]["motion"].update(start=0.0, stop=0.09)
+    d["time"] = {"dt": bench_beverloo.DT, "end_time": seconds}
+    # the settled bed rests on overlaps of a few percent of a radius
+    d["checks"] = {"max_initial_overlap": 0.2}
+    d["particles"] = [{"file": {"path": str(bed), "material": "beads"}}]
+    d["output"] = {}
+    if mode is not None:
+        rep = {"weighted": mode != "unweighted", "period": 1000, "check_every": 100,
+               "imbalance_threshold": 0.1, "hysteresis": 0.05}
+        if mode == "static":      # the first repartition only: no period, no later check
+            rep.update(period=0, check_every=10 ** 9)
+        d["parallel"] = {"repartition": rep, "slow": slow or {}, "slow_wait": wait,
+                         "load_clock": "cpu"}
+    return d
+
+
+def alone(d) -> float:
+    """Loop seconds of one rank, one thread, not slowed."""
+    path = WORK / "alone.yaml"
+    path.write_text(yaml.safe_dump(d, sort_keys=False))
+    env = dict(os.environ, NUMBA_NUM_THREADS="1")
+    res = subprocess.run([sys.executable, "-m", "demflow", "run", str(path), "--quiet",
+                          "--overwrite", "--threads", "1", "--out", str(WORK / "alone")],
+                         env=env, capture_output=True, text=True, cwd=ROOT)
+    if res.returncode != 0:
+        raise SystemExit(res.stderr[-3000:])
+    return loop_rate(res.stderr)[0]
+
+
+def measured_speeds(balance: dict, n: int) -> list:
+    """Rank speeds relative to the fastest, from the first repartition's loads: until then
+    every rank held N/P particles (an equal-count start)."""
+    if not balance["repartitions"]:
+        return []
+    loads = balance["repartitions"][0]["loads"]
+    s = [(n / len(loads)) / x if x > 0 else 0.0 for x in loads]
+    return [v / max(s) for v in s]
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--pairs", type=int, default=2)
+    ap.add_argument("--time", type=float, default=0.4, help="discharge time (s)")
+    ap.add_argument("--ratio", type=float, default=8.5, help="orifice / mean diameter")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks"))
+    args = ap.parse_args()
+    dest = Path(args.out)
+    dest.mkdir(parents=True, exist_ok=True)
+    bed = settle(args.ratio)
+    with h5py.File(bed) as f:
+        n = int(f["radius"].shape[0])
+    slow = {i: 1.0 / s for i, s in enumerate(SPEEDS) if s < 1.0}
+    wait = bench_balance.slow_wait_for(len(SPEEDS), "auto")
+    modes = ("weighted", "unweighted", "static")
+    times = {m: [] for m in modes}
+    logs = {}
+    t_alone = []
+    for _ in range(args.pairs):
+        for m in modes:
+            d = discharge(args.ratio, bed, args.time, m, slow, wait)
+            t, _, logs[m] = bench_balance.run(len(SPEEDS), d, f"flows_{m}")
+            times[m].append(t)
+            print(f"{m}: {t:.2f} s", flush=True)
+        t_alone.append(alone(discharge(args.ratio, bed, args.time)))
+        print(f"one rank alone: {t_alone[-1]:.2f} s", flush=True)
+    med = {m: statistics.median(v) for m, v in times.items()}
+    ideal = bench_balance.ideal_gain(SPEEDS)
+    achieved = 1.0 - med["weighted"] / med["unweighted"]
+    steps = int(round(args.time / bench_beverloo.DT))
+    speeds = measured_speeds(logs["weighted"], n)
+    runs = {"times": times, "alone": t_alone, "logs": logs, "ideal_gain": ideal,
+            "achieved_gain": achieved, "measured_speeds": speeds, "particles": n,
+            "steps": steps, "slow_wait": wait}
+    (dest / "balance_flows_runs.json").write_text(json.dumps(runs, indent=1))
+    bench_balance.plot({m: logs[m] for m in ("weighted", "unweighted")},
+                       dest / "balance_flows.png",
+                       title=f"silo discharge (D = {args.ratio:g} d, {n:,} spheres), 4 emulated "
+                             "ranks of speeds (1, 1, 0.5, 0.25)")
+    lines = ["# The balancer where the load moves: silo discharge on unequal ranks", "",
+             header(command_line()), "",
+             " ".join(" ".join(__doc__.split("\n\n")[2:5]).split()), "",
+             f"{n:,} spheres, {steps:,} steps ({args.time:g} s of discharge), 4 ranks of 1 "
+             f"thread on {os.cpu_count()} cores, slowed ranks {wait}.", "",
+             "| mode | loop time (median) | runs |", "|---|---|---|"]
+    for m in modes:
+        lines.append(f"| {m} | {med[m]:.2f} s | "
+                     + ", ".join(f"{t:.2f}" for t in times[m]) + " |")
+    lines.append(f"| one rank alone (speed 1, own core) | {statistics.median(t_alone):.2f} s | "
+                 + ", ".join(f"{t:.2f}" for t in t_alone) + " |")
+    lines += ["", f"Time saved by weighting: {100 * achieved:.1f} %; ideal from the speeds "
+              f"{100 * ideal:.1f} %; achieved / ideal = {achieved / ideal:.2f} (target 0.9). "
+              f"Static partition against weighted: {med['static'] / med['weighted']:.2f}x the "
+              "time.", "",
+              "Rank speeds measured at the first repartition (relative to the fastest): "
+              + ", ".join(f"{s:.2f}" for s in speeds) + f" (nominal {SPEEDS}).", "",
+              "Repartitions of the weighted run (step: lambda):"
+              + "".join(f" {r['step']}: {r['lambda']:.3f};" for r in
+                        logs["weighted"]["repartitions"]), "",
+              bench_balance._wait_note(len(SPEEDS), wait), "",
+              "![lambda, weights and loads](balance_flows.png)", ""]
+    (dest / "balance_flows.md").write_text("\n".join(lines))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
