@@ -23,16 +23,18 @@ MAX_CELLS = 64          # per axis
 
 
 @jit
-def _bin(tri_f, lo, h, dims, pad, count_only, start, members):
-    """Cells of each triangle (two passes: counts into start, then members)."""
+def _bin(tri_f, lo, h, dims, pad):
+    """(cell, triangle) of every cell each triangle enters, triangles in ascending id: one
+    pass of the exact distance tests (a count pass and a fill pass each made them all)."""
     half_diag = 0.5 * math.sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2])
     cut = pad + half_diag
     cut_sq = cut * cut
-    fill = start.copy()
+    cells = np.empty(max(4 * tri_f.shape[0], 16), dtype=np.int64)
+    tris = np.empty_like(cells)
     total = 0
+    k_lo = np.empty(3, dtype=np.int64)
+    k_hi = np.empty(3, dtype=np.int64)
     for t in range(tri_f.shape[0]):
-        k_lo = np.empty(3, dtype=np.int64)
-        k_hi = np.empty(3, dtype=np.int64)
         for d in range(3):
             a = min(tri_f[t, d], tri_f[t, 3 + d], tri_f[t, 6 + d]) - cut
             b = max(tri_f[t, d], tri_f[t, 3 + d], tri_f[t, 6 + d]) + cut
@@ -46,14 +48,34 @@ def _bin(tri_f, lo, h, dims, pad, count_only, start, members):
                     pz = lo[2] + (cz + 0.5) * h[2]
                     if wall_rows.triangle_distance_sq(t, px, py, pz, tri_f) > cut_sq:
                         continue
-                    c = cx + dims[0] * (cy + dims[1] * cz)
-                    if count_only:
-                        start[c + 1] += 1
-                    else:
-                        members[fill[c]] = t
-                        fill[c] += 1
+                    if total == cells.shape[0]:       # grow the buffers
+                        more = np.empty(2 * total, dtype=np.int64)
+                        more[:total] = cells
+                        cells = more
+                        more = np.empty(2 * total, dtype=np.int64)
+                        more[:total] = tris
+                        tris = more
+                    cells[total] = cx + dims[0] * (cy + dims[1] * cz)
+                    tris[total] = t
                     total += 1
-    return total
+    return cells[:total], tris[:total]
+
+
+@jit
+def _by_cell(cells, tris, n_cells):
+    """(start (n_cells + 1), members): the pairs of :func:`_bin` grouped by cell by a
+    counting sort, which keeps each cell's triangles in ascending id."""
+    start = np.zeros(n_cells + 1, dtype=np.int64)
+    for c in cells:
+        start[c + 1] += 1
+    for c in range(n_cells):
+        start[c + 1] += start[c]
+    fill = start[:n_cells].copy()
+    members = np.empty(cells.shape[0], dtype=np.int64)
+    for k in range(cells.shape[0]):
+        members[fill[cells[k]]] = tris[k]
+        fill[cells[k]] += 1
+    return start, members
 
 
 @parallel_kernel
@@ -105,12 +127,8 @@ class TriangleGrid:
         h = np.maximum(ext / MAX_CELLS, 2.0 * pad)
         dims = np.maximum(np.ceil(ext / h).astype(np.int64), 1)
         h = ext / dims
-        start = np.zeros(int(np.prod(dims)) + 1, dtype=np.int64)
-        none = np.zeros(0, dtype=np.int64)
-        _bin(tri_f, lo, h, dims, pad, True, start, none)
-        np.cumsum(start, out=start)
-        members = np.empty(int(start[-1]), dtype=np.int64)
-        _bin(tri_f, lo, h, dims, pad, False, start, members)
+        cells, tris = _bin(tri_f, lo, h, dims, pad)
+        start, members = _by_cell(cells, tris, int(np.prod(dims)))
         self.tri_f, self.lo, self.h, self.dims = tri_f, lo, h, dims
         self.start, self.members = start, members
 
