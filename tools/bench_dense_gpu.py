@@ -20,9 +20,7 @@ DIR/dense.md.
 from __future__ import annotations
 
 import argparse
-import json
-import shutil
-import subprocess
+import re
 import sys
 from pathlib import Path
 
@@ -31,7 +29,7 @@ import numpy as np
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_gpu import demflow, parse  # noqa: E402
+from bench_gpu import demflow, parse, run_parts  # noqa: E402
 from benchinfo import command_line, header  # noqa: E402
 
 MATERIAL = {"density": 2500.0, "youngs_modulus": 5.0e6, "poisson_ratio": 0.25}   # SI
@@ -96,16 +94,15 @@ def part_settle(work, args):
 
 
 def contacts(log: str) -> float:
-    import re
-
     m = re.search(r"([\d.]+) contacts per particle", log)
     return float(m.group(1)) if m else float("nan")
 
 
 def timed(work, name, scene, steps, device, threads=None):
+    """One timed run of ``scene`` (its bed is the file of its particle source)."""
     path = write_scene(work, name, scene)
-    cmd = ["run", path, "--steps", steps, "--quiet", "--overwrite", "--out", work / name]
-    cmd += ["--device", device]
+    cmd = ["run", path, "--steps", steps, "--quiet", "--overwrite", "--out", work / name,
+           "--device", device]
     env = None
     if threads:
         cmd += ["--threads", threads]
@@ -113,7 +110,7 @@ def timed(work, name, scene, steps, device, threads=None):
     log = demflow(cmd, env)
     r = parse(log)
     r["contacts_per_particle"] = contacts(log)
-    with h5py.File(bed_path(work) if "big" not in name else work / "bed4.h5") as f:
+    with h5py.File(scene["particles"][0]["file"]["path"]) as f:
         r["particles"] = int(f["radius"].shape[0])
     return r
 
@@ -178,19 +175,8 @@ def main():
     ap.add_argument("--cpu-threads", type=int, default=16)
     ap.add_argument("--device", default="cuda", help="cuda; cpu for a dry run of the script")
     args = ap.parse_args()
-    out = Path(args.out)
-    work = out / "work"
-    work.mkdir(parents=True, exist_ok=True)
-    res_path = out / "dense.json"
-    res = json.loads(res_path.read_text()) if res_path.exists() else {}
-    smi = shutil.which("nvidia-smi")
-    if smi:
-        res["gpu"] = subprocess.run([smi, "-L"], capture_output=True, text=True).stdout.strip()
-    for part in args.parts.split(","):
-        res[part] = globals()[f"part_{part}"](work, args)
-        res_path.write_text(json.dumps(res, indent=1))
-        (out / "dense.md").write_text(report(res, args))
-    print(report(res, args))
+    parts = {"settle": part_settle, "gpu": part_gpu, "big": part_big, "cpu": part_cpu}
+    print(report(run_parts(Path(args.out), "dense", parts, args, report), args))
 
 
 if __name__ == "__main__":

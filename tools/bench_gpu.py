@@ -201,6 +201,24 @@ def report(res, args) -> str:
     return "\n".join(lines)
 
 
+def run_parts(out: Path, name: str, parts: dict, args, report) -> dict:
+    """Run the parts named in ``args.parts`` (each ``parts[name](work, args)``) in order,
+    keeping the results, with the GPU's name, in OUT/name.json (results of earlier calls
+    stay) and ``report(results, args)`` in OUT/name.md after each part."""
+    work = out / "work"
+    work.mkdir(parents=True, exist_ok=True)
+    res_path = out / f"{name}.json"
+    res = json.loads(res_path.read_text()) if res_path.exists() else {}
+    smi = shutil.which("nvidia-smi")
+    if smi:
+        res["gpu"] = subprocess.run([smi, "-L"], capture_output=True, text=True).stdout.strip()
+    for part in args.parts.split(","):
+        res[part] = parts[part](work, args)
+        res_path.write_text(json.dumps(res, indent=1))
+        (out / f"{name}.md").write_text(report(res, args).rstrip("\n") + "\n")
+    return res
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True)
@@ -216,19 +234,9 @@ def main():
                     help="write the heterogeneous runs' per-rank series (timings-*.h5, for "
                          "demflow plot)")
     args = ap.parse_args()
-    out = Path(args.out)
-    work = out / "work"
-    work.mkdir(parents=True, exist_ok=True)
-    res_path = out / "gpu.json"
-    res = json.loads(res_path.read_text()) if res_path.exists() else {}
-    smi = shutil.which("nvidia-smi")
-    if smi:
-        res["gpu"] = subprocess.run([smi, "-L"], capture_output=True, text=True).stdout.strip()
-    for part in args.parts.split(","):
-        res[part] = globals()[f"part_{part}"](work, args)
-        res_path.write_text(json.dumps(res, indent=1))
-    (out / "gpu.md").write_text(report(res, args) + "\n")
-    print((out / "gpu.md").read_text())
+    parts = {k[len("part_"):]: v for k, v in globals().items() if k.startswith("part_")}
+    run_parts(Path(args.out), "gpu", parts, args, report)
+    print((Path(args.out) / "gpu.md").read_text())
 
 
 if __name__ == "__main__":

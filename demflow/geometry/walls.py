@@ -77,6 +77,10 @@ class WallSet:
         """``meshes``: the placed triangles of ``walls.meshes`` (read from their files when
         None, relative to ``base``)."""
         self.scene = scene
+        lo, hi = scene.domain.lo, scene.domain.hi
+        # the domain's corners, which bound how far a turning wall's surface moves in it
+        self.corners = np.array([[a, b, c] for a in (lo[0], hi[0]) for b in (lo[1], hi[1])
+                                 for c in (lo[2], hi[2])], dtype=np.float64)
         self.ref_geo, motions, names = analytic_walls(scene)
         self.geo = self.ref_geo.copy()
         self.motions = motions
@@ -141,10 +145,8 @@ class WallSet:
                 continue
             ref = self.ref_geo[q]
             g = self.geo[q]
-            r, shift = motion.transform(t)
-            o = motion.origin
-            g[W.G_POINT:W.G_POINT + 3] = r @ (ref[W.G_POINT:W.G_POINT + 3] - o) + o + shift
-            g[W.G_DIR:W.G_DIR + 3] = r @ ref[W.G_DIR:W.G_DIR + 3]
+            g[W.G_POINT:W.G_POINT + 3] = motion.place(ref[None, W.G_POINT:W.G_POINT + 3], t)[0]
+            g[W.G_DIR:W.G_DIR + 3] = motion.turn(ref[None, W.G_DIR:W.G_DIR + 3], t)[0]
             vel, omega, origin = motion.rates(t)
             g[W.G_VEL:W.G_VEL + 3] = vel
             g[W.G_OMEGA:W.G_OMEGA + 3] = omega
@@ -162,12 +164,7 @@ class WallSet:
         list build: a rebuild is due when it passes skin/2, as for particles."""
         if not self.moving:
             return 0.0
-        if not hasattr(self, "_corners"):
-            lo = np.asarray(self.scene.domain.lo)
-            hi = np.asarray(self.scene.domain.hi)
-            self._corners = np.array([[a, b, c] for a in (lo[0], hi[0]) for b in (lo[1], hi[1])
-                                      for c in (lo[2], hi[2])])
-        corners = self._corners
+        corners = self.corners
         worst = 0.0
         for q, motion in enumerate(self.motions):
             if motion is None:

@@ -89,7 +89,7 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, compute_e
         for e in range(offsets[i], last):
             # the arrays are indexed with unsigned integers: numba wraps a signed index that
             # may be negative around the array's end, a test and an add per index (the pass
-            # ran 5-8 % faster so on the chute benchmark, same bits); e, i, j stay signed for
+            # ran 4-7 % faster so on the chute benchmark, same bits); e, i, j stay signed for
             # the comparisons (int64 and uint64 unify to float)
             k = np.uint64(e)
             j = nbr[k]

@@ -29,8 +29,7 @@ def _bin(tri_f, lo, h, dims, pad):
     half_diag = 0.5 * math.sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2])
     cut = pad + half_diag
     cut_sq = cut * cut
-    cells = np.empty(max(4 * tri_f.shape[0], 16), dtype=np.int64)
-    tris = np.empty_like(cells)
+    hits = np.empty((max(4 * tri_f.shape[0], 16), 2), dtype=np.int64)   # (cell, triangle)
     total = 0
     k_lo = np.empty(3, dtype=np.int64)
     k_hi = np.empty(3, dtype=np.int64)
@@ -48,17 +47,14 @@ def _bin(tri_f, lo, h, dims, pad):
                     pz = lo[2] + (cz + 0.5) * h[2]
                     if wall_rows.triangle_distance_sq(t, px, py, pz, tri_f) > cut_sq:
                         continue
-                    if total == cells.shape[0]:       # grow the buffers
-                        more = np.empty(2 * total, dtype=np.int64)
-                        more[:total] = cells
-                        cells = more
-                        more = np.empty(2 * total, dtype=np.int64)
-                        more[:total] = tris
-                        tris = more
-                    cells[total] = cx + dims[0] * (cy + dims[1] * cz)
-                    tris[total] = t
+                    if total == hits.shape[0]:       # grow the buffer
+                        more = np.empty((2 * total, 2), dtype=np.int64)
+                        more[:total] = hits
+                        hits = more
+                    hits[total, 0] = cx + dims[0] * (cy + dims[1] * cz)
+                    hits[total, 1] = t
                     total += 1
-    return cells[:total], tris[:total]
+    return hits[:total, 0], hits[:total, 1]
 
 
 @jit

@@ -167,8 +167,8 @@ class Insert(Stage):
         accept_in_order(none, np.zeros(0), np.zeros(0, dtype=np.int8), 1)
 
     def run(self, state, ctx):
-        due = [(q, plan, plan.event(state.step)) for q, plan in enumerate(self.plans)]
-        due = [(q, plan, k) for q, plan, k in due if k >= 0]
+        due = [(q, plan, k) for q, plan in enumerate(self.plans)
+               if (k := plan.event(state.step)) >= 0]
         if not due:
             return
         host_current(state)
