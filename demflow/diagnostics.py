@@ -157,7 +157,6 @@ def wall_loads(state, ctx) -> np.ndarray:
     moves; a plane's point, a cylinder's axis point, or the origin for a mesh at rest), at the
     current state, the springs not advanced. Collective: the contributions are summed in
     ascending particle id on rank 0 (the same bits for any decomposition) and broadcast."""
-    from .kernels.mesh_search import TriangleGrid
     from .stages.walls import mesh_arrays
 
     walls = ctx.walls
@@ -165,9 +164,7 @@ def wall_loads(state, ctx) -> np.ndarray:
     n = p.n_owned
     mesh = mesh_arrays(ctx, None)
     if walls.mesh is not None:
-        grid = TriangleGrid(walls.mesh.tri_f, ctx.scene.domain.lo, ctx.scene.domain.hi,
-                            ctx.r_max)
-        tri_off, tri_list = grid.candidates(n, p.x, p.radius, 0.0)
+        tri_off, tri_list = walls.mesh.candidates(n, p.x, p.radius, 0.0, ctx.r_max)
         mesh = mesh[:6] + (tri_off, tri_list)
     rows = cpu.near_walls(n, p.x, p.radius, 0.0, walls.geo, p.wall_touch, mesh[6], p.mesh_tag)
     loads = np.zeros((rows.shape[0], walls.n_walls, 6))

@@ -10,11 +10,13 @@ with a warning: a sphere touching it may then feel more than one contact.
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
 
 from ..kernels import wall_rows as W
+from ..kernels import mesh_search
 from ..kernels.mesh_search import pose_triangles
 from .stl import MeshWarning
 
@@ -71,6 +73,8 @@ class MeshSet:
         self._flatness()
         self._frame()
         self.ref_tri_f = self.tri_f.copy()
+        self._grids = {}          # pad (m) -> each mesh's grid, made once (see candidates)
+        self._reaches = [None] * len(meshes)
         self.time = None
         self.pose(0.0)
 
@@ -144,14 +148,61 @@ class MeshSet:
         for k, motion in enumerate(self.motions):
             if motion is None:
                 continue
-            vs, ts = self._vert_rows[k], self._tri_rows[k]
-            self.verts[vs] = motion.place(self.ref_verts[vs], t)
             vel, omega, origin = motion.rates(t)
             self.mesh_motion[k, W.M_VEL:W.M_VEL + 3] = vel
             self.mesh_motion[k, W.M_OMEGA:W.M_OMEGA + 3] = omega
             self.mesh_motion[k, W.M_ORIGIN:W.M_ORIGIN + 3] = origin
-            pose_triangles(ts, self.ref_tri_f, self.faces, self.verts, motion.transform(t)[0],
-                           self.tri_f)
+            r, shift = motion.transform(t)
+            pose_triangles(self._vert_rows[k], self.ref_verts, r, motion.origin, shift,
+                           self._tri_rows[k], self.ref_tri_f, self.faces, self.verts, self.tri_f)
+
+    def moved(self, t0: float, t1: float) -> float:
+        """How far (m) any vertex moved between the poses at times t0 and t1 (s): a rigid
+        motion of one axis turns by Omega dtau and shifts by V dtau, which moves a point at
+        distance rho from the axis by at most 2 |sin(Omega dtau / 2)| rho + |V| |dtau|
+        (the chord of its circle plus the shift), rho at most the mesh's farthest vertex."""
+        worst = 0.0
+        for k, motion in enumerate(self.motions):
+            if motion is None:
+                continue
+            dtau = motion.elapsed(t1) - motion.elapsed(t0)
+            chord = 2.0 * abs(math.sin(0.5 * motion.omega * dtau)) * self._reach(k)
+            worst = max(worst, chord + float(np.linalg.norm(motion.velocity)) * abs(dtau))
+        return worst
+
+    def _reach(self, k: int) -> float:
+        """rho_max (m): mesh k's farthest reference vertex from its motion's axis."""
+        if self._reaches[k] is None:
+            m = self.motions[k]
+            q = self.ref_verts[self._vert_rows[k]] - m.origin
+            rho = np.linalg.norm(q - np.outer(q @ m.axis, m.axis), axis=1)
+            # the rounding of the poses is far below this bound's use (skin / 2)
+            self._reaches[k] = float(rho.max(initial=0.0))
+        return self._reaches[k]
+
+    def candidates(self, n, x, radius, reach: float, pad: float):
+        """(offsets (n + 1), triangle ids): the triangles of the present pose within
+        R + ``reach`` (m) of each of the first n centres ``x``, ascending; ``pad`` (m) bounds
+        R + reach. Each mesh's grid is made once per pad in its reference pose
+        (:mod:`demflow.kernels.mesh_search`): a moving mesh is searched by carrying the
+        centres back along its motion, p0 = R^T (p - O - shift) + O."""
+        grids = self._grids.get(pad)
+        if grids is None:
+            if len(self._grids) >= 4:          # a few pads are in use: the list's and checks'
+                self._grids.clear()
+            grids = [mesh_search.MeshGrid(self.ref_tri_f, rows, pad) for rows in self._tri_rows]
+            self._grids[pad] = grids
+        frames = [None if m is None or self.time is None else self._back(m, self.time)
+                  for m in self.motions]
+        return mesh_search.candidates(grids, frames, n, np.asarray(x, dtype=np.float64),
+                                      np.asarray(radius, dtype=np.float64), reach, self.tri_f)
+
+    @staticmethod
+    def _back(motion, t):
+        """Present positions -> the reference pose's frame, for a mesh moving by ``motion``."""
+        r, shift = motion.transform(t)
+        o = motion.origin
+        return lambda x: (x - (o + shift)) @ r + o
 
     def _frame(self) -> None:
         """The per-triangle arrays of the current vertices (at construction)."""

@@ -102,6 +102,7 @@ class WallSet:
                  for tri, spec in zip(meshes, scene.walls.meshes)],
                 [spec.file for spec in scene.walls.meshes])
             self.mesh_triangles = [np.asarray(t) for t in meshes]
+        self._overlap_pad = 0.0      # m: the largest radius that overlapping() was asked for
         self.time = 0.0
         self._posed = False
         self.pose(0.0)
@@ -157,7 +158,7 @@ class WallSet:
     def mark_built(self) -> None:
         """The poses at a list build, against which :meth:`moved` measures."""
         self._built_geo = self.geo.copy()
-        self._built_verts = None if self.mesh is None else self.mesh.verts.copy()
+        self._built_time = self.time
 
     def moved(self) -> float:
         """A bound on how far (m) any wall surface has moved, inside the domain, since the last
@@ -190,8 +191,7 @@ class WallSet:
             reach = float(np.max(np.linalg.norm(corners - self.geo[q, p0:p0 + 3], axis=1)))
             worst = max(worst, shift + turn * reach)
         if self.mesh is not None and self.mesh.moving:
-            worst = max(worst, float(np.max(np.linalg.norm(self.mesh.verts - self._built_verts,
-                                                           axis=1))))
+            worst = max(worst, self.mesh.moved(self._built_time, self.time))
         return worst
 
     def overlapping(self, x: np.ndarray, radius: np.ndarray) -> np.ndarray:
@@ -204,11 +204,12 @@ class WallSet:
         for q in range(self.geo.shape[0]):
             hit |= wall_gaps(self.geo, q, x) < radius
         if self.mesh is not None:
-            from ..kernels.mesh_search import TriangleGrid, nearest_triangles
+            from ..kernels.mesh_search import nearest_triangles
 
-            grid = TriangleGrid(self.mesh.tri_f, self.scene.domain.lo, self.scene.domain.hi,
-                                float(radius.max()))
-            offsets, tris = grid.candidates(x.shape[0], x, radius, 0.0)
+            # a grid per largest radius asked for would be made anew for each batch: the
+            # scene's largest radius bounds every batch's
+            pad = self._overlap_pad = max(float(radius.max()), self._overlap_pad)
+            offsets, tris = self.mesh.candidates(x.shape[0], x, radius, 0.0, pad)
             if tris.size:
                 dist, _ = nearest_triangles(x.shape[0], x, offsets, tris, self.mesh.tri_f)
                 hit |= dist < radius
@@ -220,10 +221,9 @@ class WallSet:
         if self.mesh is None or x.shape[0] == 0:
             return
         from ..errors import ConfigError
-        from ..kernels.mesh_search import TriangleGrid, nearest_triangles
+        from ..kernels.mesh_search import nearest_triangles
 
-        grid = TriangleGrid(self.mesh.tri_f, self.scene.domain.lo, self.scene.domain.hi, r_max)
-        offsets, tris = grid.candidates(x.shape[0], x, radius, 0.0)
+        offsets, tris = self.mesh.candidates(x.shape[0], x, radius, 0.0, r_max)
         if tris.size == 0:
             return
         dist, nearest = nearest_triangles(x.shape[0], x, offsets, tris, self.mesh.tri_f)

@@ -1,11 +1,15 @@
 """Candidate triangles of each particle (CPU, at list builds): the triangles closer than
 R + skin to its centre, in ascending triangle id.
 
-Triangles are binned into a uniform grid over the domain: a triangle enters every cell whose
-centre lies within r_max + skin + the cell's half-diagonal of it, so the cell holding a
-particle's centre lists every triangle that particle can reach before the next build. Each
-particle then tests the triangles of its cell exactly (:func:`wall_rows.triangle_distance_sq`).
-A cell lists its triangles in ascending id, so each particle's candidates come out sorted.
+Each mesh's triangles are binned once, in the mesh's reference pose, into a uniform grid over
+its bounding box grown by the reach ``pad``: a triangle enters every cell whose centre lies
+within pad + the cell's half-diagonal of it, so the cell holding a point lists every triangle
+within pad of that point. A rigid motion keeps distances, so a moving mesh needs no new grid:
+at a build each particle's centre is carried back into the mesh's reference frame to find its
+cell, and the cell's triangles are then tested exactly in their present pose
+(:func:`wall_rows.triangle_distance_sq`). A centre outside the grown box is farther than pad
+from every triangle of that mesh. Cells list their triangles in ascending id and meshes follow
+one another in id, so each particle's candidates come out sorted.
 """
 
 from __future__ import annotations
@@ -75,28 +79,34 @@ def _by_cell(cells, tris, n_cells):
 
 
 @parallel_kernel
-def _candidates(n, x, radius, reach, tri_f, lo, h, dims, start, members, fill, offsets, out):
-    """Count (``fill`` False: into offsets[i + 1]) or write each row's candidates."""
+def _candidates(n, x, xc, radius, reach, tri_f, lo, h, dims, start, members, fill, offsets,
+                pos, out):
+    """Count (``fill`` False: into pos[i]) or write (after pos[i] entries of row i) each
+    row's candidates among one mesh's triangles; ``xc`` are the centres in the mesh's
+    reference frame, ``x`` in the present one."""
     for i in prange(n):
         c = 0
         stride = 1
+        inside = True
         for d in range(3):
-            k = int(math.floor((x[i, d] - lo[d]) / h[d]))
-            k = min(max(k, 0), dims[d] - 1)
+            k = int(math.floor((xc[i, d] - lo[d]) / h[d]))
+            if k < 0 or k >= dims[d]:
+                inside = False
             c += k * stride
             stride *= dims[d]
+        if not inside:
+            continue
         cut = radius[i] + reach
         cut_sq = cut * cut
         m = 0
-        base = offsets[i] if fill else 0
+        base = offsets[i] + pos[i] if fill else 0
         for s in range(start[c], start[c + 1]):
             t = members[s]
             if wall_rows.triangle_distance_sq(t, x[i, 0], x[i, 1], x[i, 2], tri_f) < cut_sq:
                 if fill:
                     out[base + m] = t
                 m += 1
-        if not fill:
-            offsets[i + 1] = m
+        pos[i] += m
 
 
 @jit
@@ -113,40 +123,71 @@ def nearest_triangles(n, x, offsets, tris, tri_f):
     return dist, best
 
 
-class TriangleGrid:
-    """The binned triangles of one pose, for the candidate lists of one build."""
+class MeshGrid:
+    """One mesh's triangles (ids ``rows`` of ``ref_tri_f``, in its reference pose) binned
+    over their bounding box grown by ``pad`` (m)."""
 
-    def __init__(self, tri_f, lo, hi, pad):
-        lo = np.asarray(lo, dtype=np.float64)
-        hi = np.asarray(hi, dtype=np.float64)
+    def __init__(self, ref_tri_f, rows, pad):
+        self.empty = len(rows) == 0
+        if self.empty:
+            return
+        corners = ref_tri_f[rows][:, wall_rows.T_A:wall_rows.T_A + 9].reshape(-1, 3)
+        # the rotation back into the reference frame rounds: a little more than pad keeps
+        # every triangle within pad of a centre in the centre's cell
+        slack = 1e-9 * (pad + float(np.abs(corners).max(initial=0.0)))
+        self.pad = pad + slack
+        lo = corners.min(axis=0) - self.pad
+        hi = corners.max(axis=0) + self.pad
         ext = hi - lo
         h = np.maximum(ext / MAX_CELLS, 2.0 * pad)
         dims = np.maximum(np.ceil(ext / h).astype(np.int64), 1)
         h = ext / dims
-        cells, tris = _bin(tri_f, lo, h, dims, pad)
+        local = np.ascontiguousarray(ref_tri_f[rows])
+        cells, tris = _bin(local, lo, h, dims, self.pad)
         start, members = _by_cell(cells, tris, int(np.prod(dims)))
-        self.tri_f, self.lo, self.h, self.dims = tri_f, lo, h, dims
-        self.start, self.members = start, members
+        self.lo, self.h, self.dims = lo, h, dims
+        self.start, self.members = start, np.asarray(rows, dtype=np.int64)[members]
 
-    def candidates(self, n, x, radius, reach):
-        """(offsets (n + 1), triangle ids): each row's triangles within R + reach."""
-        offsets = np.zeros(n + 1, dtype=np.int64)
-        none = np.zeros(0, dtype=np.int64)
-        args = (x, radius, reach, self.tri_f, self.lo, self.h, self.dims, self.start,
-                self.members)
-        _candidates(n, *args, False, offsets, none)
-        np.cumsum(offsets, out=offsets)
-        out = np.empty(int(offsets[-1]), dtype=np.int64)
-        _candidates(n, *args, True, offsets, out)
-        return offsets, out
+    def scan(self, n, x, xc, radius, reach, tri_f, fill, offsets, pos, out):
+        _candidates(n, x, xc, radius, reach, tri_f, self.lo, self.h, self.dims, self.start,
+                    self.members, fill, offsets, pos, out)
+
+
+def candidates(grids, frames, n, x, radius, reach, tri_f):
+    """(offsets (n + 1), triangle ids): each row's triangles within R + reach (m) of its
+    centre, over the meshes' ``grids``; ``frames[k]`` carries centres into mesh k's
+    reference frame (None: the mesh has not moved)."""
+    offsets = np.zeros(n + 1, dtype=np.int64)
+    pos = np.zeros(n, dtype=np.int64)
+    none = np.zeros(0, dtype=np.int64)
+    x = x[:n]
+    centres = [x if f is None else np.ascontiguousarray(f(x)) for f in frames]
+    for grid, xc in zip(grids, centres):
+        if not grid.empty:
+            grid.scan(n, x, xc, radius, reach, tri_f, False, offsets, pos, none)
+    np.cumsum(pos, out=offsets[1:])
+    out = np.empty(int(offsets[-1]), dtype=np.int64)
+    pos[:] = 0
+    for grid, xc in zip(grids, centres):
+        if not grid.empty:
+            grid.scan(n, x, xc, radius, reach, tri_f, True, offsets, pos, out)
+    return offsets, out
 
 
 @jit
-def pose_triangles(rows, ref_tri_f, faces, verts, r, tri_f):
-    """Triangles ``rows`` of a rigidly moved mesh: their vertices from ``verts`` (placed
-    already), their normal and edge normals R n from the reference pose's. Every vector is
-    turned by the same expression, so the negated edge normals of flat neighbours stay exact
-    negatives."""
+def pose_triangles(vert_rows, ref_verts, r, origin, shift, rows, ref_tri_f, faces, verts,
+                   tri_f):
+    """Vertices ``vert_rows`` and triangles ``rows`` of a rigidly moved mesh: each vertex at
+    R (p - O) + O + shift, each triangle's normal and edge normals R n from the reference
+    pose's. Every vector is turned by the same expression, so the negated edge normals of flat
+    neighbours stay exact negatives."""
+    for e in range(vert_rows.shape[0]):
+        v = vert_rows[e]
+        qx = ref_verts[v, 0] - origin[0]
+        qy = ref_verts[v, 1] - origin[1]
+        qz = ref_verts[v, 2] - origin[2]
+        for c in range(3):
+            verts[v, c] = (r[c, 0] * qx + r[c, 1] * qy + r[c, 2] * qz) + origin[c] + shift[c]
     for e in range(rows.shape[0]):
         t = rows[e]
         for k in range(3):

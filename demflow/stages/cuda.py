@@ -179,15 +179,11 @@ class CudaContactSearch(_OnDevice, ContactSearch):
     def _mesh_candidates(self, state, ctx, d, n):
         """Each owned row's candidate triangles, built on the host from the positions (the
         meshes' grid is small; the positions cross once per build)."""
-        from ..kernels.mesh_search import TriangleGrid
-
         walls = ctx.walls
         walls.pose(state.time)
-        grid = TriangleGrid(walls.mesh.tri_f, ctx.scene.domain.lo, ctx.scene.domain.hi,
-                            ctx.r_max + self.skin)
         x = d.owned_column("x")
         radius = d.owned_column("radius")
-        tri_off, tri_list = grid.candidates(n, x, radius, self.skin)
+        tri_off, tri_list = walls.mesh.candidates(n, x, radius, self.skin, ctx.r_max + self.skin)
         d.set_candidates(tri_off, tri_list)
         d.upload_walls()
         walls.mark_built()

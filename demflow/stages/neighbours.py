@@ -30,11 +30,7 @@ def list_walls(state, ctx, skin: float) -> None:
     if walls.moving:
         walls.pose(state.time)
     if walls.mesh is not None:
-        from ..kernels.mesh_search import TriangleGrid
-
-        grid = TriangleGrid(walls.mesh.tri_f, ctx.scene.domain.lo, ctx.scene.domain.hi,
-                            ctx.r_max + skin)
-        nl.tri_off, nl.tri_list = grid.candidates(n, p.x, p.radius, skin)
+        nl.tri_off, nl.tri_list = walls.mesh.candidates(n, p.x, p.radius, skin, ctx.r_max + skin)
     nl.wall_rows = near_walls(n, p.x, p.radius, skin, walls.geo, p.wall_touch, nl.tri_off,
                               p.mesh_tag)
     walls.mark_built()
