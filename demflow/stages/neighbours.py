@@ -96,6 +96,13 @@ class RebuildCheck(Stage):
 
 
 class ContactSearch(Stage):
+    # steps between spatial sorts of the owned rows (at the next build): LAMMPS' and
+    # LIGGGHTS' default (atom_modify sort 1000). A sort moves every particle's data (about
+    # 1 kB a row with walls and meshes); sorting at every build of a fast flow cost more than
+    # the locality gave (tools/bench_hopper.py's scene, 15,000 steps, 885 builds: the search
+    # 4.3 -> 2.6 s, the contact pass the same)
+    SORT_EVERY = 1000
+
     key = "contact_search"
     reads = ("x", "radius", "gid")
     writes = ("neighbours", "x_ref", "order")
@@ -111,6 +118,7 @@ class ContactSearch(Stage):
         # this stage's last list (rows, offsets): the room of the next one-pass fill; not the
         # state's list, which after a migration or a resume holds only the stored springs
         self.last_built = None
+        self.sorted_at = None         # the step of the last spatial sort of the rows
 
     def run(self, state, ctx):
         p = state.particles
@@ -133,18 +141,20 @@ class ContactSearch(Stage):
             state.pairs = PairBuffer.sized(0, p.real)
         lo, inv_h, dims = cells.grid_for(p.x, p.n_total, self.cell_size)
         n_cells = int(np.prod(dims))
-        # spatial order of the owned rows, for locality
         cell = cells.cell_index(n, p.x, lo, inv_h, dims)
-        _, perm = cells.bin_by_cell(cell, n_cells)
-        if cells.nearly_in_order(perm):
-            # the rows are still (nearly) in cell order: moving every particle's data would
-            # cost more than the few out-of-place rows lose in locality
-            perm = np.arange(n, dtype=np.int64)
-        else:
-            p.permute(perm)
-            for hook in state.permute_hooks:
-                hook(perm)
-            cell = cell[perm]
+        perm = np.arange(n, dtype=np.int64)
+        if self._sort_due(state):
+            # spatial order of the owned rows, for locality
+            _, order = cells.bin_by_cell(cell, n_cells)
+            if not cells.nearly_in_order(order):
+                perm = order
+                # (nearly in order: moving every particle's data would cost more than the
+                # few out-of-place rows lose in locality)
+                p.permute(perm)
+                for hook in state.permute_hooks:
+                    hook(perm)
+                cell = cell[perm]
+            self.sorted_at = state.step
         if p.n_ghost:
             gcell = cells.cell_index(p.n_ghost, p.x[n:], lo, inv_h, dims)
             cell = np.concatenate([cell, gcell])
@@ -220,6 +230,9 @@ class ContactSearch(Stage):
         cells.fill_chunks.warm(p.n_owned, 1, *grid, p.gid, one, one, np.zeros(0, dtype=index),
                                none, none, none, none)
         cells.compact_chunks(0, one, one, np.zeros(0, dtype=index), none, none, none, one)
+
+    def _sort_due(self, state) -> bool:
+        return self.sorted_at is None or state.step - self.sorted_at >= self.SORT_EVERY
 
     def _fill_once(self, n, gid, grid, index):
         """The list in one pass over the rows (:func:`cells.fill_chunks`), sized from the
