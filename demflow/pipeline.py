@@ -167,6 +167,8 @@ class Pipeline:
         if len(set(keys)) != len(keys):
             raise DataFlowError(f"duplicate stage keys in {keys}")
         check_data_flow(self.stages, initial_fields)
+        # under MPI the rebuild check's reduction also agrees on a stop (see step)
+        self.stop_in_rebuild_check = "rebuild_check" in keys
 
     def __getitem__(self, key):
         for s in self.stages:
@@ -224,12 +226,17 @@ class Pipeline:
         timers = ctx.timers
         wall, cpu = time.perf_counter, time.process_time
         if ctx.size > 1:     # a collective decision: a signal to any rank stops every rank
-            from mpi4py import MPI
+            if self.stop_in_rebuild_check:
+                # agreed in the rebuild check's reduction, before any stage reads it (one
+                # collective a step fewer: each is a wait for every rank)
+                ctx.stop_pending, ctx.stop_requested = ctx.stop_requested, False
+            else:
+                from mpi4py import MPI
 
-            t0 = wall()
-            ctx.stop_requested = ctx.comm.allreduce(ctx.stop_requested, op=MPI.LOR)
-            # its own bucket: the wait for the slowest rank's previous step lands here
-            timers.add("stop_check", wall() - t0)
+                t0 = wall()
+                ctx.stop_requested = ctx.comm.allreduce(ctx.stop_requested, op=MPI.LOR)
+                # its own bucket: the wait for the slowest rank's previous step lands here
+                timers.add("stop_check", wall() - t0)
         for s in self.stages:
             if s.trigger(state, ctx):
                 t0, c0 = wall(), cpu()

@@ -328,3 +328,4 @@ class RunContext:
     command: str = ""              # the command line that started the run (run.json, log)
     device: str = "cpu"            # where this rank's kernels run: cpu or cuda:<i>
     stop_requested: bool = False   # a signal arrived: checkpoint (if configured) and stop
+    stop_pending: bool = False     # this rank's signal, until the rebuild check agrees on it

@@ -63,7 +63,7 @@ def run(ranks, d, tag):
     env = dict(os.environ, NUMBA_NUM_THREADS="1")
     mpiexec = shutil.which("mpiexec", path=str(BIN)) or shutil.which("mpiexec")
     cmd = [mpiexec, "-n", str(ranks), sys.executable, "-m", "demflow", "run", str(path),
-           "--quiet", "--out", str(WORK / tag), "--threads", "1"]
+           "--quiet", "--overwrite", "--out", str(WORK / tag), "--threads", "1"]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=ROOT)
     if out.returncode != 0:
         raise RuntimeError(out.stderr[-3000:])

@@ -57,7 +57,12 @@ class RebuildCheck(Stage):
         if ctx.size > 1:      # a collective decision: every rank rebuilds together
             from mpi4py import MPI
 
-            moved = ctx.comm.allreduce(moved, op=MPI.MAX)
+            # the same reduction agrees on a stop (a signal to any rank stops every rank;
+            # Pipeline.step leaves it pending here)
+            agreed = np.array([moved, 1.0 if ctx.stop_pending else 0.0])
+            ctx.comm.Allreduce(MPI.IN_PLACE, agreed, op=MPI.MAX)
+            moved = float(agreed[0])
+            ctx.stop_requested = bool(agreed[1])
         state.rebuild = moved > half * half
         if state.rebuild:
             self._check_inside(state, ctx)

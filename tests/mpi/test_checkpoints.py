@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -117,6 +118,51 @@ def test_sigterm_writes_a_checkpoint_and_stops(reference, tmp_path):
         _kill_ranks(tmp_path / "o")
     assert proc.returncode != 0 and "stopped by a signal" in err
     files = list((tmp_path / "o" / "ckpt").glob("step_*.h5"))
+    assert len(files) == 1 and read_checkpoint(files[0]).step > 0
+
+
+def _rank_pids(out, n):
+    """The pids of the n rank processes of the run writing to ``out`` (python -m demflow ...,
+    not the launcher), once they have all started."""
+    for _ in range(100):
+        found = []
+        listed = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
+        for pid in map(int, listed.stdout.split()):
+            try:
+                argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"demflow" in argv and Path(argv[0].decode()).name.startswith("python"):
+                found.append(pid)
+        if len(found) == n:
+            return sorted(found)
+        time.sleep(0.1)
+    raise AssertionError(f"expected {n} rank processes, found {found}")
+
+
+def test_a_signal_to_one_rank_stops_every_rank(reference, tmp_path):
+    """SIGTERM to one rank alone (a batch system's signal that reaches one node): every rank
+    agrees at its next step, writes the checkpoint and stops (none waits for the others)."""
+    d = dict(SCENE, time={"dt": 2e-5, "steps": 200_000})   # minutes: stopped long before
+    d["output"] = {"checkpoints": {"every": 0, "keep": 2}}
+    path = write_scene(tmp_path / "long.yaml", d)
+    out = tmp_path / "o"
+    cmd = launcher(3) + [sys.executable, "-m", "demflow", "run", str(path), "--out", str(out),
+                         "--quiet"]
+    proc = subprocess.Popen(cmd, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        pids = _rank_pids(out, 3)
+        time.sleep(8)
+        os.kill(pids[-1], signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:                # never leave the job running
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=30)
+        _kill_ranks(out)
+    assert "stopped by a signal" in err, err[-2000:]
+    files = list((out / "ckpt").glob("step_*.h5"))
     assert len(files) == 1 and read_checkpoint(files[0]).step > 0
 
 
