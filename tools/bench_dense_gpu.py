@@ -14,7 +14,9 @@ so no sphere of one tile overlaps one of another), float64. cpu: the bed on one 
 
 Each run reports particle-steps/s of the time loop (set-up and JIT excluded), the contacts per
 particle at the end and the device memory per particle. Writes DIR/dense.json and
-DIR/dense.md.
+DIR/dense.md after each part. A part cut short (a device lease that ends) leaves its run's
+progress in DIR/work/<run>/log.txt, whose thermo lines carry the particle-steps/s so far:
+copy those too. On an H100 the settle part (JIT included) takes more than 160 s.
 """
 
 from __future__ import annotations
