@@ -3,7 +3,7 @@ and the time per step of both codes, from inputs written by this one script.
 
 The hopper is configs/hopper.yaml's: one triangle mesh for both codes (configs/geometry/
 hopper.stl, tools/make_geometry.py: a silo of radius 50 mm on a 30-degree cone ending in an
-open orifice of diameter 20 mm at z = 0, 960 triangles), in a closed box whose floor at
+open orifice of diameter 20 mm at z = 0, 1,920 triangles), in a closed box whose floor at
 z = -80 mm catches the discharge (demflow's ``walls.box``, LIGGGHTS' six ``wall/gran``
 planes). LIGGGHTS reads the mesh with ``fix mesh/surface`` and meets it with ``fix wall/gran
 ... mesh``. The same 4,096 spheres (d = 3.3 mm, a lattice above the cone with small random
