@@ -192,17 +192,11 @@ class MeshSet:
                 self._grids.clear()
             grids = [mesh_search.MeshGrid(self.ref_tri_f, rows, pad) for rows in self._tri_rows]
             self._grids[pad] = grids
-        frames = [None if m is None or self.time is None else self._back(m, self.time)
-                  for m in self.motions]
-        return mesh_search.candidates(grids, frames, n, np.asarray(x, dtype=np.float64),
-                                      np.asarray(radius, dtype=np.float64), reach, self.tri_f)
-
-    @staticmethod
-    def _back(motion, t):
-        """Present positions -> the reference pose's frame, for a mesh moving by ``motion``."""
-        r, shift = motion.transform(t)
-        o = motion.origin
-        return lambda x: (x - (o + shift)) @ r + o
+        x = np.asarray(x[:n], dtype=np.float64)
+        centres = [x if m is None or self.time is None
+                   else np.ascontiguousarray(m.back(x, self.time)) for m in self.motions]
+        return mesh_search.candidates(grids, centres, n, x, np.asarray(radius, dtype=np.float64),
+                                      reach, self.tri_f)
 
     def _frame(self) -> None:
         """The per-triangle arrays of the current vertices (at construction)."""

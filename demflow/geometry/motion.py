@@ -79,6 +79,12 @@ class RigidMotion:
         r, shift = self.transform(t)
         return (points - self.origin) @ r.T + self.origin + shift
 
+    def back(self, points: np.ndarray, t: float) -> np.ndarray:
+        """Points (n, 3) at time t carried back to the reference pose: the inverse of
+        :meth:`place`, R^T (p - O - shift) + O."""
+        r, shift = self.transform(t)
+        return (points - (self.origin + shift)) @ r + self.origin
+
     def turn(self, vectors: np.ndarray, t: float) -> np.ndarray:
         """Reference directions (n, 3) at time t."""
         return vectors @ self.transform(t)[0].T

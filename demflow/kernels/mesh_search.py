@@ -153,15 +153,13 @@ class MeshGrid:
                     self.members, fill, offsets, pos, out)
 
 
-def candidates(grids, frames, n, x, radius, reach, tri_f):
+def candidates(grids, centres, n, x, radius, reach, tri_f):
     """(offsets (n + 1), triangle ids): each row's triangles within R + reach (m) of its
-    centre, over the meshes' ``grids``; ``frames[k]`` carries centres into mesh k's
-    reference frame (None: the mesh has not moved)."""
+    centre x, over the meshes' ``grids``; ``centres[k]`` are the centres in mesh k's
+    reference frame."""
     offsets = np.zeros(n + 1, dtype=np.int64)
     pos = np.zeros(n, dtype=np.int64)
     none = np.zeros(0, dtype=np.int64)
-    x = x[:n]
-    centres = [x if f is None else np.ascontiguousarray(f(x)) for f in frames]
     for grid, xc in zip(grids, centres):
         if not grid.empty:
             grid.scan(n, x, xc, radius, reach, tri_f, False, offsets, pos, none)
