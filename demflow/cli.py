@@ -27,6 +27,10 @@ def _load(path):
     return scene, text
 
 
+# how long the launcher's other ranks wait for its first to print a refusal, s
+_REFUSAL_WAIT_S = 20.0
+
+
 def _world():
     """COMM_WORLD when started under mpiexec with more than one rank, else None. A launcher
     of another MPI is refused (status 2) before MPI_Init where it would abort, else as soon
@@ -48,9 +52,14 @@ def _world():
         comm = MPI.COMM_WORLD
         launcher.check_after_init(comm, MPI)
     except DemflowError as exc:
-        # every process of the launch sees the same: the first of the launcher's ranks says it
+        # every process of the launch sees the same: the first of the launcher's ranks says it.
+        # The others wait, so that none ends first and has the launcher kill the first before
+        # its message is out; the launcher ends them when the first exits.
         if os.environ.get("OMPI_COMM_WORLD_RANK", os.environ.get("PMI_RANK", "0")) == "0":
             _echo_error(str(exc))
+            sys.stderr.flush()
+        else:
+            time.sleep(_REFUSAL_WAIT_S)
         sys.exit(exc.exit_status)
     if comm.size == 1:
         return None
