@@ -321,12 +321,17 @@ def verlet_first(n, x, v, w, force, torque, inv_mass, inv_inertia, dt, rotate, x
     """
     half = 0.5 * dt
     moved = 0.0
+    # the quanta and their inverses in locals: loaded from the array in the loop, they could
+    # alias x or v for the compiler, which would divide anew for every particle
+    q = (quantum[0], quantum[1], quantum[2])
+    inv_q = (1.0 / q[0] if q[0] > 0.0 else 0.0, 1.0 / q[1] if q[1] > 0.0 else 0.0,
+             1.0 / q[2] if q[2] > 0.0 else 0.0)
     for i in prange(n):
         a = half * inv_mass[i]
         d2 = 0.0
         for d in range(3):
             v[i, d] += a * force[i, d]
-            x[i, d] += rows.on_quantum(dt * v[i, d], quantum[d])
+            x[i, d] += rows.on_quantum_inv(dt * v[i, d], q[d], inv_q[d])
             e = x[i, d] - x_ref[i, d]
             d2 += e * e
         moved = max(moved, d2)
