@@ -1,19 +1,19 @@
 """Steady chute flow against Silbert et al. (Phys. Rev. E 64 (2001) 051302): the packing
 fraction in the bulk and Bagnold's velocity profile.
 
-    python tools/bench_silbert.py [--angle 24] [--layers 20] [--time 150] [--lx 20] [--ly 10]
-        [--threads 2]
+    python tools/bench_silbert.py [--angle 22] [--layers 20] [--time 150] [--lx 20] [--ly 10]
+        [--settle 20] [--cut 2] [--threads 2] [--device cpu] [--reuse-bed] [--analyse]
 
 Silbert et al.'s linear law and units: kn = 2e5, kt = 2/7 kn, gamma_n = 50, no tangential
 damping (as LAMMPS' bench/in.chute, which follows this setup), mu = 0.5, d = 1, m = 1
 (density 6/pi: e = 0.88 between two spheres), gravity 1, dt = 1e-4 (LJ-style units taken as
 SI numbers), in a cell periodic along x and y of lx d x ly d (Silbert et al.: 20 d x 10 d)
-on a rough base: fixed spheres at random positions on the floor, two per d^2 (they may
-overlap: two fixed spheres have no contact), under about ``layers`` d of flowing spheres
-(the number that fills that depth at a packing fraction of 0.57). The free spheres start
-disordered (random, non-overlapping, at a packing fraction of 0.25) and fall onto the base;
-the flow runs ``time`` (s) at ``angle`` degrees. The profiles are averaged over the
-snapshots of its last quarter in slabs of d/2: the packing fraction phi(z) (the part of each
+on Silbert et al.'s rough base, a frozen slice of a random packing: spheres started
+disordered (random, non-overlapping, at a packing fraction of 0.25) are poured onto a
+smooth floor under vertical gravity for ``settle`` time units; the spheres centred between
+``cut`` and ``cut`` + 1.2 d are then fixed (above the layers that the flat floor orders; two
+fixed spheres have no contact), those below are removed, and the rest, about ``layers`` d of
+them, flow from rest under gravity tilted by ``angle`` degrees for ``time`` time units. The profiles are averaged over the snapshots of its last quarter in slabs of d/2: the packing fraction phi(z) (the part of each
 sphere's volume inside the slab) and the mean velocity v_x(z) of the spheres centred in it.
 Silbert et al. found, for steady flows in this range, a bulk packing fraction nearly
 independent of depth (about 0.58 at 20 degrees to 0.55 at 26) and Bagnold's profile
@@ -76,29 +76,12 @@ def random_loose(n: int, lx: float, ly: float, z0: float, fraction: float, rng) 
     return out
 
 
-def write_inputs(folder: Path, angle: float, layers: int, end: float, lx: float, ly: float,
-                 seed: int = 3) -> dict:
-    folder.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(seed)
-    nb = int(2 * lx * ly)
-    base = np.column_stack([rng.random(nb) * lx, rng.random(nb) * ly,
-                            0.5 + 0.2 * rng.random(nb)])
-    # the free spheres of a bed `layers` d deep at a packing fraction of about 0.57
-    n_free = int(round(layers * lx * ly * 0.57 / (math.pi / 6.0)))
-    bed = random_loose(n_free, lx, ly, 1.5, 0.25, rng)
-    v = 0.05 * rng.standard_normal(bed.shape)
-    for name, x, vel in (("base", base, np.zeros_like(base)), ("bed", bed, v)):
-        with h5py.File(folder / f"{name}.h5", "w") as f:
-            f["x"] = x
-            f["radius"] = np.full(len(x), 0.5)
-            f["v"] = vel
-            f["omega"] = np.zeros_like(x)
-    a = math.radians(angle)
-    steps = int(round(end / DT))
-    scene = {
-        "name": "silbert",
-        "domain": {"lo": [0.0, 0.0, 0.0], "hi": [lx, ly, float(bed[:, 2].max()) + 10.0],
-                   "periodic": ["x", "y"]},
+def _scene(name: str, lx: float, ly: float, top: float, gravity, steps: int, sources,
+           snapshots: int) -> dict:
+    """Silbert et al.'s law and units in a cell periodic along x and y, over a floor."""
+    return {
+        "name": name,
+        "domain": {"lo": [0.0, 0.0, 0.0], "hi": [lx, ly, top], "periodic": ["x", "y"]},
         "materials": {"lj": {"density": 6.0 / math.pi, "youngs_modulus": 1.0e5,
                              "poisson_ratio": 0.25}},
         "contact": {"law": "linear", "stiffness": {"normal": KN},
@@ -106,15 +89,69 @@ def write_inputs(folder: Path, angle: float, layers: int, end: float, lx: float,
                     "tangential_damping": False, "coulomb_cap": "total",
                     "clip_attraction": False},
         "walls": {"box": True},
-        "gravity": [math.sin(a), 0.0, -math.cos(a)],
+        "gravity": list(gravity),
         "time": {"dt": DT, "steps": steps},
         "neighbour": {"skin": SKIN},
-        "particles": [{"file": {"path": "base.h5", "material": "lj"}, "fixed": True},
-                      {"file": {"path": "bed.h5", "material": "lj"}}],
-        "output": {"snapshots": {"every": max(steps // 40, 1)}, "thermo": max(steps // 40, 1)},
+        "particles": sources,
+        "output": {"snapshots": {"every": max(steps // snapshots, 1)},
+                   "thermo": max(steps // 40, 1)},
     }
+
+
+def _write_spheres(path: Path, x, v, omega) -> None:
+    with h5py.File(path, "w") as f:
+        f["x"] = x
+        f["radius"] = np.full(len(x), 0.5)
+        f["v"] = v
+        f["omega"] = omega
+
+
+def write_settle(folder: Path, layers: int, lx: float, ly: float, settle: float,
+                 cut: float, seed: int = 3) -> int:
+    """The bed, base included, poured from a disordered start onto the floor under
+    vertical gravity: about ``layers`` + ``cut`` + 1.2 d of spheres at a packing fraction
+    of 0.57."""
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    n = int(round((layers + cut + 1.2) * lx * ly * 0.57 / (math.pi / 6.0)))
+    x = random_loose(n, lx, ly, 0.0, 0.25, rng)
+    _write_spheres(folder / "loose.h5", x, 0.05 * rng.standard_normal(x.shape), np.zeros_like(x))
+    steps = int(round(settle / DT))
+    scene = _scene("silbert_settle", lx, ly, float(x[:, 2].max()) + 2.0, (0.0, 0.0, -1.0),
+                   steps, [{"file": {"path": "loose.h5", "material": "lj"}}], 2)
+    (folder / "settle.yaml").write_text(yaml.safe_dump(scene, sort_keys=False))
+    return n
+
+
+def write_flow(folder: Path, angle: float, end: float, lx: float, ly: float,
+               cut: float, thickness: float = 1.2) -> dict:
+    """Silbert et al.'s rough base from the settled bed: a slice of it, ``thickness`` d thick
+    from the height ``cut`` (d) up, away from the layering that the flat floor orders, is
+    fixed; the spheres below the slice are removed and the rest flow at ``angle`` degrees for
+    ``end`` time units. The bed is lowered so that the slice rests just above the floor."""
+    with h5py.File(folder / "settle" / "snapshots.h5") as f:
+        last = f["snapshots"][max(f["snapshots"], key=int)]
+        x, v, omega = last["x"][:], last["v"][:], last["omega"][:]
+    keep = x[:, 2] >= cut
+    x, v, omega = x[keep], v[keep], omega[keep]
+    below = x[:, 2] < cut + thickness
+    # the lowest fixed sphere 0.01 d clear of the floor (the fixed base holds the bed)
+    x[:, 2] -= x[below, 2].min() - 0.51
+    _write_spheres(folder / "base.h5", x[below], np.zeros_like(x[below]),
+                   np.zeros_like(x[below]))
+    _write_spheres(folder / "bed.h5", x[~below], v[~below], omega[~below])
+    a = math.radians(angle)
+    steps = int(round(end / DT))
+    scene = _scene("silbert", lx, ly, float(x[:, 2].max()) + 10.0,
+                   (math.sin(a), 0.0, -math.cos(a)), steps,
+                   [{"file": {"path": "base.h5", "material": "lj"}, "fixed": True},
+                    {"file": {"path": "bed.h5", "material": "lj"}}], 40)
+    # the settled bed's contacts overlap by up to a few 1e-3 of a radius (the weight of ~20
+    # layers on kn), which the initial check would take for a bad input
+    scene["checks"] = {"max_initial_overlap": 0.02}
     (folder / "silbert.yaml").write_text(yaml.safe_dump(scene, sort_keys=False))
-    return {"base": nb, "bed": len(bed), "steps": steps}
+    return {"base": int(below.sum()), "bed": int((~below).sum()), "steps": steps,
+            "base_top": float(x[below, 2].max()) + 0.5}
 
 
 def slab_volume(zc, r, lo, hi):
@@ -171,32 +208,50 @@ def bagnold_fit(z, v):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--angle", type=float, default=24.0)
+    ap.add_argument("--angle", type=float, default=22.0)
     ap.add_argument("--layers", type=int, default=20)
     ap.add_argument("--time", type=float, default=150.0)
     ap.add_argument("--lx", type=float, default=20.0, help="cell length along the flow (d)")
     ap.add_argument("--ly", type=float, default=10.0, help="cell width (d)")
+    ap.add_argument("--settle", type=float, default=20.0,
+                    help="time of the pour under vertical gravity (time units)")
+    ap.add_argument("--cut", type=float, default=2.0,
+                    help="the fixed base is the settled bed's slice from this height (d) up")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
+                    help="where the kernels run (a few thousand spheres: a GPU runs the "
+                         "long approach to a steady flow in minutes)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks"))
+    ap.add_argument("--reuse-bed", action="store_true",
+                    help="no pour: the bed settled by the last run (an angle scan pours once)")
     ap.add_argument("--analyse", action="store_true",
                     help="no run: the profiles of the last run of the same arguments")
     args = ap.parse_args()
-    info = write_inputs(WORK, args.angle, args.layers, args.time, args.lx, args.ly)
     env = dict(os.environ, NUMBA_NUM_THREADS=str(args.threads))
-    cmd = [sys.executable, "-m", "demflow", "run", "silbert.yaml", "--out", "run", "--quiet",
-           "--overwrite", "--threads", str(args.threads)]
-    res = None if args.analyse else subprocess.run(cmd, cwd=WORK, env=env, capture_output=True,
-                                                   text=True, timeout=36000)
-    if res is not None and res.returncode != 0:
-        sys.exit(res.stderr[-3000:])
+
+    def run(scene: str, out: str) -> None:
+        cmd = [sys.executable, "-m", "demflow", "run", scene, "--out", out, "--quiet",
+               "--overwrite", "--threads", str(args.threads), "--device", args.device]
+        res = subprocess.run(cmd, cwd=WORK, env=env, capture_output=True, text=True,
+                             timeout=36000)
+        if res.returncode != 0:
+            sys.exit(res.stderr[-3000:])
+
+    if not (args.analyse or args.reuse_bed):
+        write_settle(WORK, args.layers, args.lx, args.ly, args.settle, args.cut)
+        run("settle.yaml", "settle")
+    info = write_flow(WORK, args.angle, args.time, args.lx, args.ly, args.cut)
+    if not args.analyse:
+        run("silbert.yaml", "run")
     log = (WORK / "run" / "log.txt").read_text()
     seconds, rate = loop_rate(log)
-    ke = np.array([float(m) for m in re.findall(r"^thermo:\s+[\d,]+\s+[\d.e+-]+\s+([-\d.e+]+)",
-                                                log, re.M)])
+    thermo = np.array([[float(t), float(k)] for t, k in re.findall(
+        r"^thermo:\s+[\d,]+\s+([\d.e+-]+)\s+([-\d.e+]+)", log, re.M)])
+    ke = thermo[:, 1]
     q = len(ke) // 4
     steady = float(ke[-q:].mean() / ke[-2 * q:-q].mean())     # last quarter over the third
     zc, phi, vx, used = profiles(WORK, info["base"], args.lx, args.ly)
-    base_top = 1.2                       # the base's spheres reach z = 0.7 + 0.5
+    base_top = info["base_top"]           # the highest fixed sphere's top
     flow = (phi > 0.05) & (zc > base_top) & np.isfinite(vx)
     z0 = zc[flow] - base_top
     bulk = flow & (zc > base_top + 3.0)
@@ -216,7 +271,12 @@ def main():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 2, figsize=(9, 4), sharey=True)
+    fig, ax = plt.subplots(1, 3, figsize=(13, 4), gridspec_kw={"width_ratios": [1, 1, 1.2]})
+    ax[2].semilogy(thermo[:, 0], ke / info["bed"], "-")
+    ax[2].axvspan(thermo[-q, 0], thermo[-1, 0], color="0.9", label="profiles averaged")
+    ax[2].set(xlabel="time (time units)", ylabel="translational KE per free sphere (J)")
+    ax[2].legend()
+    ax[1].sharey(ax[0])
     ax[0].plot(phi[flow], zc[flow], "o-", ms=3)
     ax[0].set(xlabel="packing fraction", ylabel="height above the floor (d)")
     ax[1].plot(vx[flow], zc[flow], "o", ms=3, label="demflow")
@@ -230,7 +290,7 @@ def main():
     fig.savefig(out / "flows_silbert.png", dpi=110)
     text = "\n".join([
         "# Flows: steady chute flow against Silbert et al. (2001)", "", header(command_line()),
-        f"- threads: {args.threads}", "", (__doc__.split("\n\n")[2]).replace("\n", " "), "",
+        f"- threads: {args.threads}, device: {args.device}", "", (__doc__.split("\n\n")[2]).replace("\n", " "), "",
         f"{info['base']} fixed and {info['bed']} free spheres, {info['steps']:,} steps "
         f"({seconds:.0f} s, {rate:.3g} particle-steps/s).", "",
         "| quantity | demflow | Silbert et al. 2001 |", "|---|---|---|",
