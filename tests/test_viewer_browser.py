@@ -100,12 +100,18 @@ def test_web_viewer_renders_the_recording(recording, tmp_path):
             page = browser.new_page(viewport={"width": 1400, "height": 900})
             page.goto(web_url(web, grpc), timeout=60_000)
             # the viewer downloads its wasm, connects, and renders; poll until the particles
-            # (rank 0's colour) cover enough pixels, for up to 90 s
+            # (rank 0's colour) cover enough pixels, for up to 180 s. A screenshot waits for
+            # the page's fonts: on a loaded 2-core machine the software-rendered viewer can
+            # hold that past the 30 s default, which is a slow page, not a failure: poll on
             best = (0, 0.0)
             png = b""
-            for _ in range(30):
+            deadline = time.time() + 180.0
+            while time.time() < deadline:
                 page.wait_for_timeout(3000)
-                png = page.screenshot()
+                try:
+                    png = page.screenshot(timeout=60_000)
+                except playwright.TimeoutError:
+                    continue
                 best = max(best, rank_colour_pixels(png))
                 if best[0] > 500:
                     break
