@@ -76,6 +76,18 @@ def random_loose(n: int, lx: float, ly: float, z0: float, fraction: float, rng) 
     return out
 
 
+def loop_time(log: str) -> tuple[float, float]:
+    """(seconds, particle-steps/s) of the time loop over every part of a run: a run stopped
+    by a signal and resumed from its checkpoint logs a ``done:`` line for each part."""
+    parts = re.findall(r"done: ([\d,]+) steps in ([\d.]+) s \(([\d.e+]+) particle-steps/s",
+                       log)
+    if not parts:
+        return loop_rate(log)       # its error names the log
+    seconds = sum(float(t) for _, t, _ in parts)
+    work = sum(float(t) * float(r) for _, t, r in parts)
+    return seconds, work / seconds
+
+
 def _scene(name: str, lx: float, ly: float, top: float, gravity, steps: int, sources,
            snapshots: int) -> dict:
     """Silbert et al.'s law and units in a cell periodic along x and y, over a floor."""
@@ -149,6 +161,9 @@ def write_flow(folder: Path, angle: float, end: float, lx: float, ly: float,
     # the settled bed's contacts overlap by up to a few 1e-3 of a radius (the weight of ~20
     # layers on kn), which the initial check would take for a bad input
     scene["checks"] = {"max_initial_overlap": 0.02}
+    # a long approach to a steady flow: resumable (`demflow resume`, also with --steps to
+    # run it further), and a SIGTERM keeps what has been run
+    scene["output"]["checkpoints"] = {"every": max(steps // 20, 1), "keep": 2}
     (folder / "silbert.yaml").write_text(yaml.safe_dump(scene, sort_keys=False))
     return {"base": int(below.sum()), "bed": int((~below).sum()), "steps": steps,
             "base_top": float(x[below, 2].max()) + 0.5}
@@ -244,7 +259,7 @@ def main():
     if not args.analyse:
         run("silbert.yaml", "run")
     log = (WORK / "run" / "log.txt").read_text()
-    seconds, rate = loop_rate(log)
+    seconds, rate = loop_time(log)
     thermo = np.array([[float(t), float(k)] for t, k in re.findall(
         r"^thermo:\s+[\d,]+\s+([\d.e+-]+)\s+([-\d.e+]+)", log, re.M)])
     ke = thermo[:, 1]
