@@ -146,7 +146,7 @@ def row(label, r) -> str:
 
 
 def report(res, args) -> str:
-    lines = [header(command_line()), "", f"GPU: {res.get('gpu', 'unknown')}", ""]
+    lines = [header(command_line()), "", f"GPU: {res.get('card', 'unknown')}", ""]
     if "settle" in res:
         s = res["settle"]
         lines += [f"Settling on the GPU: {args.cells}^3 spheres, {s['steps']:,} steps in "

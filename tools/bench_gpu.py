@@ -151,7 +151,7 @@ def throughput(r) -> str:
 
 
 def report(res, args) -> str:
-    lines = [header(command_line()), "", f"GPU: {res.get('gpu', 'unknown')}", ""]
+    lines = [header(command_line()), "", f"GPU: {res.get('card', 'unknown')}", ""]
     if "single" in res:
         lines += ["## One GPU, configs/packing1m.yaml (1,000,188 particles)", "",
                   "| precision | steps | loop (s) | particle-steps/s | set-up + JIT (s) | "
@@ -203,7 +203,7 @@ def report(res, args) -> str:
 
 def run_parts(out: Path, name: str, parts: dict, args, report) -> dict:
     """Run the parts named in ``args.parts`` (each ``parts[name](work, args)``) in order,
-    keeping the results, with the GPU's name, in OUT/name.json (results of earlier calls
+    keeping the results, with the GPU's name (key card), in OUT/name.json (results of earlier calls
     stay) and ``report(results, args)`` in OUT/name.md after each part."""
     work = out / "work"
     work.mkdir(parents=True, exist_ok=True)
@@ -211,7 +211,7 @@ def run_parts(out: Path, name: str, parts: dict, args, report) -> dict:
     res = json.loads(res_path.read_text()) if res_path.exists() else {}
     smi = shutil.which("nvidia-smi")
     if smi:
-        res["gpu"] = subprocess.run([smi, "-L"], capture_output=True, text=True).stdout.strip()
+        res["card"] = subprocess.run([smi, "-L"], capture_output=True, text=True).stdout.strip()
     for part in args.parts.split(","):
         res[part] = parts[part](work, args)
         res_path.write_text(json.dumps(res, indent=1))
