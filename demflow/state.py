@@ -181,6 +181,11 @@ class NeighbourList:
     # ghost, else the row's end (a ghost's pair is computed on both ranks)
     compute_end: np.ndarray | None = None
     n_pairs: int = 0
+    # the pair buffer in the gather's order: row i's higher-id entries own buffer rows
+    # buffer_base[i] on, and computing entry k writes row buffer_slot[k]
+    # (cells.buffer_slots); None where no two-pass kernel runs on the list
+    buffer_base: np.ndarray | None = None
+    buffer_slot: np.ndarray | None = None
     # the CPU two-pass kernel keeps one spring per pair, in row slot[k] of ``spring`` (the
     # lower-id particle's view, as both entries of a pair hold it otherwise): half the memory
     # and traffic of a copy per entry; entry_springs() lays them out per entry
@@ -214,10 +219,11 @@ class NeighbourList:
 
 @dataclass
 class PairBuffer:
-    """Pair results of the CPU two-pass contact kernel, one row of 6 per pair: the force on
-    the lower-id particle (N) and its torque (N m), contiguous so that the gather reads one
-    48-byte row per contact (the higher-id side is summed where the pair is computed).
-    Scratch of one step: each list build allocates it for its pairs, none per step."""
+    """Pair results of the CPU two-pass contact kernel, one row of 6 per pair that a
+    particle of this rank sums in the gather: the force on the lower-id particle (N) and its
+    torque (N m), in the gather's order (cells.buffer_slots), so that the gather reads the
+    buffer front to back (the higher-id side is summed where the pair is computed). Scratch of
+    one step: each list build allocates it for its pairs, none per step."""
 
     rows: np.ndarray
 

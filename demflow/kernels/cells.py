@@ -243,6 +243,34 @@ def _share_slots(n_rows, gid, offsets, nbr, nbr_gid, slot):
             slot[k] = slot[rows.entry_of(j, gi, offsets, nbr_gid)]
 
 
+def buffer_slots(n_rows, gid, offsets, split, nbr, nbr_gid, buffer_base, buffer_slot) -> int:
+    """The pair buffer laid out in the order the gather reads it: row i's entries with a
+    higher-id partner, split[i] to its end, own buffer rows buffer_base[i] on, one each in
+    list order (buffer_base: n_rows + 1, set here), so that cpu.gather_pass reads the buffer
+    front to back. buffer_slot[k]: the buffer row that computing entry k writes (the
+    partner's entry of the pair, or k's own for a pair with a higher-id ghost); unset at an
+    entry that stores nothing (a lower-id ghost's). Returns the number of buffer rows."""
+    buffer_base[0] = 0
+    np.cumsum(offsets[1:n_rows + 1] - split[:n_rows], out=buffer_base[1:n_rows + 1])
+    _buffer_slots(n_rows, gid, offsets, split, nbr, nbr_gid, buffer_base, buffer_slot)
+    return int(buffer_base[n_rows])
+
+
+@parallel_kernel
+def _buffer_slots(n_rows, gid, offsets, split, nbr, nbr_gid, buffer_base, buffer_slot):
+    for i in prange(n_rows):
+        gi = gid[i]
+        mid = split[i]
+        for k in range(offsets[i], offsets[i + 1]):
+            j = nbr[k]
+            if k >= mid:
+                if j >= n_rows:        # a higher-id ghost: i computes and stores its side
+                    buffer_slot[k] = buffer_base[i] + (k - mid)
+            elif j < n_rows:           # i computes the pair, j's side goes to j's entry
+                e = rows.entry_of(j, gi, offsets, nbr_gid)
+                buffer_slot[k] = buffer_base[j] + (e - split[j])
+
+
 def pair_slots(n_rows, gid, offsets, nbr, nbr_gid, slot) -> int:
     """:func:`slots_from_counts` for a list given without its splits and counts."""
     split = row_splits(n_rows, gid, offsets, nbr_gid)

@@ -58,13 +58,16 @@ _GHOSTS = -1
 
 @parallel_kernel
 def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, compute_end, ghosts, nbr,
-              slot, e_tab, g_tab, prm, opt, spring, pair_buf, touching, status, force, torque):
+              slot, buffer_slot, e_tab, g_tab, prm, opt, spring, pair_buf, touching, status,
+              force, torque):
     """Pass 1 of ``two_pass``: every pair once, at its computing entry k (the higher-id
     particle's, or the owned side of a pair with a ghost). Row i's entries below split[i]
     (its lower-id partners) come first in its ascending-id sum, so i adds its own side of
     those pairs at once and writes the partial sum to force[i], torque[i] (N, N m; overwritten:
     contacts are the first force stage). The lower-id particle's side (its force and torque)
-    goes to buffer row slot[k], for :func:`gather_pass` to add in its turn; so does i's own
+    goes to buffer row buffer_slot[k], for :func:`gather_pass` to add in its turn (the
+    buffer is in the gather's order: this pass writes it scattered, the gather reads it in
+    order, which cost less than the other way round on the chute); so does i's own
     side of a pair with a higher-id ghost, which comes after. A pair out of contact stores
     zeros, so that the gather adds it without a test: x + 0.0 is x for every partial sum
     (which starts at +0.0 and so is never -0.0); a skipped term leaves i's sum as x - 0.0
@@ -97,6 +100,7 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, compute_e
             if higher and j < n_rows:
                 continue  # computed by j
             s = np.uint64(slot[k])
+            b_row = np.uint64(buffer_slot[k])
             if higher:
                 a = np.uint64(i)
                 b = np.uint64(j)
@@ -119,8 +123,10 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, compute_e
                 # stores are saved (a new list flags every entry, see ContactSearch)
                 if touching[k]:
                     _clear_pair(k, s, history, spring, touching)
+                    if not (higher or j < n_rows):
+                        continue  # a lower-id ghost's side is stored nowhere
                     for c in range(6):
-                        pair_buf[s, c] = 0.0
+                        pair_buf[b_row, c] = 0.0
                 continue
             sx = 0.0
             sy = 0.0
@@ -146,12 +152,12 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, compute_e
                 tz += res[8]
                 if j >= n_rows:
                     continue  # the ghost's side is its own rank's
-            pair_buf[s, 0] = res[0]
-            pair_buf[s, 1] = res[1]
-            pair_buf[s, 2] = res[2]
-            pair_buf[s, 3] = res[3]
-            pair_buf[s, 4] = res[4]
-            pair_buf[s, 5] = res[5]
+            pair_buf[b_row, 0] = res[0]
+            pair_buf[b_row, 1] = res[1]
+            pair_buf[b_row, 2] = res[2]
+            pair_buf[b_row, 3] = res[3]
+            pair_buf[b_row, 4] = res[4]
+            pair_buf[b_row, 5] = res[5]
         force[i, 0] = fx
         force[i, 1] = fy
         force[i, 2] = fz
@@ -161,11 +167,12 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, compute_e
 
 
 @parallel_kernel
-def gather_pass(n_rows, offsets, split, slot, pair_buf, force, torque):
+def gather_pass(n_rows, offsets, split, buffer_base, pair_buf, force, torque):
     """Pass 2 of ``two_pass``: each particle continues its sum from :func:`pair_pass` with
     its higher-id partners, in ascending id: each adds the pair force on the lower-id
-    particle and its torque, as stored in buffer row slot[k] (zeros out of contact). The
-    pass reads the slots and one 48-byte row of its higher-id half of the entries only. See
+    particle and its torque (zeros out of contact), which row i's higher-id entries find in
+    buffer rows buffer_base[i] on, in order (cells.buffer_slots): the pass reads the buffer
+    front to back, 48 bytes per entry of the rows' higher-id halves. See
     rows.gather_pass_row (the GPU's form, summing a row's every entry)."""
     for i in prange(n_rows):
         mid = split[i]
@@ -178,8 +185,9 @@ def gather_pass(n_rows, offsets, split, slot, pair_buf, force, torque):
         tx = torque[i, 0]
         ty = torque[i, 1]
         tz = torque[i, 2]
+        base = buffer_base[i] - mid
         for k in range(mid, end):
-            s = slot[k]
+            s = np.uint64(base + k)
             fx += pair_buf[s, 0]
             fy += pair_buf[s, 1]
             fz += pair_buf[s, 2]

@@ -47,9 +47,9 @@ class ContactForces(Stage):
                 raise RuntimeError("ghosts in a run without ghosts: its pair pass skips them")
             self.pair_pass(nl.n_rows, p.gid, p.x, p.v, p.omega, p.radius, p.mass, p.material,
                            nl.offsets, nl.split, nl.compute_end, p.n_ghost > 0, nl.nbr,
-                           nl.slot, t.e_star, t.g_star, self.prm, opt, nl.spring, pb.rows,
-                           nl.touching, state.status, p.force, p.torque)
-            cpu.gather_pass(nl.n_rows, nl.offsets, nl.split, nl.slot, pb.rows, p.force,
+                           nl.slot, nl.buffer_slot, t.e_star, t.g_star, self.prm, opt,
+                           nl.spring, pb.rows, nl.touching, state.status, p.force, p.torque)
+            cpu.gather_pass(nl.n_rows, nl.offsets, nl.split, nl.buffer_base, pb.rows, p.force,
                             p.torque)
         else:
             cpu.gather_contacts(nl.n_rows, p.gid, p.x, p.v, p.omega, p.radius, p.mass, p.material,

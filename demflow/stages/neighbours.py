@@ -202,10 +202,15 @@ class ContactSearch(Stage):
             # a row computes its lower-id partners' pairs and those of its higher-id ghosts:
             # where it has none of the latter, the pair pass stops at the split
             compute_end = np.where(n_comp == split - offsets[:-1], split, offsets[1:])
+            buffer_base = np.empty(n + 1, dtype=np.int64)
+            buffer_slot = np.empty(m, dtype=np.int32)
+            n_buffer = cells.buffer_slots(n, p.gid, offsets, split, nbr, nbr_gid, buffer_base,
+                                          buffer_slot)
             nl = NeighbourList(offsets, nbr, nbr_gid, mirror, touching, spring, n, self.skin,
                                slot=slot, n_pairs=n_pairs, split=split, pair_springs=True,
-                               compute_end=compute_end)
-            state.pairs = PairBuffer.sized(n_pairs, p.real)
+                               compute_end=compute_end, buffer_base=buffer_base,
+                               buffer_slot=buffer_slot)
+            state.pairs = PairBuffer.sized(n_buffer, p.real)
         else:
             touching = np.zeros(m, dtype=np.int8)
             spring = np.zeros((m if ctx.history else 0, 3), dtype=p.real)
