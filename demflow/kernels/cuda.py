@@ -73,6 +73,30 @@ def blocks(n: int, threads: int = THREADS) -> int:
     return max(1, (n + threads - 1) // threads)
 
 
+@cuda.jit(device=True)
+def _block_max(value):
+    """The largest of the values of a block of THREADS threads (a NaN wins, so that the
+    atomic after it sees the NaN), valid in thread 0; every thread of the block must call it.
+    A tree in shared memory, so that a kernel makes one atomic per block, not one per
+    thread: a float atomic max is a compare-and-swap loop, and a million threads on one
+    address serialise (verlet_first took 0.37 ms a step on an H100 for 1M particles, most of
+    the step's integration)."""
+    buf = cuda.shared.array(THREADS, np.float64)
+    t = cuda.threadIdx.x
+    cuda.syncthreads()            # the buffer is shared with the block's last call
+    buf[t] = value
+    cuda.syncthreads()
+    s = THREADS // 2
+    while s > 0:
+        if t < s:
+            u = buf[t + s]
+            if u > buf[t] or u != u:
+                buf[t] = u
+        cuda.syncthreads()
+        s //= 2
+    return buf[0]
+
+
 # --- prefix sum -----------------------------------------------------------------------------
 
 @cuda.jit(cache=True)
@@ -154,11 +178,18 @@ def exclusive_scan(src, n: int, dst=None):
 def bounds(n, x, out):
     """out[0:3] = min, out[3:6] = max of the first n positions (out preset to +-inf)."""
     i = cuda.grid(1)
-    if i < n:
-        for d in range(3):
-            v = float(x[i, d])        # the bounds are float64 whatever the precision
-            cuda.atomic.min(out, d, v)
-            cuda.atomic.max(out, 3 + d, v)
+    for d in range(3):
+        lo = math.inf
+        hi = -math.inf
+        if i < n:
+            lo = float(x[i, d])        # the bounds are float64 whatever the precision
+            hi = lo
+        # the block's extremes first: one atomic per block (_block_max)
+        lo = -_block_max(-lo)
+        hi = _block_max(hi)
+        if cuda.threadIdx.x == 0:
+            cuda.atomic.min(out, d, lo)
+            cuda.atomic.max(out, 3 + d, hi)
 
 
 @cuda.jit(cache=True)
@@ -397,21 +428,22 @@ def verlet_first(n, x, v, w, force, torque, inv_mass, inv_inertia, dt, rotate, x
     """v += F/m dt/2, x += v dt (rounded to the periodic quantum along a periodic axis),
     omega += T/I dt/2; moved[0] = max |x - x_ref|^2 (m^2)."""
     i = cuda.grid(1)
-    if i >= n:
-        return
-    half = 0.5 * dt
-    a = half * inv_mass[i]
     d2 = 0.0
-    for d in range(3):
-        v[i, d] += a * force[i, d]
-        x[i, d] += _on_quantum(dt * v[i, d], quantum[d])
-        e = x[i, d] - x_ref[i, d]
-        d2 += e * e
-    cuda.atomic.max(moved, 0, d2)
-    if rotate:
-        b = half * inv_inertia[i]
+    if i < n:
+        half = 0.5 * dt
+        a = half * inv_mass[i]
         for d in range(3):
-            w[i, d] += b * torque[i, d]
+            v[i, d] += a * force[i, d]
+            x[i, d] += _on_quantum(dt * v[i, d], quantum[d])
+            e = x[i, d] - x_ref[i, d]
+            d2 += e * e
+        if rotate:
+            b = half * inv_inertia[i]
+            for d in range(3):
+                w[i, d] += b * torque[i, d]
+    top = _block_max(d2)          # every thread of the block takes part
+    if cuda.threadIdx.x == 0:
+        cuda.atomic.max(moved, 0, top)
 
 
 @cuda.jit(cache=True)
@@ -469,9 +501,16 @@ def guard_scan(n, x, v, w, radius, gid, lo, hi, geo, offsets, nbr, nbr_gid,
     """out[0] = max code (1 non-finite, 2 outside the domain; as floats), out[1] = largest
     overlap over the smaller radius (:func:`demflow.kernels.rows.guard_row`)."""
     i = cuda.grid(1)
+    c = 0.0
+    best = 0.0
     if i < n:
-        c, best = _guard_row(i, x, v, w, radius, gid, lo, hi, geo, offsets,
-                             nbr, nbr_gid)
-        if c > 0:
-            cuda.atomic.max(out, 0, float(c))
+        code, best = _guard_row(i, x, v, w, radius, gid, lo, hi, geo, offsets,
+                                nbr, nbr_gid)
+        c = float(code)
+    # one atomic per block (_block_max); every thread of the block takes part
+    c = _block_max(c)
+    best = _block_max(best)
+    if cuda.threadIdx.x == 0:
+        if c > 0.0:
+            cuda.atomic.max(out, 0, c)
         cuda.atomic.max(out, 1, best)

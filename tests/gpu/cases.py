@@ -217,6 +217,37 @@ def case_scan():
     return ok
 
 
+def case_reductions():
+    """The kernels that reduce over particles (one atomic per block after a tree in shared
+    memory) against numpy: the bounds of the positions, the largest squared drift of the
+    first Verlet half, for sizes around the block size (a partial last block)."""
+    from numba import cuda
+
+    from demflow.kernels import cuda as k
+
+    rng = np.random.default_rng(3)
+    res = {}
+    for n in (1, k.THREADS - 1, k.THREADS, 2 * k.THREADS + 5):
+        x = rng.uniform(-2.0, 3.0, size=(n, 3))
+        box = cuda.to_device(np.array([np.inf] * 3 + [-np.inf] * 3))
+        k.bounds[k.blocks(n), k.THREADS](n, cuda.to_device(x), box)
+        want = np.concatenate([x.min(axis=0), x.max(axis=0)])
+        res[f"bounds {n}"] = bool(np.array_equal(box.copy_to_host(), want))
+        # v = F = 0, so that x stays put and the drift is x - x_ref exactly
+        x_ref = x + rng.uniform(-0.1, 0.1, size=(n, 3))
+        zeros = np.zeros((n, 3))
+        moved = cuda.to_device(np.zeros(1))
+        k.verlet_first[k.blocks(n), k.THREADS](
+            n, cuda.to_device(x), cuda.to_device(zeros), cuda.to_device(zeros),
+            cuda.to_device(zeros), cuda.to_device(zeros), cuda.to_device(np.ones(n)),
+            cuda.to_device(np.ones(n)), 1e-3, True, cuda.to_device(x_ref),
+            cuda.to_device(np.zeros(3)), moved)
+        e = x - x_ref
+        d2 = (e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1]) + e[:, 2] * e[:, 2]
+        res[f"drift {n}"] = bool(abs(moved.copy_to_host()[0] - d2.max()) <= 1e-15 * d2.max())
+    return res
+
+
 def case_neighbours():
     """The device neighbour list of a polydisperse packing against brute force."""
     from demflow.kernels.cells import brute_force_neighbours

@@ -59,6 +59,11 @@ def test_device_prefix_sum_equals_numpy():
     assert all(case("scan").values())
 
 
+def test_block_reductions_equal_numpy():
+    r = case("reductions")
+    assert all(r.values()), [k for k, ok in r.items() if not ok]
+
+
 def test_device_neighbour_list_equals_brute_force():
     r = case("neighbours")
     assert r["entries"] > 60, "the case must have neighbours to compare"
