@@ -160,6 +160,20 @@ def report(res, args) -> str:
         lines.append(row("GPU float64, 2x2 tiles", res["big"]))
     if "cpu" in res:
         lines.append(row(f"CPU {args.cpu_threads} threads float64", res["cpu"]))
+    runs = [(f"GPU {p}", r) for p, r in res.get("gpu", {}).items()]
+    runs += [("GPU float64, 2x2 tiles", res["big"])] if "big" in res else []
+    runs += [(f"CPU {args.cpu_threads} threads", res["cpu"])] if "cpu" in res else []
+    runs = [(label, r) for label, r in runs if r.get("stages")]
+    if runs:
+        keys = sorted({k for _, r in runs for k in r["stages"]},
+                      key=lambda k: -max(r["stages"].get(k, 0.0) for _, r in runs))
+        lines += ["", "Time per step in each stage (ms; list builds in the loop in brackets):", "",
+                  "| stage | " + " | ".join(f"{label} ({r.get('builds', '?')})"
+                                          for label, r in runs) + " |",
+                  "|---|" + "---|" * len(runs)]
+        for k in keys:
+            lines.append(f"| {k} | " + " | ".join(
+                f"{1e3 * r['stages'].get(k, 0.0) / r['steps']:.3f}" for _, r in runs) + " |")
     if "cpu" in res and "gpu" in res:
         lines += ["", f"GPU float64 / CPU rank of {args.cpu_threads} threads: "
                   f"{res['gpu']['float64']['rate'] / res['cpu']['rate']:.1f}x."]

@@ -57,6 +57,13 @@ def parse(log: str) -> dict:
     if d:
         out.update(state_bytes_per_particle=int(d.group(1)), device_used_mib=int(d.group(2)),
                    device_total_mib=int(d.group(3)))
+    # the run's time per stage (s), rank 0's where several ranks ran
+    table = log[log.find("time per stage in the time loop:"):]
+    out["stages"] = {k: float(v) for k, v in
+                     re.findall(r"^  (\w[\w ]*?)\s+([\d.]+) s", table, re.M)[:20]}
+    b = re.search(r"([\d,]+) neighbour-list builds", log)
+    if b:
+        out["builds"] = int(b.group(1).replace(",", ""))
     return out
 
 
