@@ -2,7 +2,8 @@
 one CPU rank of many threads on the same bed, and the bed tiled to four times its size.
 
     python tools/bench_dense_gpu.py --out DIR [--cells 100] [--settle-time 0.8]
-        [--steps 2000] [--cpu-steps 100] [--cpu-threads 16] [--parts settle,gpu,big,cpu]
+        [--steps 2000] [--cpu-steps 100] [--cpu-threads 16] [--thermo N]
+        [--parts settle,gpu,big,cpu]
 
 settle: a lattice of cells^3 spheres (0.9 of a cell edge) fills a closed 1 m box and is
 dropped with random speeds under gravity, with strong damping (e = 0.2) and low friction
@@ -56,7 +57,7 @@ def settle_scene(cells: int, seconds: float) -> dict:
     }
 
 
-def bench_scene(bed: Path, hi, precision: str) -> dict:
+def bench_scene(bed: Path, hi, precision: str, thermo: int | None = None) -> dict:
     return {
         "name": "dense",
         "domain": {"lo": [0, 0, 0], "hi": list(hi)},
@@ -69,6 +70,9 @@ def bench_scene(bed: Path, hi, precision: str) -> dict:
         # a settled bed carries its weight on overlaps of a few percent of a radius
         "checks": {"max_initial_overlap": 0.2},
         "particles": [{"file": {"path": str(bed.resolve()), "material": "p"}}],
+        # thermo lines every ``thermo`` steps (None: demflow's default, a tenth of the run); a
+        # GPU rank copies its state to the host for each line
+        "output": {"thermo": thermo},
     }
 
 
@@ -118,8 +122,8 @@ def timed(work, name, scene, steps, device, threads=None):
 
 
 def part_gpu(work, args):
-    return {p: timed(work, f"gpu-{p}", bench_scene(bed_path(work), (1, 1, 1), p), args.steps,
-                     args.device) for p in ("float64", "float32")}
+    return {p: timed(work, f"gpu-{p}", bench_scene(bed_path(work), (1, 1, 1), p, args.thermo),
+                     args.steps, args.device) for p in ("float64", "float32")}
 
 
 def part_big(work, args):
@@ -129,12 +133,13 @@ def part_big(work, args):
         g["x"] = np.concatenate([x + np.array(s) for s in shifts])
         for k in ("v", "omega", "radius"):
             g[k] = np.concatenate([f[k][:]] * len(shifts))
-    return timed(work, "big-float64", bench_scene(work / "bed4.h5", (2, 2, 1), "float64"),
+    return timed(work, "big-float64", bench_scene(work / "bed4.h5", (2, 2, 1), "float64",
+                                                  args.thermo),
                  max(args.steps // 4, 100), args.device)
 
 
 def part_cpu(work, args):
-    scene = bench_scene(bed_path(work), (1, 1, 1), "float64")
+    scene = bench_scene(bed_path(work), (1, 1, 1), "float64", args.thermo)
     timed(work, "cpu-warm", scene, 3, "cpu", args.cpu_threads)      # compiles the kernels
     return timed(work, "cpu-float64", scene, args.cpu_steps, "cpu", args.cpu_threads)
 
@@ -189,6 +194,8 @@ def main():
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--cpu-steps", type=int, default=100)
     ap.add_argument("--cpu-threads", type=int, default=16)
+    ap.add_argument("--thermo", type=int, default=None,
+                    help="steps between thermo lines (default: a tenth of the run)")
     ap.add_argument("--device", default="cuda", help="cuda; cpu for a dry run of the script")
     args = ap.parse_args()
     parts = {"settle": part_settle, "gpu": part_gpu, "big": part_big, "cpu": part_cpu}
