@@ -63,8 +63,8 @@ def _make_stage(cls, scene: Scene):
     if cls is Checkpoint:
         c = scene.output.checkpoints
         return Checkpoint(c.every, c.keep)
-    if cls is Thermo:
-        return Thermo(scene.output.thermo)
+    if issubclass(cls, Thermo):
+        return cls(scene.output.thermo)
     return cls()
 
 

@@ -20,6 +20,7 @@ from .guards import Guards, raise_agreed
 from .integrate import IntegrateFinal, IntegrateFirst
 from .neighbours import ContactSearch, HistoryRemap, RebuildCheck
 from .periodic import PeriodicWrap
+from .thermo import Thermo
 from .walls import Gravity, Walls
 
 
@@ -353,6 +354,43 @@ class CudaOutlets(Outlets):
         host_changed(state)
 
 
+class CudaThermo(Thermo):
+    """A thermo line's terms computed on the device (kernels/cuda.py's thermo_rows, summed
+    by a device reduction, and the guards' scan for the largest overlap), so that a line
+    does not copy the state to the host: a whole download (about 1.6 kB per particle of a
+    dense bed, with its neighbour list) made the default ten lines of a 500-step run of 4M
+    particles on an H100 take 20 s of its 32 s. The energies are summed in another order
+    than the CPU's (they agree to rounding); the contacts and the overlap are the same."""
+
+    device_aware = True
+
+    def local_terms(self, state, ctx):
+        d = state.device
+        if d is None or not d.device_dirty or d.neighbours is None:
+            return Thermo.local_terms(self, state, ctx)
+        n = d.n_owned
+        if n == 0:
+            return 0.0, 0.0, 0, 0.0
+        a, nl = d.arrays, d.neighbours
+        if getattr(self, "d_terms", None) is None or self.d_terms.shape[1] < n:
+            self.d_terms = cuda.device_array((3, int(n * 1.25) + 16), dtype=np.float64)
+            self.d_lo = cuda.to_device(self.scan.lo)
+            self.d_hi = cuda.to_device(self.scan.hi)
+            self.d_guard = cuda.device_array(2, dtype=np.float64)
+        t = self.d_terms
+        k.thermo_rows[k.blocks(n), k.THREADS](n, a["mass"], a["radius"], a["x"], a["v"],
+                                              a["omega"], a["gid"], nl.offsets, nl.nbr,
+                                              nl.nbr_gid, t)
+        ke_t, ke_r, c = (float(_device_sum(t[r, :n])) for r in range(3))
+        self.d_guard.copy_to_device(d.zeros)
+        k.guard_scan[k.blocks(n), k.THREADS](n, a["x"], a["v"], a["omega"], a["radius"],
+                                             a["gid"], self.d_lo, self.d_hi, d.geo, nl.offsets,
+                                             nl.nbr, nl.nbr_gid, self.d_guard)
+        worst = float(self.d_guard.copy_to_host()[1])
+        return ke_t, ke_r, int(round(c)), worst
+
+
 CUDA_STAGES = {cls.key: cls for cls in (
     CudaIntegrateFirst, CudaRebuildCheck, CudaPeriodicWrap, CudaContactSearch, CudaHistoryRemap,
-    CudaContactForces, CudaWalls, CudaGravity, CudaIntegrateFinal, CudaGuards, CudaOutlets)}
+    CudaContactForces, CudaWalls, CudaGravity, CudaIntegrateFinal, CudaGuards, CudaOutlets,
+    CudaThermo)}

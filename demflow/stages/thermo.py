@@ -8,13 +8,15 @@ E_kin = sum 1/2 m v^2 and sum 1/2 I omega^2 over all particles; contacts counts 
 touching particle pair once; max overlap is the largest overlap of a pair or with a wall, as
 a fraction of the smaller radius (the guards' measure); lambda = (L_max - L_avg)/L_max is the
 imbalance of the ranks' loads (MPI); particle-steps/s is the rate since the previous line.
-The numbers are reduced over all ranks (collective); rank 0 prints them. A GPU rank copies
-its state to the host for a line, as for a snapshot (ten times in a run by default).
+The numbers are reduced over all ranks (collective); rank 0 prints them. A GPU rank
+computes its terms on the device (stages/cuda.py's CudaThermo): its state stays there.
 """
 
 from __future__ import annotations
 
 import time
+
+import numpy as np
 
 from ..pipeline import Periodic, Stage
 
@@ -55,6 +57,7 @@ class Thermo(Stage):
         # the default interval: a tenth of the steps this run makes (known at setup)
         self.trigger.period = self.every or max(1, (ctx.last_step - state.step) // 10)
         self.scan = StateScan(ctx)
+        self.no_gravity = np.zeros(3)        # the line has no potential energy
         self.mpi = ctx.size > 1
         self.last = (state.step, time.perf_counter())
         self.header_done = False
@@ -67,18 +70,31 @@ class Thermo(Stage):
         warm(state, ctx)
         self.scan.warm(state, ctx)
 
-    def values(self, state, ctx) -> dict:
-        """The line's numbers (collective under MPI)."""
-        from ..diagnostics import totals
+    def local_terms(self, state, ctx) -> tuple[float, float, int, float]:
+        """This rank's (E_kin trans (J), E_kin rot (J), touching pairs, largest overlap over
+        the smaller radius), from the host arrays."""
+        from ..diagnostics import pair_contacts
+        from ..kernels import cpu
 
-        sums = totals(state, ctx)
         p = state.particles
+        ke_t, ke_r, _ = cpu.body_energies(p.n_owned, p.mass, p.radius, p.x, p.v, p.omega,
+                                          self.no_gravity)
         self.scan.failure(state, ctx)        # fills the overlap ratios of the owned rows
         worst = float(self.scan.ratio[:p.n_owned].max()) if p.n_owned else 0.0
+        return float(ke_t), float(ke_r), pair_contacts(state), worst
+
+    def values(self, state, ctx) -> dict:
+        """The line's numbers (collective under MPI: the same two reductions on every rank,
+        whatever its device)."""
+        ke_t, ke_r, contacts, worst = self.local_terms(state, ctx)
         if self.mpi:
             from mpi4py import MPI
 
+            ke_t, ke_r, c = ctx.comm.allreduce(np.array([ke_t, ke_r, float(contacts)]),
+                                               op=MPI.SUM)
+            contacts = int(c)
             worst = ctx.comm.allreduce(worst, op=MPI.MAX)
+        sums = {"ke_trans": float(ke_t), "ke_rot": float(ke_r), "contacts": int(contacts)}
         step0, t0 = self.last
         now = time.perf_counter()
         rate = (state.step - step0) * ctx.n_particles / (now - t0) if now > t0 else 0.0

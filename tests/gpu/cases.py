@@ -217,6 +217,22 @@ def case_scan():
     return ok
 
 
+def case_thermo():
+    """A thermo line's terms computed on the device (CudaThermo) against the host's, on one
+    state (a frictional bed in contact after STEPS steps on the GPU): the energies to
+    rounding, the contacts and the largest overlap."""
+    sim = make_sim(scene(), device="cuda")
+    sim.run(STEPS)                   # ends with the host arrays current
+    state, ctx = sim.state, sim.ctx
+    thermo = sim.pipeline["thermo"]
+    host = thermo.local_terms(state, ctx)
+    state.device.device_dirty = True     # the device holds the same state: its own terms
+    dev = thermo.local_terms(state, ctx)
+    downloads = state.device.downloads
+    return {"host": list(host), "device": list(dev), "stage": type(thermo).__name__,
+            "downloads_during": state.device.downloads - downloads}
+
+
 def case_reductions():
     """The kernels that reduce over particles (one atomic per block after a tree in shared
     memory) against numpy: the bounds of the positions, the largest squared drift of the

@@ -64,6 +64,19 @@ def test_block_reductions_equal_numpy():
     assert all(r.values()), [k for k, ok in r.items() if not ok]
 
 
+def test_thermo_terms_on_the_device_equal_the_host_terms():
+    """Tolerance: the device sums the energies in another order (and fuses multiply-adds):
+    a few ulps of each of ~50 terms, far below 1e-12 of the sum; counts and maxima exact
+    on the simulator, to the law's rounding (1e-12) on a GPU."""
+    r = case("thermo")
+    assert r["stage"] == "CudaThermo"
+    (ht, hr, hc, hw), (dt, dr, dc, dw) = r["host"], r["device"]
+    assert hc > 10, "the bed must be in contact for the count to mean something"
+    assert dc == hc
+    assert abs(dt - ht) <= 1e-12 * ht and abs(dr - hr) <= 1e-12 * max(hr, 1e-300)
+    assert hw > 0 and abs(dw - hw) <= 1e-12 * hw
+
+
 def test_device_neighbour_list_equals_brute_force():
     r = case("neighbours")
     assert r["entries"] > 60, "the case must have neighbours to compare"
