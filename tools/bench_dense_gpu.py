@@ -2,7 +2,7 @@
 one CPU rank of many threads on the same bed, and the bed tiled to four times its size.
 
     python tools/bench_dense_gpu.py --out DIR [--cells 100] [--settle-time 0.8]
-        [--steps 2000] [--cpu-steps 100] [--cpu-threads 16] [--thermo N]
+        [--steps 2000] [--cpu-steps 100] [--cpu-threads 16] [--thermo N] [--tile NX NY]
         [--parts settle,gpu,big,cpu]
 
 settle: a lattice of cells^3 spheres (0.9 of a cell edge) fills a closed 1 m box and is
@@ -12,6 +12,7 @@ its final checkpoint is the bed. gpu: the bed under the benchmark law (Hertz-Min
 e = 0.3, mu = 0.3, dt = 0.1 of the Rayleigh time, box walls, gravity), float64 and float32.
 big: the bed tiled 2 x 2 in x and y (a 2 m x 2 m x 1 m box; the tiles' faces lay on walls,
 so no sphere of one tile overlaps one of another), float64. cpu: the bed on one CPU rank.
+``--tile NX NY`` times a bed settled smaller (``--cells``) tiled so in the gpu part.
 
 Each run reports particle-steps/s of the time loop (set-up and JIT excluded), the contacts per
 particle at the end and the device memory per particle. Writes DIR/dense.json and
@@ -121,20 +122,30 @@ def timed(work, name, scene, steps, device, threads=None):
     return r
 
 
-def part_gpu(work, args):
-    return {p: timed(work, f"gpu-{p}", bench_scene(bed_path(work), (1, 1, 1), p, args.thermo),
-                     args.steps, args.device) for p in ("float64", "float32")}
-
-
-def part_big(work, args):
-    with h5py.File(bed_path(work)) as f, h5py.File(work / "bed4.h5", "w") as g:
+def tiled(work: Path, nx: int, ny: int) -> tuple[Path, tuple]:
+    """The bed tiled nx x ny in x and y (the tiles' faces lay on walls, so no sphere of one
+    tile overlaps one of another): its file and the domain's upper corner (m)."""
+    if (nx, ny) == (1, 1):
+        return bed_path(work), (1, 1, 1)
+    path = work / f"bed{nx}x{ny}.h5"
+    with h5py.File(bed_path(work)) as f, h5py.File(path, "w") as g:
         x = f["x"][:]
-        shifts = [(i, j, 0.0) for i in (0.0, 1.0) for j in (0.0, 1.0)]
+        shifts = [(float(i), float(j), 0.0) for i in range(nx) for j in range(ny)]
         g["x"] = np.concatenate([x + np.array(s) for s in shifts])
         for k in ("v", "omega", "radius"):
             g[k] = np.concatenate([f[k][:]] * len(shifts))
-    return timed(work, "big-float64", bench_scene(work / "bed4.h5", (2, 2, 1), "float64",
-                                                  args.thermo),
+    return path, (nx, ny, 1)
+
+
+def part_gpu(work, args):
+    bed, hi = tiled(work, *args.tile)
+    return {p: timed(work, f"gpu-{p}", bench_scene(bed, hi, p, args.thermo), args.steps,
+                     args.device) for p in ("float64", "float32")}
+
+
+def part_big(work, args):
+    bed, hi = tiled(work, 2 * args.tile[0], 2 * args.tile[1])
+    return timed(work, "big-float64", bench_scene(bed, hi, "float64", args.thermo),
                  max(args.steps // 4, 100), args.device)
 
 
@@ -194,6 +205,8 @@ def main():
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--cpu-steps", type=int, default=100)
     ap.add_argument("--cpu-threads", type=int, default=16)
+    ap.add_argument("--tile", type=int, nargs=2, default=[1, 1], metavar=("NX", "NY"),
+                    help="time the bed tiled NX x NY (big: twice that each way)")
     ap.add_argument("--thermo", type=int, default=None,
                     help="steps between thermo lines (default: a tenth of the run)")
     ap.add_argument("--device", default="cuda", help="cuda; cpu for a dry run of the script")
