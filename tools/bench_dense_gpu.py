@@ -13,6 +13,8 @@ e = 0.3, mu = 0.3, dt = 0.1 of the Rayleigh time, box walls, gravity), float64 a
 big: the bed tiled 2 x 2 in x and y (a 2 m x 2 m x 1 m box; the tiles' faces lay on walls,
 so no sphere of one tile overlaps one of another), float64. cpu: the bed on one CPU rank.
 ``--tile NX NY`` times a bed settled smaller (``--cells``) tiled so in the gpu part.
+profile (not in the default parts): Nsight Compute on a few steps of the float64 bed's kernels
+(OUT/ncu_dense.txt), after the gpu part.
 
 Each run reports particle-steps/s of the time loop (set-up and JIT excluded), the contacts per
 particle at the end and the device memory per particle. Writes DIR/dense.json and
@@ -155,6 +157,27 @@ def part_cpu(work, args):
     return timed(work, "cpu-float64", scene, args.cpu_steps, "cpu", args.cpu_threads)
 
 
+def part_profile(work, args):
+    """Nsight Compute's speed-of-light, occupancy and launch sections for a few steps' kernels
+    of the float64 bed (after the set-up's and the first steps' launches), written to
+    OUT/ncu_dense.txt; the gpu part writes the scene it profiles."""
+    import shutil
+    import subprocess
+
+    ncu = shutil.which("ncu") or next((str(p) for p in sorted(Path("/usr/local").glob(
+        "cuda*/bin/ncu"))), None)
+    if ncu is None:
+        return {"ncu": "not found"}
+    scene = work / "gpu-float64.yaml"
+    cmd = [ncu, "--launch-skip", "400", "--launch-count", "16", "--section", "SpeedOfLight",
+           "--section", "Occupancy", "--section", "LaunchStats", sys.executable, "-m",
+           "demflow", "run", str(scene), "--steps", "100", "--device", args.device, "--quiet",
+           "--overwrite", "--out", str(work / "profile")]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    (work.parent / "ncu_dense.txt").write_text(res.stdout + res.stderr)
+    return {"ncu": ncu, "returncode": res.returncode}
+
+
 def row(label, r) -> str:
     return (f"| {label} | {r['particles']:,} | {r['contacts_per_particle']:.2f} | "
             f"{r['steps']:,} | {r['seconds']:.2f} | {r['rate']:.3e} | "
@@ -211,7 +234,8 @@ def main():
                     help="steps between thermo lines (default: a tenth of the run)")
     ap.add_argument("--device", default="cuda", help="cuda; cpu for a dry run of the script")
     args = ap.parse_args()
-    parts = {"settle": part_settle, "gpu": part_gpu, "big": part_big, "cpu": part_cpu}
+    parts = {"settle": part_settle, "gpu": part_gpu, "big": part_big, "cpu": part_cpu,
+             "profile": part_profile}
     print(report(run_parts(Path(args.out), "dense", parts, args, report), args))
 
 
