@@ -39,6 +39,8 @@ from .rows import (O_CAP_TOTAL, O_CLIP, O_DAMP, O_HISTORY, O_LAW, O_UPDATE,  # n
 _pair = jit(rows.pair, inline=True)
 _overlap_pair = jit(rows.overlap_pair, inline=True)
 _clear_entry = jit(rows.clear_entry, inline=True)
+_kinetic_terms = jit(rows.kinetic_terms, inline=True)
+_overlapping_above = jit(rows.overlapping_above, inline=True)
 
 
 @jit(inline=True)
@@ -100,7 +102,6 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, compute_e
             if higher and j < n_rows:
                 continue  # computed by j
             s = np.uint64(slot[k])
-            b_row = np.uint64(buffer_slot[k])
             if higher:
                 a = np.uint64(i)
                 b = np.uint64(j)
@@ -125,6 +126,7 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, compute_e
                     _clear_pair(k, s, history, spring, touching)
                     if not (higher or j < n_rows):
                         continue  # a lower-id ghost's side is stored nowhere
+                    b_row = np.uint64(buffer_slot[k])
                     for c in range(6):
                         pair_buf[b_row, c] = 0.0
                 continue
@@ -152,6 +154,7 @@ def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, split, compute_e
                 tz += res[8]
                 if j >= n_rows:
                     continue  # the ghost's side is its own rank's
+            b_row = np.uint64(buffer_slot[k])
             pair_buf[b_row, 0] = res[0]
             pair_buf[b_row, 1] = res[1]
             pair_buf[b_row, 2] = res[2]
@@ -371,13 +374,7 @@ def count_overlapping(n_rows, gid, x, radius, offsets, nbr, nbr_gid):
     holds before any force pass (a resumed run's first snapshot) as after one."""
     c = 0
     for i in range(n_rows):
-        gi = gid[i]
-        for k in range(offsets[i], offsets[i + 1]):
-            if gi > nbr_gid[k]:
-                continue
-            r2, rsum = rows.separation_sq(i, nbr[k], x, radius)
-            if r2 < rsum * rsum and r2 != 0.0:
-                c += 1
+        c += _overlapping_above(i, gid, x, radius, offsets, nbr, nbr_gid)
     return c
 
 
@@ -519,15 +516,9 @@ def body_energies(n, mass, radius, x, v, w, g):
         m = np.float64(mass[i])
         if m < 0.0:
             continue
-        r = np.float64(radius[i])
-        vx = np.float64(v[i, 0])
-        vy = np.float64(v[i, 1])
-        vz = np.float64(v[i, 2])
-        wx = np.float64(w[i, 0])
-        wy = np.float64(w[i, 1])
-        wz = np.float64(w[i, 2])
-        ke_t += 0.5 * m * (vx * vx + vy * vy + vz * vz)
-        ke_r += 0.5 * (0.4 * m * r * r) * (wx * wx + wy * wy + wz * wz)
+        et, er = _kinetic_terms(i, mass, radius, v, w)
+        ke_t += et
+        ke_r += er
         pe -= m * (np.float64(x[i, 0]) * g[0] + np.float64(x[i, 1]) * g[1]
                    + np.float64(x[i, 2]) * g[2])
     return ke_t, ke_r, pe

@@ -67,7 +67,8 @@ _analytic_walls_row = _DEV["analytic_walls_row"]
 _guard_row = _DEV["guard_row"]
 _on_quantum = _DEV["on_quantum"]
 _leaving = _DEV["leaving"]
-_separation_sq = _DEV["separation_sq"]
+_kinetic_terms = _DEV["kinetic_terms"]
+_overlapping_above = _DEV["overlapping_above"]
 
 
 def blocks(n: int, threads: int = THREADS) -> int:
@@ -498,37 +499,17 @@ def copy_rows(n, src, dst):
 
 @cuda.jit(cache=True)
 def thermo_rows(n, mass, radius, x, v, w, gid, offsets, nbr, nbr_gid, out):
-    """Row i's terms of a thermo line, in float64: out[0, i] = 1/2 m v^2, out[1, i] =
-    1/2 I omega^2 with I = 2/5 m R^2 (J), out[2, i] = its overlapping pairs with a higher-id
-    partner -- the terms of cpu.body_energies and cpu.count_overlapping, summed by the
-    caller; a fixed particle (negative mass) counts no energy."""
+    """Row i's terms of a thermo line, in float64, for the caller to sum: out[0, i], out[1, i]
+    its kinetic energies (rows.kinetic_terms, J), out[2, i] its overlapping pairs with a
+    higher-id partner (rows.overlapping_above): the terms of cpu.body_energies and
+    cpu.count_overlapping."""
     i = cuda.grid(1)
     if i >= n:
         return
-    m = float(mass[i])
-    et = 0.0
-    er = 0.0
-    if m >= 0.0:
-        r = float(radius[i])
-        vx = float(v[i, 0])
-        vy = float(v[i, 1])
-        vz = float(v[i, 2])
-        wx = float(w[i, 0])
-        wy = float(w[i, 1])
-        wz = float(w[i, 2])
-        et = 0.5 * m * (vx * vx + vy * vy + vz * vz)
-        er = 0.5 * (0.4 * m * r * r) * (wx * wx + wy * wy + wz * wz)
-    c = 0
-    gi = gid[i]
-    for k in range(offsets[i], offsets[i + 1]):
-        if gi > nbr_gid[k]:
-            continue
-        r2, rs = _separation_sq(i, nbr[k], x, radius)
-        if r2 < rs * rs and r2 != 0.0:
-            c += 1
+    et, er = _kinetic_terms(i, mass, radius, v, w)
     out[0, i] = et
     out[1, i] = er
-    out[2, i] = c
+    out[2, i] = _overlapping_above(i, gid, x, radius, offsets, nbr, nbr_gid)
 
 
 # --- guards ---------------------------------------------------------------------------------

@@ -422,6 +422,37 @@ def guard_row(i, x, v, w, radius, gid, lo, hi, geo, offsets, nbr, nbr_gid):
     return c, best
 
 
+def kinetic_terms(i, mass, radius, v, w):
+    """(1/2 m v^2, 1/2 I omega^2) of row i with I = 2/5 m R^2 (J), in float64; none for a
+    fixed particle (negative mass), which does not move."""
+    m = np.float64(mass[i])
+    if m < 0.0:
+        return 0.0, 0.0
+    r = np.float64(radius[i])
+    vx = np.float64(v[i, 0])
+    vy = np.float64(v[i, 1])
+    vz = np.float64(v[i, 2])
+    wx = np.float64(w[i, 0])
+    wy = np.float64(w[i, 1])
+    wz = np.float64(w[i, 2])
+    return (0.5 * m * (vx * vx + vy * vy + vz * vz),
+            0.5 * (0.4 * m * r * r) * (wx * wx + wy * wy + wz * wz))
+
+
+def overlapping_above(i, gid, x, radius, offsets, nbr, nbr_gid):
+    """Row i's overlapping pairs with a higher-id partner (0 < |x_j - x_i|^2 < (R_i +
+    R_j)^2, the pair pass's own test): summed over the rows, each pair once."""
+    c = 0
+    gi = gid[i]
+    for k in range(offsets[i], offsets[i + 1]):
+        if gi > nbr_gid[k]:
+            continue
+        r2, rsum = separation_sq(i, nbr[k], x, radius)
+        if r2 < rsum * rsum and r2 != 0.0:
+            c += 1
+    return c
+
+
 def reduced_mass(ma, mb):
     """m* = m_a m_b / (m_a + m_b) (kg); where one partner is fixed (its mass negative:
     infinite in the law), the other's mass, as for a wall (and as LAMMPS' pair gran styles
@@ -493,5 +524,5 @@ def separation_sq(i, j, x, radius):
 ROW_FUNCTIONS = (cell_of, neighbours_of, sort_row, computed_pairs, entry_of, mirrors_of,
                  remap_row, overlapping, overlap_pair,
                  pair, clear_entry, pair_at_entry, pair_pass_row, gather_pass_row, gather_contacts_row,
-                 separation_sq, guard_row, on_quantum, on_quantum_inv, reduced_mass,
+                 separation_sq, kinetic_terms, overlapping_above, guard_row, on_quantum, on_quantum_inv, reduced_mass,
                  leaving)

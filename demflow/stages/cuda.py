@@ -299,24 +299,30 @@ class CudaIntegrateFinal(_OnDevice, IntegrateFinal):
         d.synchronize()
 
 
-class CudaGuards(_OnDevice, Guards):
+class _DeviceScan:
+    def device_scan(self, d, scan):
+        """(largest guard code, largest overlap over the smaller radius) of the owned rows
+        (at least one), by the guards' scan (a StateScan's bounds) on the device."""
+        if not hasattr(self, "d_lo"):
+            self.d_lo, self.d_hi = cuda.to_device(scan.lo), cuda.to_device(scan.hi)
+        a, nl, n = d.arrays, d.neighbours, d.n_owned
+        d.guard_out.copy_to_device(d.zeros)
+        k.guard_scan[k.blocks(n), k.THREADS](n, a["x"], a["v"], a["omega"], a["radius"],
+                                             a["gid"], self.d_lo, self.d_hi, d.geo,
+                                             nl.offsets, nl.nbr, nl.nbr_gid, d.guard_out)
+        return d.guard_out.copy_to_host(d.host_guard)
+
+
+class CudaGuards(_OnDevice, _DeviceScan, Guards):
     """The guards' scan on the device; only on a failure is the state downloaded, so that the
     host guard can name the particle."""
 
     def run(self, state, ctx):
         d = state.device
-        a, nl = d.arrays, d.neighbours
-        n = d.n_owned
         failure = None
-        if n:
-            d.guard_out.copy_to_device(d.zeros)
+        if d.n_owned:
             scan = self.scanner
-            if not hasattr(self, "d_lo"):
-                self.d_lo, self.d_hi = cuda.to_device(scan.lo), cuda.to_device(scan.hi)
-            k.guard_scan[k.blocks(n), k.THREADS](n, a["x"], a["v"], a["omega"], a["radius"],
-                                                 a["gid"], self.d_lo, self.d_hi, d.geo,
-                                                 nl.offsets, nl.nbr, nl.nbr_gid, d.guard_out)
-            code, ratio = d.guard_out.copy_to_host(d.host_guard)
+            code, ratio = self.device_scan(d, scan)
             if code > 0 or not ratio <= scan.limit:
                 d.download(state)
                 failure = scan.failure(state, ctx)
@@ -354,7 +360,7 @@ class CudaOutlets(Outlets):
         host_changed(state)
 
 
-class CudaThermo(Thermo):
+class CudaThermo(_DeviceScan, Thermo):
     """A thermo line's terms computed on the device (kernels/cuda.py's thermo_rows, summed
     by a device reduction, and the guards' scan for the largest overlap), so that a line
     does not copy the state to the host: a whole download (about 1.6 kB per particle of a
@@ -374,19 +380,12 @@ class CudaThermo(Thermo):
         a, nl = d.arrays, d.neighbours
         if getattr(self, "d_terms", None) is None or self.d_terms.shape[1] < n:
             self.d_terms = cuda.device_array((3, int(n * 1.25) + 16), dtype=np.float64)
-            self.d_lo = cuda.to_device(self.scan.lo)
-            self.d_hi = cuda.to_device(self.scan.hi)
-            self.d_guard = cuda.device_array(2, dtype=np.float64)
         t = self.d_terms
         k.thermo_rows[k.blocks(n), k.THREADS](n, a["mass"], a["radius"], a["x"], a["v"],
                                               a["omega"], a["gid"], nl.offsets, nl.nbr,
                                               nl.nbr_gid, t)
         ke_t, ke_r, c = (float(_device_sum(t[r, :n])) for r in range(3))
-        self.d_guard.copy_to_device(d.zeros)
-        k.guard_scan[k.blocks(n), k.THREADS](n, a["x"], a["v"], a["omega"], a["radius"],
-                                             a["gid"], self.d_lo, self.d_hi, d.geo, nl.offsets,
-                                             nl.nbr, nl.nbr_gid, self.d_guard)
-        worst = float(self.d_guard.copy_to_host()[1])
+        worst = float(self.device_scan(d, self.scan)[1])
         return ke_t, ke_r, int(round(c)), worst
 
 

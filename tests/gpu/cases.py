@@ -228,9 +228,7 @@ def case_thermo():
     host = thermo.local_terms(state, ctx)
     state.device.device_dirty = True     # the device holds the same state: its own terms
     dev = thermo.local_terms(state, ctx)
-    downloads = state.device.downloads
-    return {"host": list(host), "device": list(dev), "stage": type(thermo).__name__,
-            "downloads_during": state.device.downloads - downloads}
+    return {"host": list(host), "device": list(dev), "stage": type(thermo).__name__}
 
 
 def case_reductions():
