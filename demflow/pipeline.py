@@ -117,6 +117,11 @@ class Stage:
         on no rows), so that compilation lands in the set-up rather than in the timed loop.
         Stages whose kernels the priming force evaluation runs need not."""
 
+    def warm_device(self, state, ctx) -> None:
+        """:meth:`warm` on a GPU rank: launch this stage's device kernels on no rows (on a
+        GPU, numba compiles a kernel at its first launch: without this the first step, the
+        first guard scan and the first thermo line would carry seconds of compilation)."""
+
     def run(self, state, ctx) -> None:  # pragma: no cover - interface
         raise NotImplementedError
 
@@ -210,9 +215,11 @@ class Pipeline:
                         self.run_stage(s, state, ctx)
                         ctx.prime_seconds[s.key] = time.perf_counter() - t0
                         ctx.prime_cpu_seconds[s.key] = time.process_time() - c0
-                if state.device is None:
-                    for s in self.stages:
+                for s in self.stages:
+                    if state.device is None:
                         s.warm(state, ctx)
+                    else:
+                        s.warm_device(state, ctx)
         finally:
             ctx.priming = False
             state.rebuild = False

@@ -156,6 +156,23 @@ def _set_last(dst, n, src):
         dst[n] = dst[n - 1] + src[n - 1] if n > 0 else 0
 
 
+@cuda.jit(cache=True)
+def _fill_zero(flat):
+    i = cuda.grid(1)
+    if i < flat.shape[0]:
+        flat[i] = 0
+
+
+def zeros(shape, dtype):
+    """A device array of zeros, set on the device: copying a host array of zeros crosses the
+    bus (a dense bed's 18M list entries' springs, 0.43 GB in float64, at every list build)."""
+    a = cuda.device_array(shape, dtype=dtype)
+    if a.size:
+        flat = a.reshape(a.size)
+        _fill_zero[blocks(a.size), THREADS](flat)
+    return a
+
+
 def exclusive_scan(src, n: int, dst=None):
     """Exclusive prefix sum of the first n int64 of ``src`` into dst[0 .. n] (dst[n] is the
     total), on the device. Returns dst."""

@@ -37,25 +37,37 @@ class _OnDevice:
 class CudaIntegrateFirst(_OnDevice, IntegrateFirst):
     def run(self, state, ctx):
         d = state.device
-        a = d.arrays
-        n = d.n_owned
         d.moved.copy_to_device(d.zeros[:1])
-        if n:
-            k.verlet_first[k.blocks(n), k.THREADS](n, a["x"], a["v"], a["omega"], a["force"],
-                                                   a["torque"], a["inv_mass"], a["inv_inertia"],
-                                                   state.dt, ctx.rotate, a["x_ref"],
-                                                   d.quantum, d.moved)
+        if d.n_owned:
+            self._launch(state, ctx, d.n_owned)
         d.synchronize()
+
+    def warm_device(self, state, ctx):
+        self._launch(state, ctx, 0)
+
+    @staticmethod
+    def _launch(state, ctx, n):
+        d = state.device
+        a = d.arrays
+        k.verlet_first[k.blocks(n), k.THREADS](n, a["x"], a["v"], a["omega"], a["force"],
+                                               a["torque"], a["inv_mass"], a["inv_inertia"],
+                                               state.dt, ctx.rotate, a["x_ref"], d.quantum,
+                                               d.moved)
 
 
 class CudaPeriodicWrap(_OnDevice, PeriodicWrap):
     def run(self, state, ctx):
         d = state.device
-        n = d.n_owned
-        if n:
-            k.wrap_rows[k.blocks(n), k.THREADS](n, d.arrays["x"], d.period_lo,
-                                                d.period_length)
+        if d.n_owned:
+            self._launch(d, d.n_owned)
         d.synchronize()
+
+    def warm_device(self, state, ctx):
+        self._launch(state.device, 0)
+
+    @staticmethod
+    def _launch(d, n):
+        k.wrap_rows[k.blocks(n), k.THREADS](n, d.arrays["x"], d.period_lo, d.period_length)
 
 
 @cuda.reduce
@@ -70,6 +82,11 @@ class CudaRebuildCheck(_OnDevice, RebuildCheck):
         d = state.device
         state.moved_sq = float(d.moved.copy_to_host(d.host_moved)[0])
         RebuildCheck.run(self, state, ctx)
+
+    def warm_device(self, state, ctx):
+        x = state.device.arrays["x"]
+        if x.shape[0]:
+            _device_sum(x[:1].ravel())       # compiles the reduction for this precision
 
     @staticmethod
     def _positions_inside(state, ctx) -> bool:
@@ -98,11 +115,11 @@ class CudaContactSearch(_OnDevice, ContactSearch):
 
     def _bin(self, n, x, lo, inv_h, dims, n_cells):
         cell = cuda.device_array(max(n, 1), dtype=np.int64)
-        counts = cuda.to_device(np.zeros(n_cells, dtype=np.int64))
+        counts = k.zeros(n_cells, np.int64)
         if n:
             k.cell_index[k.blocks(n), k.THREADS](n, x, lo, inv_h, dims, cell, counts)
         start = k.exclusive_scan(counts, n_cells)
-        fill = cuda.to_device(np.zeros(n_cells, dtype=np.int64))
+        fill = k.zeros(n_cells, np.int64)
         order = cuda.device_array(max(n, 1), dtype=np.int64)
         if n:
             k.scatter_to_cells[k.blocks(n), k.THREADS](n, cell, start, fill, order)
@@ -162,8 +179,8 @@ class CudaContactSearch(_OnDevice, ContactSearch):
                                                       self.skin, cell, start, order, g_dims,
                                                       a["gid"], offsets, nbr, nbr_gid)
             k.find_mirrors[k.blocks(n), k.THREADS](n, a["gid"], offsets, nbr, nbr_gid, mirror)
-        spring = cuda.to_device(np.zeros((m if ctx.history else 0, 3), dtype=d.real))
-        touching = cuda.to_device(np.zeros(m, dtype=np.int8))
+        spring = k.zeros((m if ctx.history else 0, 3), d.real)
+        touching = k.zeros(m, np.int8)
         d.previous_neighbours, d.previous_order = d.neighbours, perm
         d.neighbours = DeviceNeighbours(n, m, {
             "offsets": offsets, "nbr": nbr[:m], "nbr_gid": nbr_gid[:m], "mirror": mirror[:m],
@@ -290,22 +307,30 @@ class CudaGravity(_OnDevice, Gravity):
 class CudaIntegrateFinal(_OnDevice, IntegrateFinal):
     def run(self, state, ctx):
         d = state.device
-        a = d.arrays
-        n = d.n_owned
-        if n:
-            k.verlet_final[k.blocks(n), k.THREADS](n, a["v"], a["omega"], a["force"], a["torque"],
-                                                   a["inv_mass"], a["inv_inertia"], state.dt,
-                                                   ctx.rotate)
+        if d.n_owned:
+            self._launch(state, ctx, d.n_owned)
         d.synchronize()
+
+    def warm_device(self, state, ctx):
+        self._launch(state, ctx, 0)
+
+    @staticmethod
+    def _launch(state, ctx, n):
+        a = state.device.arrays
+        k.verlet_final[k.blocks(n), k.THREADS](n, a["v"], a["omega"], a["force"], a["torque"],
+                                               a["inv_mass"], a["inv_inertia"], state.dt,
+                                               ctx.rotate)
 
 
 class _DeviceScan:
-    def device_scan(self, d, scan):
-        """(largest guard code, largest overlap over the smaller radius) of the owned rows
-        (at least one), by the guards' scan (a StateScan's bounds) on the device."""
+    def device_scan(self, d, scan, n=None):
+        """(largest guard code, largest overlap over the smaller radius) of the first n owned
+        rows (all of them by default), by the guards' scan (a StateScan's bounds) on the
+        device."""
         if not hasattr(self, "d_lo"):
             self.d_lo, self.d_hi = cuda.to_device(scan.lo), cuda.to_device(scan.hi)
-        a, nl, n = d.arrays, d.neighbours, d.n_owned
+        a, nl = d.arrays, d.neighbours
+        n = d.n_owned if n is None else n
         d.guard_out.copy_to_device(d.zeros)
         k.guard_scan[k.blocks(n), k.THREADS](n, a["x"], a["v"], a["omega"], a["radius"],
                                              a["gid"], self.d_lo, self.d_hi, d.geo,
@@ -327,6 +352,10 @@ class CudaGuards(_OnDevice, _DeviceScan, Guards):
                 d.download(state)
                 failure = scan.failure(state, ctx)
         raise_agreed(ctx, failure)
+
+    def warm_device(self, state, ctx):
+        if state.device.neighbours is not None:
+            self.device_scan(state.device, self.scanner, 0)
 
 
 class CudaOutlets(Outlets):
@@ -350,14 +379,21 @@ class CudaOutlets(Outlets):
         n = d.n_owned
         if n == 0:
             return
-        self.d_count.copy_to_device(self.zero)
-        k.count_leaving[k.blocks(n), k.THREADS](n, d.arrays["x"], self.d_lo, self.d_hi,
-                                                self.d_boxes, self.d_cylinders, self.d_count)
-        if self.d_count.copy_to_host(self.h_count)[0] == 0:
+        if self._count(d, n) == 0:
             return
         host_current(state)
         Outlets.run(self, state, ctx)
         host_changed(state)
+
+    def warm_device(self, state, ctx):
+        self._count(state.device, 0)
+
+    def _count(self, d, n) -> int:
+        """How many of the first n owned rows an outlet takes (counted on the device)."""
+        self.d_count.copy_to_device(self.zero)
+        k.count_leaving[k.blocks(n), k.THREADS](n, d.arrays["x"], self.d_lo, self.d_hi,
+                                                self.d_boxes, self.d_cylinders, self.d_count)
+        return int(self.d_count.copy_to_host(self.h_count)[0])
 
 
 class CudaThermo(_DeviceScan, Thermo):
@@ -377,6 +413,19 @@ class CudaThermo(_DeviceScan, Thermo):
         n = d.n_owned
         if n == 0:
             return 0.0, 0.0, 0, 0.0
+        t = self._terms(d, n)
+        ke_t, ke_r, c = (float(_device_sum(t[r, :n])) for r in range(3))
+        worst = float(self.device_scan(d, self.scan)[1])
+        return ke_t, ke_r, int(round(c)), worst
+
+    def warm_device(self, state, ctx):
+        d = state.device
+        if d.neighbours is not None:
+            _device_sum(self._terms(d, 0)[0, :1])
+            self.device_scan(d, self.scan, 0)
+
+    def _terms(self, d, n):
+        """The device rows of each particle's thermo terms, of the first n owned rows."""
         a, nl = d.arrays, d.neighbours
         if getattr(self, "d_terms", None) is None or self.d_terms.shape[1] < n:
             self.d_terms = cuda.device_array((3, int(n * 1.25) + 16), dtype=np.float64)
@@ -384,9 +433,7 @@ class CudaThermo(_DeviceScan, Thermo):
         k.thermo_rows[k.blocks(n), k.THREADS](n, a["mass"], a["radius"], a["x"], a["v"],
                                               a["omega"], a["gid"], nl.offsets, nl.nbr,
                                               nl.nbr_gid, t)
-        ke_t, ke_r, c = (float(_device_sum(t[r, :n])) for r in range(3))
-        worst = float(self.device_scan(d, self.scan)[1])
-        return ke_t, ke_r, int(round(c)), worst
+        return t
 
 
 CUDA_STAGES = {cls.key: cls for cls in (

@@ -231,6 +231,29 @@ def case_thermo():
     return {"host": list(host), "device": list(dev), "stage": type(thermo).__name__}
 
 
+def case_warm():
+    """After the set-up on a GPU rank: whether each kernel of the time loop that the priming
+    force evaluation does not launch is compiled already (on a GPU; the simulator compiles
+    nothing), and whether warming every stage again leaves every device array unchanged."""
+    from numba.core import config
+
+    from demflow.kernels import cuda as k
+
+    sim = make_sim(scene(), device="cuda")
+    sim.start(STEPS)
+    d = sim.state.device
+    before = {name: a.copy_to_host() for name, a in d.arrays.items()}
+    for s in sim.pipeline.stages:
+        s.warm_device(sim.state, sim.ctx)
+    same = all(bool(np.array_equal(a.copy_to_host(), before[name], equal_nan=True))
+               for name, a in d.arrays.items())
+    loop_kernels = ("verlet_first", "verlet_final", "guard_scan", "thermo_rows")
+    compiled = None if config.ENABLE_CUDASIM else \
+        {name: len(getattr(k, name).overloads) > 0 for name in loop_kernels}
+    return {"unchanged": same, "compiled": compiled,
+            "stages": [type(s).__name__ for s in sim.pipeline.stages]}
+
+
 def case_reductions():
     """The kernels that reduce over particles (one atomic per block after a tree in shared
     memory) against numpy: the bounds of the positions, the largest squared drift of the

@@ -77,6 +77,17 @@ def test_thermo_terms_on_the_device_equal_the_host_terms():
     assert hw > 0 and abs(dw - hw) <= 1e-12 * hw
 
 
+def test_setup_compiles_the_loop_kernels_and_changes_nothing():
+    """The first step, guard scan and thermo line of a GPU run carry no compilation (on a
+    GPU: each loop kernel has a compiled overload after the set-up; the simulator compiles
+    nothing), and warming the stages changes no device array."""
+    r = case("warm")
+    assert "CudaThermo" in r["stages"] and "CudaGuards" in r["stages"]
+    assert r["unchanged"]
+    if REAL:
+        assert r["compiled"] and all(r["compiled"].values()), r["compiled"]
+
+
 def test_device_neighbour_list_equals_brute_force():
     r = case("neighbours")
     assert r["entries"] > 60, "the case must have neighbours to compare"
