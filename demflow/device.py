@@ -36,6 +36,9 @@ class DeviceNeighbours:
         self.n_rows, self.n_entries = n_rows, m
         for k in LIST_ARRAYS:
             setattr(self, k, arrays[k])
+        # (count, entry, row) of the pairs that the two-pass kernel computes, made from the
+        # list on its first use (kernels/cuda.py's computed_entries)
+        self.computed = None
 
 
 class DeviceMirror:
@@ -205,6 +208,8 @@ class DeviceMirror:
         total = sum(a.nbytes for a in self.arrays.values())
         if self.neighbours is not None:
             total += sum(getattr(self.neighbours, k).nbytes for k in LIST_ARRAYS)
+            if self.neighbours.computed is not None:
+                total += sum(a.nbytes for a in self.neighbours.computed[1:])
         if self.pair_f is not None:
             total += 3 * self.pair_f.nbytes
         return total

@@ -59,7 +59,8 @@ _neighbours_of = _DEV["neighbours_of"]
 _sort_row = _DEV["sort_row"]
 _mirrors_of = _DEV["mirrors_of"]
 _remap_row = _DEV["remap_row"]
-_pair_pass_row = _DEV["pair_pass_row"]
+_pair_pass_entry = _DEV["pair_pass_entry"]
+_computes_entry = _DEV["computes_entry"]
 _gather_pass_row = _DEV["gather_pass_row"]
 _gather_contacts_row = _DEV["gather_contacts_row"]
 _wall_row = _DEV["wall_row"]
@@ -368,12 +369,56 @@ def gather_contacts(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_g
 
 
 @cuda.jit(cache=True)
-def pair_pass(n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, e_tab, g_tab,
-              prm, opt, spring, pair_f, pair_ta, pair_tb, touching, status):
+def count_computed(n_rows, gid, offsets, nbr, nbr_gid, counts):
+    """counts[i] = the entries of row i whose pair row i computes (rows.computes_entry)."""
     i = cuda.grid(1)
     if i < n_rows:
-        _pair_pass_row(i, n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, e_tab,
-                       g_tab, prm, opt, spring, pair_f, pair_ta, pair_tb, touching, status)
+        c = 0
+        for k in range(offsets[i], offsets[i + 1]):
+            if _computes_entry(k, i, n_rows, gid, nbr, nbr_gid):
+                c += 1
+        counts[i] = c
+
+
+@cuda.jit(cache=True)
+def fill_computed(n_rows, gid, offsets, nbr, nbr_gid, start, pair_k, pair_i):
+    """The computed entries of each row i, from start[i] on: entry and row, in entry order."""
+    i = cuda.grid(1)
+    if i < n_rows:
+        c = start[i]
+        for k in range(offsets[i], offsets[i + 1]):
+            if _computes_entry(k, i, n_rows, gid, nbr, nbr_gid):
+                pair_k[c] = k
+                pair_i[c] = i
+                c += 1
+
+
+def computed_entries(nl, gid):
+    """(entry, row) of each pair that this rank computes in ``two_pass``, in entry order, on
+    the device: the pair pass runs one thread per pair over them (a thread per row reads its
+    entries at a stride of its row's length, which coalesces no load, and leaves half of a
+    warp's threads idle on the pairs that the partner computes)."""
+    n = nl.n_rows
+    counts = cuda.device_array(max(n, 1), dtype=np.int64)
+    count_computed[blocks(n), THREADS](n, gid, nl.offsets, nl.nbr, nl.nbr_gid, counts)
+    start = exclusive_scan(counts, n)
+    total = int(start[n:n + 1].copy_to_host()[0])
+    pair_k = cuda.device_array(max(total, 1), dtype=np.int64)
+    pair_i = cuda.device_array(max(total, 1), dtype=np.int64)
+    fill_computed[blocks(n), THREADS](n, gid, nl.offsets, nl.nbr, nl.nbr_gid, start,
+                                      pair_k, pair_i)
+    return total, pair_k, pair_i
+
+
+@cuda.jit(cache=True)
+def pair_pass(n_pairs, pair_k, pair_i, gid, x, v, w, radius, mass, mat, nbr, nbr_gid, e_tab,
+              g_tab, prm, opt, spring, pair_f, pair_ta, pair_tb, touching, status):
+    """Pass 1 of ``two_pass``, one thread per computed pair (:func:`computed_entries`)."""
+    t = cuda.grid(1)
+    if t < n_pairs:
+        _pair_pass_entry(pair_k[t], pair_i[t], gid, x, v, w, radius, mass, mat, nbr, nbr_gid,
+                         e_tab, g_tab, prm, opt, spring, pair_f, pair_ta, pair_tb, touching,
+                         status)
 
 
 @cuda.jit(cache=True)

@@ -258,41 +258,45 @@ def pair_at_entry(k, a, b, gi, gj, x, v, w, radius, mass, mat, e_tab, g_tab, prm
     return res
 
 
-def pair_pass_row(i, n_rows, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gid, e_tab,
-                  g_tab, prm, opt, spring, pair_f, pair_ta, pair_tb, touching, status):
-    """Pass 1 of ``two_pass`` for row i: each of its pairs that it computes (its partner has
-    a higher id, or is a ghost), stored at the entry."""
+def pair_pass_entry(k, i, gid, x, v, w, radius, mass, mat, nbr, nbr_gid, e_tab, g_tab, prm,
+                    opt, spring, pair_f, pair_ta, pair_tb, touching, status):
+    """Pass 1 of ``two_pass`` for entry k of row i, a pair that row i computes: the pair's
+    force and the torques on both sides stored at the entry (its touch flag and spring
+    updated), or the entry cleared when the spheres do not overlap."""
     history = opt[O_HISTORY] != 0
+    j = nbr[k]
     gi = gid[i]
-    for k in range(offsets[i], offsets[i + 1]):
-        j = nbr[k]
-        gj = nbr_gid[k]
-        if gi > gj and j < n_rows:
-            continue  # computed by j
-        # int64 on both sides: a CPU prange index may be unsigned, and int64/uint64 unify
-        # to float
-        if gi < gj:
-            a = np.int64(i)
-            b = np.int64(j)
-        else:
-            a = np.int64(j)
-            b = np.int64(i)
-        if not overlapping(a, b, x, radius):
-            clear_entry(k, history, spring, touching)
-            continue
-        res = pair_at_entry(k, a, b, gi, gj, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt,
-                            history, spring, touching, status)
-        if not res[0]:
-            continue
-        pair_f[k, 0] = res[1]
-        pair_f[k, 1] = res[2]
-        pair_f[k, 2] = res[3]
-        pair_ta[k, 0] = res[4]
-        pair_ta[k, 1] = res[5]
-        pair_ta[k, 2] = res[6]
-        pair_tb[k, 0] = res[7]
-        pair_tb[k, 1] = res[8]
-        pair_tb[k, 2] = res[9]
+    gj = nbr_gid[k]
+    # int64 on both sides: a CPU prange index may be unsigned, and int64/uint64 unify
+    # to float
+    if gi < gj:
+        a = np.int64(i)
+        b = np.int64(j)
+    else:
+        a = np.int64(j)
+        b = np.int64(i)
+    if not overlapping(a, b, x, radius):
+        clear_entry(k, history, spring, touching)
+        return
+    res = pair_at_entry(k, a, b, gi, gj, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt,
+                        history, spring, touching, status)
+    if not res[0]:
+        return
+    pair_f[k, 0] = res[1]
+    pair_f[k, 1] = res[2]
+    pair_f[k, 2] = res[3]
+    pair_ta[k, 0] = res[4]
+    pair_ta[k, 1] = res[5]
+    pair_ta[k, 2] = res[6]
+    pair_tb[k, 0] = res[7]
+    pair_tb[k, 1] = res[8]
+    pair_tb[k, 2] = res[9]
+
+
+def computes_entry(k, i, n_rows, gid, nbr, nbr_gid):
+    """Whether row i computes the pair of its entry k in ``two_pass``: its partner has a
+    higher id, or is a ghost (whose own row is on another rank)."""
+    return gid[i] <= nbr_gid[k] or nbr[k] >= n_rows
 
 
 def gather_pass_row(i, n_rows, gid, offsets, nbr, nbr_gid, mirror, touching, pair_f, pair_ta,
@@ -523,6 +527,7 @@ def separation_sq(i, j, x, radius):
 
 ROW_FUNCTIONS = (cell_of, neighbours_of, sort_row, computed_pairs, entry_of, mirrors_of,
                  remap_row, overlapping, overlap_pair,
-                 pair, clear_entry, pair_at_entry, pair_pass_row, gather_pass_row, gather_contacts_row,
+                 pair, clear_entry, pair_at_entry, pair_pass_entry, computes_entry,
+                 gather_pass_row, gather_contacts_row,
                  separation_sq, kinetic_terms, overlapping_above, guard_row, on_quantum, on_quantum_inv, reduced_mass,
                  leaving)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -11,9 +12,11 @@ import h5py
 import yaml
 
 BIN = Path(sys.executable).parent
-# the environment's own mpiexec (the MPICH wheel); DEMFLOW_MPIEXEC names another, with
+# the environment's own mpiexec (the MPICH wheel), else the one on PATH (an environment
+# whose mpi4py is built against the system's MPI); DEMFLOW_MPIEXEC names another, with
 # DEMFLOW_MPIEXEC_ARGS (e.g. Debian's Open MPI for the parallel-HDF5 environment)
-MPIEXEC = Path(os.environ.get("DEMFLOW_MPIEXEC") or BIN / "mpiexec")
+MPIEXEC = Path(os.environ.get("DEMFLOW_MPIEXEC") or (BIN / "mpiexec" if (BIN / "mpiexec").exists()
+                                                     else shutil.which("mpiexec") or "mpiexec"))
 MPIEXEC_ARGS = os.environ.get("DEMFLOW_MPIEXEC_ARGS", "").split()
 # variables of an MPI singleton in this process would confuse the child's mpiexec
 _LEAKY = ("OMPI_", "PMIX_", "PMI_", "PRTE_", "ORTE_", "HYDRA_", "MPIR_", "MPICH_")
