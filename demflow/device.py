@@ -72,7 +72,7 @@ class DeviceMirror:
         self.real = real
         self.arrays: dict = {}
         self.neighbours: DeviceNeighbours | None = None
-        self.pair_f = self.pair_ta = self.pair_tb = None
+        self.pair_f = self.pair_t = None
         self.host_dirty = True      # the host holds changes the device lacks
         self.device_dirty = False   # the device holds changes the host lacks
         self.uploads = self.downloads = 0
@@ -196,12 +196,13 @@ class DeviceMirror:
         self.cuda.synchronize()
 
     def pairs(self, m: int):
-        """Device pair buffer of the two-pass kernel, grown (never shrunk) to m entries."""
+        """Device pair buffer of the two-pass kernel (each entry's force and torque on its
+        row's particle), grown (never shrunk) to m entries."""
         if self.pair_f is None or self.pair_f.shape[0] < m:
             size = int(m * 1.25) + 16
-            self.pair_f, self.pair_ta, self.pair_tb = (
-                self.cuda.device_array((size, 3), dtype=self.real) for _ in range(3))
-        return self.pair_f, self.pair_ta, self.pair_tb
+            self.pair_f, self.pair_t = (
+                self.cuda.device_array((size, 3), dtype=self.real) for _ in range(2))
+        return self.pair_f, self.pair_t
 
     def memory_bytes(self) -> int:
         """Device bytes held by this rank's particle arrays, list and pair buffer."""
@@ -211,7 +212,7 @@ class DeviceMirror:
             if self.neighbours.computed is not None:
                 total += sum(a.nbytes for a in self.neighbours.computed[1:])
         if self.pair_f is not None:
-            total += 3 * self.pair_f.nbytes
+            total += 2 * self.pair_f.nbytes
         return total
 
 

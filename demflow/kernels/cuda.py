@@ -411,23 +411,21 @@ def computed_entries(nl, gid):
 
 
 @cuda.jit(cache=True)
-def pair_pass(n_pairs, pair_k, pair_i, gid, x, v, w, radius, mass, mat, nbr, nbr_gid, e_tab,
-              g_tab, prm, opt, spring, pair_f, pair_ta, pair_tb, touching, status):
+def pair_pass(n_pairs, pair_k, pair_i, gid, x, v, w, radius, mass, mat, nbr, nbr_gid, mirror,
+              e_tab, g_tab, prm, opt, spring, pair_f, pair_t, touching, status):
     """Pass 1 of ``two_pass``, one thread per computed pair (:func:`computed_entries`)."""
     t = cuda.grid(1)
     if t < n_pairs:
         _pair_pass_entry(pair_k[t], pair_i[t], gid, x, v, w, radius, mass, mat, nbr, nbr_gid,
-                         e_tab, g_tab, prm, opt, spring, pair_f, pair_ta, pair_tb, touching,
+                         mirror, e_tab, g_tab, prm, opt, spring, pair_f, pair_t, touching,
                          status)
 
 
 @cuda.jit(cache=True)
-def gather_pass(n_rows, gid, offsets, nbr, nbr_gid, mirror, touching, pair_f, pair_ta, pair_tb,
-                history, spring, force, torque):
+def gather_pass(n_rows, offsets, touching, pair_f, pair_t, force, torque):
     i = cuda.grid(1)
     if i < n_rows:
-        _gather_pass_row(i, n_rows, gid, offsets, nbr, nbr_gid, mirror, touching, pair_f,
-                         pair_ta, pair_tb, history, spring, force, torque)
+        _gather_pass_row(i, offsets, touching, pair_f, pair_t, force, torque)
 
 
 # --- walls, gravity, integration ------------------------------------------------------------

@@ -258,15 +258,18 @@ def pair_at_entry(k, a, b, gi, gj, x, v, w, radius, mass, mat, e_tab, g_tab, prm
     return res
 
 
-def pair_pass_entry(k, i, gid, x, v, w, radius, mass, mat, nbr, nbr_gid, e_tab, g_tab, prm,
-                    opt, spring, pair_f, pair_ta, pair_tb, touching, status):
-    """Pass 1 of ``two_pass`` for entry k of row i, a pair that row i computes: the pair's
-    force and the torques on both sides stored at the entry (its touch flag and spring
-    updated), or the entry cleared when the spheres do not overlap."""
+def pair_pass_entry(k, i, gid, x, v, w, radius, mass, mat, nbr, nbr_gid, mirror, e_tab, g_tab,
+                    prm, opt, spring, pair_f, pair_t, touching, status):
+    """Pass 1 of ``two_pass`` for entry k of row i, a pair that row i computes: each side's
+    force and torque stored at its own entry (row i's at k, its owned partner's at the
+    mirror entry, the force negated), with both entries' touch flags and springs (the
+    partner's a copy), so that pass 2 reads only a row's own entries; both entries cleared
+    when the spheres do not overlap."""
     history = opt[O_HISTORY] != 0
     j = nbr[k]
     gi = gid[i]
     gj = nbr_gid[k]
+    mk = mirror[k]              # -1: the partner is a ghost, whose row is on another rank
     # int64 on both sides: a CPU prange index may be unsigned, and int64/uint64 unify
     # to float
     if gi < gj:
@@ -277,20 +280,41 @@ def pair_pass_entry(k, i, gid, x, v, w, radius, mass, mat, nbr, nbr_gid, e_tab, 
         b = np.int64(i)
     if not overlapping(a, b, x, radius):
         clear_entry(k, history, spring, touching)
+        if mk >= 0:
+            clear_entry(mk, history, spring, touching)
         return
     res = pair_at_entry(k, a, b, gi, gj, x, v, w, radius, mass, mat, e_tab, g_tab, prm, opt,
                         history, spring, touching, status)
+    if mk >= 0:
+        touching[mk] = touching[k]
+        if history:
+            spring[mk, 0] = spring[k, 0]
+            spring[mk, 1] = spring[k, 1]
+            spring[mk, 2] = spring[k, 2]
     if not res[0]:
         return
-    pair_f[k, 0] = res[1]
-    pair_f[k, 1] = res[2]
-    pair_f[k, 2] = res[3]
-    pair_ta[k, 0] = res[4]
-    pair_ta[k, 1] = res[5]
-    pair_ta[k, 2] = res[6]
-    pair_tb[k, 0] = res[7]
-    pair_tb[k, 1] = res[8]
-    pair_tb[k, 2] = res[9]
+    # res: the force on a (1-3), the torques on a (4-6) and on b (7-9)
+    if gi < gj:                 # row i is a
+        fx, fy, fz = res[1], res[2], res[3]
+        tix, tiy, tiz = res[4], res[5], res[6]
+        tjx, tjy, tjz = res[7], res[8], res[9]
+    else:
+        fx, fy, fz = -res[1], -res[2], -res[3]
+        tix, tiy, tiz = res[7], res[8], res[9]
+        tjx, tjy, tjz = res[4], res[5], res[6]
+    pair_f[k, 0] = fx
+    pair_f[k, 1] = fy
+    pair_f[k, 2] = fz
+    pair_t[k, 0] = tix
+    pair_t[k, 1] = tiy
+    pair_t[k, 2] = tiz
+    if mk >= 0:
+        pair_f[mk, 0] = -fx
+        pair_f[mk, 1] = -fy
+        pair_f[mk, 2] = -fz
+        pair_t[mk, 0] = tjx
+        pair_t[mk, 1] = tjy
+        pair_t[mk, 2] = tjz
 
 
 def computes_entry(k, i, n_rows, gid, nbr, nbr_gid):
@@ -299,12 +323,10 @@ def computes_entry(k, i, n_rows, gid, nbr, nbr_gid):
     return gid[i] <= nbr_gid[k] or nbr[k] >= n_rows
 
 
-def gather_pass_row(i, n_rows, gid, offsets, nbr, nbr_gid, mirror, touching, pair_f, pair_ta,
-                    pair_tb, history, spring, force, torque):
-    """Pass 2 of ``two_pass`` for row i: sum its contacts in ascending partner id into
-    force[i], torque[i] (overwritten: contacts are the first force stage), and copy the
-    canonical spring into its own entries so that each particle carries its whole history."""
-    gi = gid[i]
+def gather_pass_row(i, offsets, touching, pair_f, pair_t, force, torque):
+    """Pass 2 of ``two_pass`` for row i: sum the forces and torques that pass 1 left at its
+    entries, in ascending partner id, into force[i], torque[i] (overwritten: contacts are the
+    first force stage)."""
     fx = 0.0
     fy = 0.0
     fz = 0.0
@@ -312,34 +334,14 @@ def gather_pass_row(i, n_rows, gid, offsets, nbr, nbr_gid, mirror, touching, pai
     ty = 0.0
     tz = 0.0
     for k in range(offsets[i], offsets[i + 1]):
-        j = nbr[k]
-        gj = nbr_gid[k]
-        own = gi < gj or j >= n_rows
-        p = k if own else mirror[k]
-        if touching[p] == 0:
-            if history and not own:
-                spring[k, 0] = 0.0
-                spring[k, 1] = 0.0
-                spring[k, 2] = 0.0
+        if touching[k] == 0:
             continue
-        if gi < gj:
-            fx += pair_f[p, 0]
-            fy += pair_f[p, 1]
-            fz += pair_f[p, 2]
-            tx += pair_ta[p, 0]
-            ty += pair_ta[p, 1]
-            tz += pair_ta[p, 2]
-        else:
-            fx -= pair_f[p, 0]
-            fy -= pair_f[p, 1]
-            fz -= pair_f[p, 2]
-            tx += pair_tb[p, 0]
-            ty += pair_tb[p, 1]
-            tz += pair_tb[p, 2]
-        if history and not own:
-            spring[k, 0] = spring[p, 0]
-            spring[k, 1] = spring[p, 1]
-            spring[k, 2] = spring[p, 2]
+        fx += pair_f[k, 0]
+        fy += pair_f[k, 1]
+        fz += pair_f[k, 2]
+        tx += pair_t[k, 0]
+        ty += pair_t[k, 1]
+        tz += pair_t[k, 2]
     force[i, 0] = fx
     force[i, 1] = fy
     force[i, 2] = fz

@@ -242,19 +242,17 @@ class CudaContactForces(_OnDevice, ContactForces):
             d.synchronize()
             return
         if ctx.scene.neighbour.kernel == "two_pass" and nl.n_entries:
-            pf, pta, ptb = d.pairs(nl.n_entries)
+            pf, pt = d.pairs(nl.n_entries)
             if nl.computed is None:
                 nl.computed = k.computed_entries(nl, a["gid"])
             n_pairs, pair_k, pair_i = nl.computed
             if n_pairs:
                 k.pair_pass[k.blocks(n_pairs), k.THREADS](
                     n_pairs, pair_k, pair_i, a["gid"], a["x"], a["v"], a["omega"], a["radius"],
-                    a["mass"], a["material"], nl.nbr, nl.nbr_gid, d.e_star, d.g_star,
-                    self.d_prm, opt, nl.spring, pf, pta, ptb, nl.touching, d.status)
-            k.gather_pass[k.blocks(n), k.THREADS](n, a["gid"], nl.offsets, nl.nbr, nl.nbr_gid,
-                                                  nl.mirror, nl.touching, pf, pta, ptb,
-                                                  ctx.history, nl.spring, a["force"],
-                                                  a["torque"])
+                    a["mass"], a["material"], nl.nbr, nl.nbr_gid, nl.mirror, d.e_star,
+                    d.g_star, self.d_prm, opt, nl.spring, pf, pt, nl.touching, d.status)
+            k.gather_pass[k.blocks(n), k.THREADS](n, nl.offsets, nl.touching, pf, pt,
+                                                  a["force"], a["torque"])
         else:
             k.gather_contacts[k.blocks(n), k.THREADS](*args, nl.touching, a["force"],
                                                       a["torque"], d.status)
