@@ -90,6 +90,8 @@ def discharge(ratio, bed, seconds, mode=None, slow=None, wait="sleep") -> dict:
                "imbalance_threshold": 0.1, "hysteresis": 0.05}
         if mode == "static":      # the first repartition only: no period, no later check
             rep.update(period=0, check_every=10 ** 9)
+        if mode == "affine":      # weighted, each rank's time fitted as a + b n
+            rep["cost_model"] = "affine"
         d["parallel"] = {"repartition": rep, "slow": slow or {}, "slow_wait": wait,
                          "load_clock": "cpu"}
     return d
@@ -132,7 +134,7 @@ def main():
         n = int(f["radius"].shape[0])
     slow = {i: 1.0 / s for i, s in enumerate(SPEEDS) if s < 1.0}
     wait = bench_balance.slow_wait_for(len(SPEEDS), "auto")
-    modes = ("weighted", "unweighted", "static")
+    modes = ("weighted", "affine", "unweighted", "static")
     times = {m: [] for m in modes}
     logs = {}
     t_alone = []
@@ -147,13 +149,15 @@ def main():
     med = {m: statistics.median(v) for m, v in times.items()}
     ideal = bench_balance.ideal_gain(SPEEDS)
     achieved = 1.0 - med["weighted"] / med["unweighted"]
+    affine = 1.0 - med["affine"] / med["unweighted"]
     steps = int(round(args.time / bench_beverloo.DT))
     speeds = measured_speeds(logs["weighted"], n)
     runs = {"times": times, "alone": t_alone, "logs": logs, "ideal_gain": ideal,
-            "achieved_gain": achieved, "measured_speeds": speeds, "particles": n,
+            "achieved_gain": achieved, "affine_gain": affine, "measured_speeds": speeds,
+            "particles": n,
             "steps": steps, "slow_wait": wait}
     (dest / "balance_flows_runs.json").write_text(json.dumps(runs, indent=1))
-    bench_balance.plot({m: logs[m] for m in ("weighted", "unweighted")},
+    bench_balance.plot({m: logs[m] for m in ("weighted", "affine", "unweighted")},
                        dest / "balance_flows.png",
                        title=f"silo discharge (D = {args.ratio:g} d, {n:,} spheres), 4 emulated "
                              "ranks of speeds (1, 1, 0.5, 0.25)")
@@ -169,7 +173,9 @@ def main():
     lines.append(f"| one rank alone (speed 1, own core) | {statistics.median(t_alone):.2f} s | "
                  + ", ".join(f"{t:.2f}" for t in t_alone) + " |")
     lines += ["", f"Time saved by weighting: {100 * achieved:.1f} %; ideal from the speeds "
-              f"{100 * ideal:.1f} %; achieved / ideal = {achieved / ideal:.2f} (target 0.9). "
+              f"{100 * ideal:.1f} %; achieved / ideal = {achieved / ideal:.2f} (target 0.9); "
+              f"with the affine cost model {100 * affine:.1f} %, achieved / ideal = "
+              f"{affine / ideal:.2f}. "
               f"Static partition against weighted: {med['static'] / med['weighted']:.2f}x the "
               "time.", "",
               "Rank speeds measured at the first repartition (relative to the fastest): "
@@ -177,6 +183,9 @@ def main():
               "Repartitions of the weighted run (step: lambda):"
               + "".join(f" {r['step']}: {r['lambda']:.3f};" for r in
                         logs["weighted"]["repartitions"]), "",
+              "Repartitions of the affine run (step: lambda, slowest rank's weight):"
+              + "".join(f" {r['step']}: {r['lambda']:.3f}, {r['weights'][-1]:.3f};" for r in
+                        logs["affine"]["repartitions"]), "",
               bench_balance._wait_note(len(SPEEDS), wait), "",
               "![lambda, weights and loads](balance_flows.png)", ""]
     (dest / "balance_flows.md").write_text("\n".join(lines))

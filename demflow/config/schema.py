@@ -595,6 +595,14 @@ class Repartition(Strict):
                                                         "used up")
     alpha: Annotated[Real, Field(gt=0.0, le=1.0)] = Field(default=1.0,
                                                            description="damping exponent")
+    cost_model: Literal["proportional", "affine"] = Field(
+        default="proportional",
+        description="proportional: a rank's time per step taken as proportional to its "
+                    "particles (weights by particles over kernel time); affine: t = a + b n "
+                    "fitted per rank over its last windows between repartitions, a being the "
+                    "fixed cost of a step's kernel calls, and shares chosen so that every "
+                    "rank's a + b n is equal (falls back to proportional until the windows "
+                    "differ enough in n to fit)")
     cost_aware: Bool = Field(
         default=True, description="a repartition for lambda only where the time lost to "
                                   "imbalance since the last one, L_max - L_avg (s), scaled "

@@ -531,5 +531,5 @@ ROW_FUNCTIONS = (cell_of, neighbours_of, sort_row, computed_pairs, entry_of, mir
                  remap_row, overlapping, overlap_pair,
                  pair, clear_entry, pair_at_entry, pair_pass_entry, computes_entry,
                  gather_pass_row, gather_contacts_row,
-                 separation_sq, kinetic_terms, overlapping_above, guard_row, on_quantum, on_quantum_inv, reduced_mass,
-                 leaving)
+                 separation_sq, kinetic_terms, overlapping_above, guard_row, on_quantum,
+                 on_quantum_inv, reduced_mass, leaving)

@@ -9,6 +9,16 @@ with alpha in (0, 1] a damping exponent (alpha = 1 moves straight to the weights
 the measured speeds would balance). A rank's factor is limited to [1/4, 4] per update so that
 a rank with almost no load (an empty rank) cannot take the whole domain at once.
 
+With the affine cost model a rank's time per step is t_r = a_r + b_r n_r (a_r the fixed
+cost of a step's kernel calls, b_r the time per particle), fitted by least squares over its
+last windows between repartitions; the shares that make every t_r equal, T, are
+n_r = (T - a_r) / b_r with sum n_r = N, ranks whose a_r exceeds T getting none (the
+equal-finish rule of divisible-load scheduling with start-up costs: V. Bharadwaj, D. Ghose,
+V. Mani, T. G. Robertazzi, Scheduling Divisible Loads in Parallel and Distributed Systems,
+IEEE Computer Society Press, 1996). Proportional weights treat a fixed cost as work per
+particle: a slow rank holding few particles then looks slower per particle than it is,
+gets fewer, and looks slower still.
+
 A repartition for imbalance is worth its cost only if the imbalance would cost more. Since
 the last repartition each rank has waited L_max - L_avg seconds on average for the slowest;
 if the imbalance stays, the steps still to run (to the end of the run, or to the next
@@ -49,6 +59,58 @@ def new_weights(weights: np.ndarray, loads: np.ndarray, alpha: float) -> np.ndar
     factor = np.where(loads > 0, avg / np.maximum(loads, 1e-300), FACTOR_LIMIT) ** alpha
     factor = np.clip(factor, 1.0 / FACTOR_LIMIT, FACTOR_LIMIT)
     w = weights * factor
+    return w / w.sum()
+
+
+def affine_fit(n: np.ndarray, t: np.ndarray, spread: float = 0.1):
+    """(a, b) of t = a + b n per rank from samples n[s, r] (particles) and t[s, r] (s per
+    step), or None when some rank's samples span less than ``spread`` of its largest n or
+    fit no line with a >= 0 and b > 0 (then the proportional rule serves)."""
+    n = np.asarray(n, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    if n.shape[0] < 2:
+        return None
+    a = np.empty(n.shape[1])
+    b = np.empty(n.shape[1])
+    for r in range(n.shape[1]):
+        x, y = n[:, r], t[:, r]
+        if x.max() <= 0 or x.max() - x.min() < spread * x.max():
+            return None
+        b[r], a[r] = np.polyfit(x, y, 1)
+        if b[r] <= 0.0:
+            return None
+        if a[r] < 0.0:              # no negative fixed cost: the line through the origin
+            a[r], b[r] = 0.0, float((x * y).sum() / (x * x).sum())
+    return a, b
+
+
+def affine_shares(a: np.ndarray, b: np.ndarray, total: float) -> np.ndarray:
+    """Particles per rank n_r = (T - a_r) / b_r summing to ``total``, for the common step time
+    T; a rank whose fixed cost a_r exceeds T gets none."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    active = np.ones(a.shape[0], dtype=bool)
+    while True:
+        inv = 1.0 / b[active]
+        t_step = (total + (a[active] * inv).sum()) / inv.sum()
+        drop = active & (a >= t_step)
+        if not drop.any() or drop.sum() == active.sum():
+            break
+        active &= ~drop
+    n = np.where(active, (t_step - a) / b, 0.0)
+    return np.maximum(n, 0.0)
+
+
+def affine_weights(weights: np.ndarray, n: np.ndarray, t: np.ndarray) -> np.ndarray | None:
+    """New weights from the affine fit of the samples (:func:`affine_fit`), each within a
+    factor FACTOR_LIMIT of the old one, normalised; None where no fit is possible."""
+    fit = affine_fit(n, t)
+    if fit is None:
+        return None
+    shares = affine_shares(*fit, float(np.asarray(n)[-1].sum()))
+    w = shares / shares.sum()
+    weights = np.asarray(weights, dtype=np.float64)
+    w = np.clip(w, weights / FACTOR_LIMIT, weights * FACTOR_LIMIT)
     return w / w.sum()
 
 

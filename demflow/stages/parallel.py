@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from ..parallel.balance import imbalance, imbalance_due, new_weights
+from ..parallel.balance import affine_weights, imbalance, imbalance_due, new_weights
 from ..pipeline import Stage, Trigger
 
 # the timer buckets of the compute kernels: with the emulated slowdown's, the load that the
@@ -184,6 +184,9 @@ class DecideRepartition(Stage):
         self.local_cost = None
         self.cost_mark = None
         self.since = state.step     # the step of the last repartition (or the start)
+        # (particles, s per step) of each rank over its last windows between
+        # repartitions: the affine cost model's samples
+        self.samples_n, self.samples_t = [], []
         # the initial partition knows nothing of the ranks' speeds: check early, at the
         # threshold itself (the loads of a few steps are noisy on equal ranks), and every
         # step after until the imbalance has cost what a repartition does (or a check finds
@@ -219,7 +222,9 @@ class DecideRepartition(Stage):
                      and self.since < self.first_check and not self.balanced))
         if not (due_period or due_rebuild or step % cfg.check_every == 0 or early):
             return
-        gathered = np.array(ctx.comm.allgather((ctx.load, self.local_cost)))
+        affine = cfg.weighted and cfg.cost_model == "affine"
+        own = (ctx.load, self.local_cost) + ((float(state.particles.n_owned),) if affine else ())
+        gathered = np.array(ctx.comm.allgather(own))
         loads = gathered[:, 0]
         self.cost = float(gathered[:, 1].max())      # the last repartition's, slowest rank
         lam = imbalance(loads)
@@ -253,7 +258,8 @@ class DecideRepartition(Stage):
         if due_lambda:
             self.balanced = False
         if cfg.weighted:
-            ctx.weights = new_weights(ctx.weights, loads, cfg.alpha)
+            ctx.weights = self._weights(ctx, loads, gathered[:, 2] if affine else None,
+                                        run_so_far)
         ctx.history_log.append((step, lam, loads.tolist(), ctx.weights.tolist()))
         ctx.load_base = kernel_seconds(ctx.timers, self.clock, ctx.work, ctx.spin)
         ctx.load = 0.0
@@ -261,6 +267,22 @@ class DecideRepartition(Stage):
         self.cost_mark = self._cost_clock(ctx)
         state.repartition = True
         state.rebuild = True
+
+
+    AFFINE_WINDOWS = 3       # the last windows the affine fit uses (the load moves)
+
+    def _weights(self, ctx, loads, owned, steps):
+        """The next weights: the affine cost model's where it can fit (the same samples on
+        every rank, so the same weights), else the proportional rule's."""
+        cfg = self.cfg
+        if owned is not None and steps > 0:
+            self.samples_n.append(owned)
+            self.samples_t.append(loads / steps)
+            del self.samples_n[:-self.AFFINE_WINDOWS], self.samples_t[:-self.AFFINE_WINDOWS]
+            w = affine_weights(ctx.weights, np.array(self.samples_n), np.array(self.samples_t))
+            if w is not None:
+                return w
+        return new_weights(ctx.weights, loads, cfg.alpha)
 
 
 class OnRepartition(Trigger):

@@ -78,6 +78,27 @@ def test_first_check_comes_early(slowed):
     assert all(s % 40 == 0 for s in steps[1:]), steps
 
 
+def test_affine_cost_model_balances_proportional_work(tmp_path):
+    """The affine cost model on the same ranks under the work clock, whose load has no fixed
+    part (rows and entries visited, times the slow factor): its fit must find that and give
+    the proportional shares 4/11, 4/11, 2/11, 1/11 (to the 5 % imbalance asked for), with
+    lambda below 5 % after the first repartitions, every rank deciding alike."""
+    d = steady(True, {2: 2.0, 3: 4.0}, clock="work")
+    # repartitions by period too: windows of different shares, which the fit needs
+    d["parallel"]["repartition"].update(cost_model="affine", period=80)
+    scene = write_scene(tmp_path / "s.yaml", d)
+    res = mpiexec(4, "run", scene, "--out", tmp_path / "o", "--quiet", timeout=400)
+    assert res.returncode == 0, res.stderr[-3000:]
+    data = json.loads((tmp_path / "o" / "balance.json").read_text())
+    reps = data["repartitions"]
+    assert len(reps) >= 3 and reps[0]["lambda"] > 0.3
+    third = reps[min(2, len(reps) - 1)]["step"]
+    after = [c["lambda"] for c in data["checks"] if c["step"] > third]
+    assert after and max(after) < 0.05, after
+    w = np.array(data["weights"])
+    assert np.allclose(w, np.array([4, 4, 2, 1]) / 11, rtol=0.05), w
+
+
 def _ordered(data):
     w = data["weights"]
     return w[3] < w[2] < min(w[0], w[1])

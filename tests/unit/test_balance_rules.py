@@ -3,7 +3,8 @@
 
 import numpy as np
 
-from demflow.parallel.balance import imbalance, imbalance_due, new_weights
+from demflow.parallel.balance import (affine_fit, affine_shares, affine_weights, imbalance,
+                                      imbalance_due, new_weights)
 
 
 def test_lambda_of_given_loads():
@@ -17,6 +18,51 @@ def test_weights_follow_the_measured_speeds():
     # equal weights, rank 1 twice as slow: alpha = 1 gives it half the weight of rank 0
     w = new_weights(np.array([0.5, 0.5]), np.array([1.0, 2.0]), 1.0)
     assert np.allclose(w, [2 / 3, 1 / 3], rtol=1e-15)
+
+
+def test_affine_fit_recovers_fixed_and_per_particle_costs():
+    """Samples on exact lines t = a + b n (two windows of different shares) give back a and
+    b to rounding (1e-12 relative: a least-squares fit of two exact points)."""
+    a = np.array([1e-4, 1e-4, 2e-4, 4e-4])         # s per step, fixed
+    b = np.array([1e-6, 1e-6, 2e-6, 4e-6])         # s per particle-step
+    n = np.array([[2000.0, 2000.0, 2000.0, 2000.0], [2600.0, 2700.0, 1500.0, 1200.0]])
+    fa, fb = affine_fit(n, a + b * n)
+    assert np.allclose(fa, a, rtol=1e-9) and np.allclose(fb, b, rtol=1e-12)
+
+
+def test_affine_shares_make_every_rank_finish_together():
+    """The shares sum to N and give every rank the same a + b n (exact arithmetic up to
+    rounding, 1e-12); proportional shares from the same ranks' measured speeds at equal
+    counts do not: the slowest rank, whose fixed cost is large, gets too little."""
+    a = np.array([1e-4, 1e-4, 2e-4, 4e-4])
+    b = np.array([1e-6, 1e-6, 2e-6, 4e-6])
+    n = affine_shares(a, b, 8000.0)
+    t = a + b * n
+    assert abs(n.sum() - 8000.0) < 1e-9 and np.ptp(t) <= 1e-12 * t.max()
+    speed = 2000.0 / (a + b * 2000.0)                  # particles per second at equal shares
+    proportional = 8000.0 * speed / speed.sum()
+    assert np.ptp(a + b * proportional) > 0.01 * t.max()
+
+
+def test_affine_shares_leave_out_a_rank_whose_fixed_cost_exceeds_the_step():
+    """A rank whose fixed cost alone is longer than the others' balanced step gets nothing;
+    the others then share N and finish together."""
+    a = np.array([1e-4, 1e-4, 1.0])
+    b = np.array([1e-6, 1e-6, 1e-6])
+    n = affine_shares(a, b, 1000.0)
+    assert n[2] == 0.0 and abs(n[:2].sum() - 1000.0) < 1e-9 and n[0] == n[1]
+
+
+def test_affine_weights_need_windows_that_differ():
+    """No fit from one window, nor from windows whose counts differ by less than a tenth:
+    the caller falls back to the proportional rule."""
+    w = np.full(2, 0.5)
+    assert affine_weights(w, np.array([[100.0, 100.0]]), np.array([[1.0, 2.0]])) is None
+    assert affine_weights(w, np.array([[100.0, 100.0], [105.0, 95.0]]),
+                          np.array([[1.0, 2.0], [1.05, 1.9]])) is None
+    got = affine_weights(w, np.array([[100.0, 100.0], [150.0, 50.0]]),
+                         np.array([[1.0, 2.0], [1.5, 1.0]]))
+    assert got is not None and abs(got.sum() - 1.0) < 1e-15
 
 
 def test_imbalance_trigger_waits_for_the_cost_of_the_last_repartition():
