@@ -161,6 +161,7 @@ class DecideRepartition(Stage):
     """
 
     key = "decide_repartition"
+    AFFINE_WINDOWS = 3       # the last windows the affine fit uses (the load moves)
     reads = ("load", "rebuild")
     writes = ("repartition", "rebuild", "weights")
 
@@ -267,9 +268,6 @@ class DecideRepartition(Stage):
         self.cost_mark = self._cost_clock(ctx)
         state.repartition = True
         state.rebuild = True
-
-
-    AFFINE_WINDOWS = 3       # the last windows the affine fit uses (the load moves)
 
     def _weights(self, ctx, loads, owned, steps):
         """The next weights: the affine cost model's where it can fit (the same samples on
