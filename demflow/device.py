@@ -59,16 +59,18 @@ class DeviceMirror:
         self.gravity = put(np.asarray(ctx.gravity, dtype=np.float64))
         self.status = put(np.zeros(2, dtype=np.int64))
         # reductions read back by the host, with host buffers made once (no per-step allocation)
-        self.moved = put(np.zeros(1))               # max |x - x_ref|^2 of integrate_first
+        # max |x - x_ref|^2 of integrate_first, per block of rows, and the host's copy (page-
+        # locked, as the buffers below: a copy into pageable memory is staged, twice as slow)
+        self._block_moved = put(np.zeros(1))
+        self._host_block_moved = cuda.pinned_array(1)
         self.quantum = put(np.asarray(ctx.quantum, dtype=np.float64))   # periodic quantum (m)
         box = ctx.periodic
         self.period_lo = put(box.lo if box is not None else np.zeros(3))      # m
         self.period_length = put(box.length if box is not None else np.zeros(3))
         self.guard_out = put(np.zeros(2))           # max guard code, max overlap ratio
         self.zeros = np.zeros(2)
-        self.host_moved = np.zeros(1)
-        self.host_guard = np.zeros(2)
-        self.host_status = np.zeros(2, dtype=np.int64)
+        self.host_guard = cuda.pinned_array(2)
+        self.host_status = cuda.pinned_array(2, dtype=np.int64)
         self.real = real
         self.arrays: dict = {}
         self.neighbours: DeviceNeighbours | None = None
@@ -76,6 +78,11 @@ class DeviceMirror:
         self.host_dirty = True      # the host holds changes the device lacks
         self.device_dirty = False   # the device holds changes the host lacks
         self.uploads = self.downloads = 0
+        from numba import config
+
+        from .stage_clock import StageClock
+
+        self.clock = StageClock(cuda, simulated=bool(config.ENABLE_CUDASIM))
         self.upload(state)
 
     def upload_walls(self, moved_only: bool = True) -> None:
@@ -194,6 +201,28 @@ class DeviceMirror:
 
     def synchronize(self) -> None:
         self.cuda.synchronize()
+
+    def block_moved(self, n: int):
+        """The first Verlet half's per-block maxima for n rows (grown, never shrunk)."""
+        from .kernels.cuda import blocks
+
+        if self._block_moved.shape[0] < blocks(n):
+            size = int(blocks(n) * 1.25) + 1
+            self._block_moved = self.cuda.device_array(size)
+            self._host_block_moved = self.cuda.pinned_array(size)
+        return self._block_moved
+
+    def largest_move(self) -> float:
+        """max |x - x_ref|^2 (m^2) over the owned rows, from the first Verlet half's block
+        maxima (a NaN wins: np.max propagates it); 0 without rows."""
+        from .kernels.cuda import blocks
+
+        if self.n_owned == 0:
+            return 0.0
+        b = blocks(self.n_owned)
+        host = self._host_block_moved[:b]
+        self._block_moved[:b].copy_to_host(host)
+        return float(host.max())
 
     def pairs(self, m: int):
         """Device pair buffer of the two-pass kernel (each entry's force and torque on its

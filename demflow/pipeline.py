@@ -213,6 +213,8 @@ class Pipeline:
                     if s.key in keys:
                         t0, c0 = time.perf_counter(), time.process_time()
                         self.run_stage(s, state, ctx)
+                        if state.device is not None:    # its kernels' time, not the launches'
+                            state.device.synchronize()
                         ctx.prime_seconds[s.key] = time.perf_counter() - t0
                         ctx.prime_cpu_seconds[s.key] = time.process_time() - c0
                 for s in self.stages:
@@ -244,11 +246,21 @@ class Pipeline:
                 ctx.stop_requested = ctx.comm.allreduce(ctx.stop_requested, op=MPI.LOR)
                 # its own bucket: the wait for the slowest rank's previous step lands here
                 timers.add("stop_check", wall() - t0)
+        # a GPU rank's device stages are timed on the device (see demflow.stage_clock): they
+        # end without a synchronisation, so the device's queue stays full across them
+        clock = state.device.clock if state.device is not None else None
         for s in self.stages:
             if s.trigger(state, ctx):
                 t0, c0 = wall(), cpu()
-                self.run_stage(s, state, ctx)
-                timers.add(s.key, wall() - t0, cpu() - c0)
+                if clock is not None and getattr(s, "on_device", False):
+                    clock.start(s.key)
+                    self.run_stage(s, state, ctx)
+                    clock.stop(s.key, cpu() - c0)
+                else:
+                    self.run_stage(s, state, ctx)
+                    timers.add(s.key, wall() - t0, cpu() - c0)
+        if clock is not None:
+            clock.settle(timers)
         ctx.particle_steps += ctx.n_particles
 
     @staticmethod

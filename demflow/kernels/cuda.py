@@ -486,9 +486,12 @@ def body_force(n, mass, g, force, assign):
 
 @cuda.jit(cache=True)
 def verlet_first(n, x, v, w, force, torque, inv_mass, inv_inertia, dt, rotate, x_ref, quantum,
-                 moved):
+                 block_moved):
     """v += F/m dt/2, x += v dt (rounded to the periodic quantum along a periodic axis),
-    omega += T/I dt/2; moved[0] = max |x - x_ref|^2 (m^2)."""
+    omega += T/I dt/2; block_moved[b] = max |x - x_ref|^2 (m^2) over block b's rows (the
+    host takes the largest: a few kB a step; CudaRebuildCheck). No atomic: a float64 atomic
+    max is a compare-and-swap loop, and the ~10,000 blocks of a million rows retrying on one
+    address made the first Verlet half 0.43 ms a step on an H100 (0.24 ms without them)."""
     i = cuda.grid(1)
     d2 = 0.0
     if i < n:
@@ -505,7 +508,7 @@ def verlet_first(n, x, v, w, force, torque, inv_mass, inv_inertia, dt, rotate, x
                 w[i, d] += b * torque[i, d]
     top = _block_max(d2)          # every thread of the block takes part
     if cuda.threadIdx.x == 0:
-        cuda.atomic.max(moved, 0, top)
+        block_moved[cuda.blockIdx.x] = top
 
 
 @cuda.jit(cache=True)

@@ -2,8 +2,11 @@
 as their CPU counterparts (they subclass them), with ``run`` launching the kernels of
 :mod:`demflow.kernels.cuda` on the device copy of the state (:mod:`demflow.device`).
 
-Each ``run`` ends with a device synchronisation, so that a stage's timer holds its kernels'
-time (kernel launches are asynchronous) and the load the balancer measures is real.
+A ``run`` launches and returns without a device synchronisation: the pipeline times each
+device stage with CUDA events (:mod:`demflow.stage_clock`), so that a stage's timer holds its
+kernels' time and the load the balancer measures is real, while the device's queue stays full
+from one stage to the next. Host code that reads device data does so through blocking copies,
+which wait for the kernels before them.
 """
 
 from __future__ import annotations
@@ -37,10 +40,7 @@ class _OnDevice:
 class CudaIntegrateFirst(_OnDevice, IntegrateFirst):
     def run(self, state, ctx):
         d = state.device
-        d.moved.copy_to_device(d.zeros[:1])
-        if d.n_owned:
-            self._launch(state, ctx, d.n_owned)
-        d.synchronize()
+        self._launch(state, ctx, d.n_owned)
 
     def warm_device(self, state, ctx):
         self._launch(state, ctx, 0)
@@ -52,7 +52,7 @@ class CudaIntegrateFirst(_OnDevice, IntegrateFirst):
         k.verlet_first[k.blocks(n), k.THREADS](n, a["x"], a["v"], a["omega"], a["force"],
                                                a["torque"], a["inv_mass"], a["inv_inertia"],
                                                state.dt, ctx.rotate, a["x_ref"], d.quantum,
-                                               d.moved)
+                                               d.block_moved(n))
 
 
 class CudaPeriodicWrap(_OnDevice, PeriodicWrap):
@@ -60,7 +60,6 @@ class CudaPeriodicWrap(_OnDevice, PeriodicWrap):
         d = state.device
         if d.n_owned:
             self._launch(d, d.n_owned)
-        d.synchronize()
 
     def warm_device(self, state, ctx):
         self._launch(state.device, 0)
@@ -80,7 +79,7 @@ class CudaRebuildCheck(_OnDevice, RebuildCheck):
 
     def run(self, state, ctx):
         d = state.device
-        state.moved_sq = float(d.moved.copy_to_host(d.host_moved)[0])
+        state.moved_sq = d.largest_move()
         RebuildCheck.run(self, state, ctx)
 
     def warm_device(self, state, ctx):
@@ -136,6 +135,14 @@ class CudaContactSearch(_OnDevice, ContactSearch):
         b = box.copy_to_host()
         return grid_for_bounds(b[:3], b[3:], n_total, self.cell_size)
 
+    def _identity(self, n):
+        """The rows' order kept: 0, 1, ..., n - 1 on the device (made again only when the
+        number of owned rows changes)."""
+        ident = getattr(self, "_ident", None)
+        if ident is None or ident.shape[0] != max(n, 1):
+            ident = self._ident = cuda.to_device(np.arange(max(n, 1), dtype=np.int64))
+        return ident
+
     def _permute(self, d, perm, n):
         from ..device import gather_rows
 
@@ -155,13 +162,19 @@ class CudaContactSearch(_OnDevice, ContactSearch):
         lo, inv_h, dims = self._grid(d, n_total)
         n_cells = int(np.prod(dims))
         g_lo, g_inv, g_dims = cuda.to_device(lo), cuda.to_device(inv_h), cuda.to_device(dims)
-        # spatial order of the owned rows, for locality
-        _, _, perm = self._bin(n, d.arrays["x"], g_lo, g_inv, g_dims, n_cells)
-        self._permute(d, perm, n)
-        if state.permute_hooks:
-            host_perm = perm.copy_to_host()[:n]
-            for hook in state.permute_hooks:
-                hook(host_perm)
+        if self._sort_due(state):
+            # spatial order of the owned rows, for locality; as on the CPU, every SORT_EVERY
+            # steps only: the sort moves every row of every array (at 1.3M spheres a third of
+            # a list build's time), and a bed's order decays slowly
+            _, _, perm = self._bin(n, d.arrays["x"], g_lo, g_inv, g_dims, n_cells)
+            self._permute(d, perm, n)
+            if state.permute_hooks:
+                host_perm = perm.copy_to_host()[:n]
+                for hook in state.permute_hooks:
+                    hook(host_perm)
+            self.sorted_at = state.step
+        else:
+            perm = self._identity(n)
         cell, start, order = self._bin(n_total, d.arrays["x"], g_lo, g_inv, g_dims, n_cells)
         a = d.arrays
         counts = cuda.device_array(max(n, 1), dtype=np.int64)
@@ -191,7 +204,6 @@ class CudaContactSearch(_OnDevice, ContactSearch):
             k.copy_rows[k.blocks(n), k.THREADS](n, a["x"], a["x_ref"])
         if ctx.walls.mesh is not None:
             self._mesh_candidates(state, ctx, d, n)
-        d.synchronize()
         state.n_builds += 1
 
     def _mesh_candidates(self, state, ctx, d, n):
@@ -223,7 +235,6 @@ class CudaHistoryRemap(_OnDevice, HistoryRemap):
                                                     old_spring, new.offsets, new.nbr_gid,
                                                     new.spring)
         d.previous_neighbours = None
-        d.synchronize()
 
 
 class CudaContactForces(_OnDevice, ContactForces):
@@ -236,10 +247,7 @@ class CudaContactForces(_OnDevice, ContactForces):
         a, nl = d.arrays, d.neighbours
         n = nl.n_rows
         opt = self.d_opt_setup if ctx.priming else self.d_opt
-        args = (n, a["gid"], a["x"], a["v"], a["omega"], a["radius"], a["mass"], a["material"],
-                nl.offsets, nl.nbr, nl.nbr_gid, d.e_star, d.g_star, self.d_prm, opt, nl.spring)
         if n == 0:
-            d.synchronize()
             return
         if ctx.scene.neighbour.kernel == "two_pass" and nl.n_entries:
             pf, pt = d.pairs(nl.n_entries)
@@ -254,8 +262,10 @@ class CudaContactForces(_OnDevice, ContactForces):
             k.gather_pass[k.blocks(n), k.THREADS](n, nl.offsets, nl.touching, pf, pt,
                                                   a["force"], a["torque"])
         else:
-            k.gather_contacts[k.blocks(n), k.THREADS](*args, nl.touching, a["force"],
-                                                      a["torque"], d.status)
+            k.gather_contacts[k.blocks(n), k.THREADS](
+                n, a["gid"], a["x"], a["v"], a["omega"], a["radius"], a["mass"], a["material"],
+                nl.offsets, nl.nbr, nl.nbr_gid, d.e_star, d.g_star, self.d_prm, opt, nl.spring,
+                nl.touching, a["force"], a["torque"], d.status)
         status = d.status.copy_to_host(d.host_status)
         if status[0] == cpu.STATUS_COINCIDENT:
             raise PhysicsError(
@@ -296,7 +306,6 @@ class CudaWalls(_OnDevice, Walls):
                 d.tri_f, d.tri_i, d.verts, d.vert_off, d.vert_adj, d.mesh_motion, d.tri_off,
                 d.tri_list, a["mesh_hist"], a["mesh_tag"], d.gravity, self.gravity,
                 a["force"], a["torque"], self.assign, d.no_loads)
-        d.synchronize()
 
 
 class CudaGravity(_OnDevice, Gravity):
@@ -306,7 +315,6 @@ class CudaGravity(_OnDevice, Gravity):
         if n:
             k.body_force[k.blocks(n), k.THREADS](n, d.arrays["mass"], d.gravity,
                                                  d.arrays["force"], self.assign)
-        d.synchronize()
 
 
 class CudaIntegrateFinal(_OnDevice, IntegrateFinal):
@@ -314,7 +322,6 @@ class CudaIntegrateFinal(_OnDevice, IntegrateFinal):
         d = state.device
         if d.n_owned:
             self._launch(state, ctx, d.n_owned)
-        d.synchronize()
 
     def warm_device(self, state, ctx):
         self._launch(state, ctx, 0)

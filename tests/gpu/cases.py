@@ -2,7 +2,7 @@
 simulator, ``NUMBA_ENABLE_CUDASIM=1``, which numba reads at import) is chosen before numba
 loads. Each case prints one JSON object; ``test_cuda_backend.py`` asserts on it.
 
-    python tests/gpu/cases.py compare|scan|neighbours|rows|walls|periodic|flows
+    python tests/gpu/cases.py compare|scan|neighbours|rows|walls|periodic|flows|stage_times
 """
 
 from __future__ import annotations
@@ -45,11 +45,18 @@ def run(d, device):
 
 
 def case_compare():
+    from demflow.stages.neighbours import ContactSearch
+
     ref = run(scene(), "cpu")
     res = {"builds": ref["builds"], "contacts": ref["contacts"]}
+    sort_every = ContactSearch.SORT_EVERY
     for label, kernel, precision in (("two_pass", "two_pass", "float64"),
                                      ("gather", "gather", "float64"),
                                      ("float32", "two_pass", "float32")):
+        # two_pass: the rows sorted again at every build (the history remapped through the
+        # permutation); the others keep their order after the first build's sort, as
+        # SORT_EVERY does in runs of fewer steps than it
+        ContactSearch.SORT_EVERY = 1 if label == "two_pass" else sort_every
         got = run(scene(kernel, precision), "cuda")
         res[label] = {k: float(np.abs(got[k] - ref[k]).max() / np.abs(ref[k]).max())
                       for k in ("x", "v", "omega", "force")}
@@ -254,10 +261,24 @@ def case_warm():
             "stages": [type(s).__name__ for s in sim.pipeline.stages]}
 
 
+def case_stage_times():
+    """The timers of a GPU run: each device stage's calls and seconds (booked from CUDA
+    events on a GPU, from the host clock under the simulator) beside the loop's."""
+    sim = make_sim(scene(), device="cuda")
+    sim.run(STEPS)
+    t = sim.ctx.timers
+    device_keys = [s.key for s in sim.pipeline.stages if getattr(s, "on_device", False)]
+    return {"steps": STEPS, "builds": sim.state.n_builds, "loop": t.seconds["loop"],
+            "device_keys": device_keys,
+            "calls": {k: t.calls[k] for k in device_keys},
+            "seconds": {k: t.seconds[k] for k in device_keys}}
+
+
 def case_reductions():
-    """The kernels that reduce over particles (one atomic per block after a tree in shared
-    memory) against numpy: the bounds of the positions, the largest squared drift of the
-    first Verlet half, for sizes around the block size (a partial last block)."""
+    """The kernels that reduce over particles (a tree in shared memory, then one atomic per
+    block, or one value per block that the host reduces) against numpy: the bounds of the
+    positions, the largest squared drift of the first Verlet half, for sizes around the
+    block size (a partial last block)."""
     from numba import cuda
 
     from demflow.kernels import cuda as k
@@ -273,7 +294,7 @@ def case_reductions():
         # v = F = 0, so that x stays put and the drift is x - x_ref exactly
         x_ref = x + rng.uniform(-0.1, 0.1, size=(n, 3))
         zeros = np.zeros((n, 3))
-        moved = cuda.to_device(np.zeros(1))
+        moved = cuda.to_device(np.full(k.blocks(n), -1.0))
         k.verlet_first[k.blocks(n), k.THREADS](
             n, cuda.to_device(x), cuda.to_device(zeros), cuda.to_device(zeros),
             cuda.to_device(zeros), cuda.to_device(zeros), cuda.to_device(np.ones(n)),
@@ -281,7 +302,7 @@ def case_reductions():
             cuda.to_device(np.zeros(3)), moved)
         e = x - x_ref
         d2 = (e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1]) + e[:, 2] * e[:, 2]
-        res[f"drift {n}"] = bool(abs(moved.copy_to_host()[0] - d2.max()) <= 1e-15 * d2.max())
+        res[f"drift {n}"] = bool(abs(moved.copy_to_host().max() - d2.max()) <= 1e-15 * d2.max())
     return res
 
 

@@ -88,6 +88,22 @@ def test_setup_compiles_the_loop_kernels_and_changes_nothing():
         assert r["compiled"] and all(r["compiled"].values()), r["compiled"]
 
 
+def test_device_stages_book_their_time_once_a_step():
+    """A GPU rank's device stages end without a synchronisation and are timed from events
+    (demflow.stage_clock): each is booked once per run (the list build once per build), with
+    a positive time, and together they take no more than the loop does (an event time read
+    in ms and booked as s, or a stage booked twice, breaks it)."""
+    r = case("stage_times")
+    calls, seconds = r["calls"], r["seconds"]
+    for key in ("integrate_first", "contact_forces", "walls", "integrate_final"):
+        assert key in r["device_keys"], key
+        assert calls[key] == r["steps"], (key, calls[key])
+    # the priming evaluation's build is booked in "setup", not in the stage's bucket
+    assert calls["contact_search"] == r["builds"] - 1 >= 1
+    assert all(s > 0.0 for s in seconds.values()), seconds
+    assert sum(seconds.values()) <= r["loop"], (sum(seconds.values()), r["loop"])
+
+
 def test_device_neighbour_list_equals_brute_force():
     r = case("neighbours")
     assert r["entries"] > 60, "the case must have neighbours to compare"
