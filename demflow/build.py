@@ -172,6 +172,11 @@ class Simulation:
         for s in self.pipeline.stages:
             if s.key in ("snapshots", "rerun_log") and s.trigger(self.state, self.ctx):
                 self.pipeline.run_stage(s, self.state, self.ctx)   # host data made current first
+        if self.ctx.size > 1:
+            # every rank's set-up (its compilation included) ends before any rank's loop
+            # starts: the loop's first collective would otherwise charge the slowest
+            # rank's set-up to every other rank's loop time
+            self.ctx.comm.Barrier()
         self.started = True
 
     def run(self, n_steps: int | None = None, progress=None) -> None:

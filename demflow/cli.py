@@ -394,14 +394,30 @@ def _layout(sim, comm) -> str:
     """Ranks, threads and devices of the run, in one line (collective under MPI)."""
     import numba
 
+    pinned = ""
+    if comm is not None and sim.ctx.scene.parallel.pin:
+        from .parallel.pinning import cores_text, pin_ranks
+
+        cores, why = pin_ranks(comm, numba.get_num_threads())
+        every = comm.allgather((cores, numba.config.NUMBA_NUM_THREADS))
+        pinned = ("; pinned to cores " + ", ".join(
+            f"{r}: {cores_text(c)}" for r, (c, _) in enumerate(every)) if cores is not None
+            else f"; not pinned: {why}")
+        # a thread pool wider than its block: its idle threads may spin on the rank's cores
+        wide = [f"rank {r} ({pool} on {len(c)})" for r, (c, pool) in enumerate(every)
+                if c is not None and pool > len(c)]
+        if wide:
+            pinned += ("; thread pools wider than their cores (NUMBA_NUM_THREADS): "
+                       + ", ".join(wide))
     mine = (numba.get_num_threads(), sim.ctx.device)
     every = [mine] if comm is None else comm.allgather(mine)
     if len(set(every)) == 1:
         threads, device = every[0]
         return (f"layout: {len(every)} rank{'s' if len(every) > 1 else ''} x {threads} "
-                f"thread{'s' if threads > 1 else ''}, device {device}")
+                f"thread{'s' if threads > 1 else ''}, device {device}{pinned}")
     return f"layout: {len(every)} ranks: " + ", ".join(
-        f"rank {r} {d} ({t} thread{'s' if t > 1 else ''})" for r, (t, d) in enumerate(every))
+        f"rank {r} {d} ({t} thread{'s' if t > 1 else ''})"
+        for r, (t, d) in enumerate(every)) + pinned
 
 
 def _thermo_echo(log, quiet):
@@ -479,6 +495,7 @@ def _report_balance(sim, comm, say):
             "seconds_per_stage": timers,
             "weights": [float(w) for w in sim.ctx.weights],
             "last_repartition_cost_s": float(getattr(sim.ctx, "repartition_cost", 0.0)),
+            "fastest_alone": getattr(sim.ctx, "advice", None),
             "checks": [{"step": s, "lambda": lam} for s, lam in sim.ctx.lambda_log],
             "repartitions": [{"step": s, "lambda": lam, "loads": ld, "weights": w}
                              for s, lam, ld, w in sim.ctx.history_log]}, indent=1))

@@ -4,7 +4,7 @@ thread counts) with weighted against unweighted repartitioning.
 
     python tools/bench_gpu.py --out DIR [--parts single,big,cpu,hetero]
         [--steps-1m 10000] [--steps-4m 300] [--cpu-steps 200] [--hetero-steps 2000]
-        [--cpu-threads 16] [--hetero-threads 2,2,2,2,2,5]
+        [--cpu-threads 16] [--hetero-threads 2,2,2,2,2,5] [--modes unweighted,weighted] [--pin] [--rerun]
 
 Each part runs ``demflow run`` in a child process and reads its report: particle-steps/s of
 the time loop (set-up and JIT compilation excluded, reported on their own), the device memory
@@ -118,12 +118,17 @@ def part_hetero(work, args):
     devices = ["cuda"] + ["cpu"] * len(cpu)
     out = {"ranks": ranks, "threads": threads, "devices": devices}
     env = {"NUMBA_NUM_THREADS": str(max(threads))}
-    for weighted in (False, True) * args.pairs:       # alternating
-        tag = "weighted" if weighted else "unweighted"
+    modes = args.modes.split(",")
+    for tag in modes * args.pairs:       # alternating
+        repartition = {"weighted": tag != "unweighted", "period": 1000, "check_every": 100,
+                       "imbalance_threshold": 0.1, "hysteresis": 0.05}
+        if tag == "affine":
+            repartition["cost_model"] = "affine"
+        if tag == "take":       # the fastest rank alone, when it would be faster
+            repartition["fastest_alone"] = "take"
         path = scene_file(work, f"hetero-{tag}", "packing1m.yaml", parallel={
-            "threads": threads, "devices": devices,
-            "repartition": {"weighted": weighted, "period": 1000, "check_every": 100,
-                            "imbalance_threshold": 0.1, "hysteresis": 0.05}},
+            "threads": threads, "devices": devices, "repartition": repartition,
+            "pin": args.pin},
             output={"rerun": {"every": 100, "recording": False}} if args.rerun else {})
         run_dir = work / f"hetero-{tag}"
         log = demflow(["run", path, "--steps", args.hetero_steps, "--quiet", "--out", run_dir],
@@ -134,6 +139,8 @@ def part_hetero(work, args):
         if args.rerun:      # the per-rank series (no rerun-sdk needed), plotted by demflow plot
             shutil.copy(run_dir / "timings.h5", out_dir_of(work) / f"timings-{tag}.h5")
         out.setdefault(tag, []).append(res)
+    if "unweighted" not in out or "weighted" not in out:
+        return out          # the gain of weighting needs both
     # rank speeds (particles x steps per kernel second) from the unweighted runs
     un = out["unweighted"][-1]["balance"]
     steps = out["unweighted"][-1]["steps"]
@@ -150,6 +157,7 @@ def part_hetero(work, args):
     tw = min(r["seconds"] for r in out["weighted"])
     tu = min(r["seconds"] for r in out["unweighted"])
     out["achieved_gain"] = 1.0 - tw / tu
+    out["steps"] = steps
     return out
 
 
@@ -187,25 +195,61 @@ def report(res, args) -> str:
         lines += ["## Heterogeneous run: one GPU rank and CPU ranks of unequal threads", "",
                   f"{h['ranks']} ranks, devices {h['devices']}, threads {h['threads']}; "
                   f"configs/packing1m.yaml, {args.hetero_steps} steps; repartition every 1000 "
-                  "steps or when lambda > 0.1 (checked every 100).", "",
-                  "| mode | loop (s), each run | last lambda | final owned | final weights |",
-                  "|---|---|---|---|---|"]
-        for tag in ("unweighted", "weighted"):
+                  "steps or when lambda > 0.1 (checked every 100); ranks "
+                  f"{'pinned to cores of their own' if args.pin else 'not pinned'}.", "",
+                  "| mode | loop (s), each run | last lambda | final owned | final weights | "
+                  "fastest rank alone (step: rank, its ms a step alone / the mix's) |",
+                  "|---|---|---|---|---|---|"]
+        for tag in ("unweighted", "weighted", "affine", "take"):
+            if tag not in h:
+                continue
             runs = h[tag]
             b = runs[-1]["balance"]
             lam = b["checks"][-1]["lambda"] if b["checks"] else 0.0
             times = ", ".join(f"{r['seconds']:.2f}" for r in runs)
+            a = b.get("fastest_alone")
+            advice = "not found" if not a else (
+                f"{a['step']}: rank {a['rank']}, {1e3 * a['alone_step_s']:.3g} / "
+                f"{1e3 * a['mix_step_s']:.3g}{', taken' if a['taken'] else ''}")
             lines.append(f"| {tag} | {times} | "
                          f"{lam:.3f} | {b['owned']} | "
-                         f"{[round(w, 3) for w in b['weights']]} |")
-        lines += ["", f"Rank speeds (particle-steps per kernel second, unweighted run): "
-                  f"{[f'{s:.3g}' for s in h['rank_speeds']]}.",
-                  f"Ideal gain of weighting from these speeds: {100 * h['ideal_gain']:.1f} %; "
-                  f"achieved (best weighted against best unweighted): "
-                  f"{100 * h['achieved_gain']:.1f} %.", "",
-                  "Per-rank load, weights, lambda, communication and wait time over time: "
-                  "`demflow plot` of `timings-*.h5` (with --rerun).", ""]
+                         f"{[round(w, 3) for w in b['weights']]} | {advice} |")
+        if "ideal_gain" in h:
+            lines += [
+                "", f"Rank speeds (particle-steps per kernel second, unweighted run): "
+                f"{[f'{s:.3g}' for s in h['rank_speeds']]}.",
+                f"Ideal gain of weighting from these speeds: {100 * h['ideal_gain']:.1f} %; "
+                f"achieved (best weighted against best unweighted): "
+                f"{100 * h['achieved_gain']:.1f} %."]
+        lines += ["", "Per-rank load, weights, lambda, communication and wait time over "
+                  "time: `demflow plot` of `timings-*.h5` (with --rerun).", ""]
+        lines += hetero_against_alone(res, h)
     return "\n".join(lines)
+
+
+def hetero_against_alone(res, h) -> list[str]:
+    """The mixed run beside its fastest rank alone: the GPU by itself (part single, float64)
+    and one CPU rank of the host's threads (part cpu), on the same packing; the ideal of the
+    mix from the speeds alone is their sum."""
+    alone = {}
+    if "single" in res:
+        alone["the GPU alone (float64)"] = res["single"]["float64"]["rate"]
+    if "cpu" in res:
+        alone["one CPU rank of the host's threads"] = res["cpu"]["rate"]
+    if not alone:
+        return []
+    lines = ["| run | particle-steps/s |", "|---|---|"]
+    lines += [f"| {k} | {v:.3e} |" for k, v in alone.items()]
+    best = {tag: max(r["rate"] for r in h[tag])
+            for tag in ("unweighted", "weighted", "affine", "take") if tag in h}
+    lines += [f"| mixed, {tag} (best run) | {v:.3e} |" for tag, v in best.items()]
+    fastest = max(alone.values())
+    mixed = max(best.values())
+    lines += ["", f"Best mixed run / fastest run alone: {mixed / fastest:.2f} "
+              f"(the mix {'beats' if mixed > fastest else 'does not beat'} its fastest rank "
+              f"alone); ideal from the speeds alone: {sum(alone.values()):.3e} "
+              "particle-steps/s.", ""]
+    return lines
 
 
 def run_parts(out: Path, name: str, parts: dict, args, report) -> dict:
@@ -237,6 +281,11 @@ def main():
     ap.add_argument("--hetero-steps", type=int, default=2000)
     ap.add_argument("--hetero-threads", default="2,2,2,2,2,5")
     ap.add_argument("--pairs", type=int, default=2, help="weighted/unweighted pairs")
+    ap.add_argument("--pin", action="store_true",
+                    help="heterogeneous runs with parallel.pin (each rank on its own cores)")
+    ap.add_argument("--modes", default="unweighted,weighted",
+                    help="heterogeneous modes, of unweighted, weighted, affine (the affine "
+                         "cost model) and take (weighted, fastest_alone: take)")
     ap.add_argument("--rerun", action="store_true",
                     help="write the heterogeneous runs' per-rank series (timings-*.h5, for "
                          "demflow plot)")

@@ -603,6 +603,13 @@ class Repartition(Strict):
                     "fixed cost of a step's kernel calls, and shares chosen so that every "
                     "rank's a + b n is equal (falls back to proportional until the windows "
                     "differ enough in n to fit)")
+    fastest_alone: Literal["warn", "take", "off"] = Field(
+        default="warn",
+        description="when the measured speeds say that one rank alone would run the whole "
+                    "scene faster than the mix runs it (waits and exchanges included): warn "
+                    "says so in the run's output and balance.json; take (weighted only) also "
+                    "gives that rank every particle, the others none, from the next "
+                    "repartition on; off: neither")
     cost_aware: Bool = Field(
         default=True, description="a repartition for lambda only where the time lost to "
                                   "imbalance since the last one, L_max - L_avg (s), scaled "
@@ -619,6 +626,12 @@ class Parallel(Strict):
     repartition: Repartition = Field(default_factory=Repartition)
     threads: Optional[List[Annotated[Int, Field(ge=1)]]] = Field(
         default=None, description="numba threads of each rank (rank order)")
+    pin: Bool = Field(
+        default=False, description="pin the ranks of each node to disjoint blocks of its "
+                                   "cores, as many as each rank's threads, in rank order "
+                                   "(a GPU rank's host thread then never waits for a core); "
+                                   "not where the ranks ask for more threads than the node "
+                                   "has cores (the run says so)")
     devices: Optional[List[Literal["cpu", "cuda", "auto"]]] = Field(
         default=None, description="the device of each rank (rank order); auto: local rank i "
                                   "takes GPU i when there is one, else the CPU")

@@ -31,6 +31,11 @@ rule of D. M. Nicol and J. H. Saltz, IEEE Trans. Comput. 37 (1988) 1073), which 
 growing only as the square root of the steps, seldom does. A lambda above the threshold
 over a full check interval is taken as persistent, and corrected as soon as the
 projection repays it.
+
+A mix of ranks can be slower than its fastest rank alone: a GPU rank beside a few CPU cores,
+whose share the per-step exchanges and collectives cost more than it saves.
+:func:`fastest_alone` compares the mix's measured step with each rank's estimated step for
+the whole scene, so that the run can say so (or give that rank everything).
 """
 
 from __future__ import annotations
@@ -112,6 +117,27 @@ def affine_weights(weights: np.ndarray, n: np.ndarray, t: np.ndarray) -> np.ndar
     weights = np.asarray(weights, dtype=np.float64)
     w = np.clip(w, weights / FACTOR_LIMIT, weights * FACTOR_LIMIT)
     return w / w.sum()
+
+
+def fastest_alone(owned: np.ndarray, loads: np.ndarray, steps: int,
+                  mix_step: float) -> tuple[int, float] | None:
+    """(rank, its estimated seconds a step for every particle) of the rank that alone would
+    run the scene faster than the mix does, or None. A rank's estimate extrapolates its
+    measured speed: N L_r / (n_r steps), N the particles of all ranks, L_r its kernel seconds
+    over ``steps`` steps holding n_r. Its fixed costs are so counted as work per particle,
+    which overestimates its time alone (a GPU rank's most), so the rule errs towards keeping
+    the mix. ``mix_step`` is the mix's measured wall seconds a step, its waits, exchanges and
+    collectives included; a rank that held no particles or no load is not estimated."""
+    owned = np.asarray(owned, dtype=np.float64)
+    loads = np.asarray(loads, dtype=np.float64)
+    total = owned.sum()
+    ok = (owned > 0) & (loads > 0)
+    if steps <= 0 or not ok.any() or mix_step <= 0.0:
+        return None
+    alone = np.full(owned.shape, np.inf)
+    alone[ok] = total * loads[ok] / (owned[ok] * steps)
+    best = int(np.argmin(alone))
+    return (best, float(alone[best])) if alone[best] < mix_step else None
 
 
 def imbalance_due(loads: np.ndarray, level: float, last_cost: float, cost_aware: bool,

@@ -56,8 +56,8 @@ def weighted_rcb(comm, x, cost, gid, capacities, domain_lo, domain_hi, tol=1e-3,
     (default: one per rank). With ``MPI.COMM_SELF`` one process partitions all particles."""
     size = comm.size if parts is None else parts
     capacities = np.asarray(capacities, dtype=np.float64)
-    if capacities.shape != (size,) or np.any(capacities <= 0):
-        raise ValueError(f"need {size} positive capacities, got {capacities}")
+    if capacities.shape != (size,) or np.any(capacities < 0) or capacities.sum() <= 0:
+        raise ValueError(f"need {size} capacities >= 0, not all 0, got {capacities}")
     x = np.asarray(x, dtype=np.float64).reshape(-1, 3)
     cost = np.asarray(cost, dtype=np.float64)
     gid = np.asarray(gid, dtype=np.int64)
@@ -74,53 +74,16 @@ def weighted_rcb(comm, x, cost, gid, capacities, domain_lo, domain_hi, tol=1e-3,
             boxes[a, 0], boxes[a, 1] = lo, hi
             continue
         m = (a + b) // 2
-        pts = x[idx]
-        c = cost[idx]
-        ext = np.empty(6)
-        ext[:3] = pts.min(axis=0) if pts.size else np.inf
-        ext[3:] = -pts.max(axis=0) if pts.size else np.inf
-        comm.Allreduce(MPI.IN_PLACE, ext, op=MPI.MIN)
-        p_lo, p_hi = ext[:3], -ext[3:]
-        if not np.all(np.isfinite(p_lo)):        # the group holds no particle: split the box
-            p_lo, p_hi = lo, hi
-        axis = int(np.argmax(p_hi - p_lo))
-        total = comm.allreduce(float(c.sum()), op=MPI.SUM)
-        target = total * capacities[a:m].sum() / capacities[a:b].sum()
-        coord = pts[:, axis]
-        g = gid[idx]
-        tol_cost = tol * total
-
-        def below_coord(t):
-            return comm.allreduce(float(c[coord < t].sum()), op=MPI.SUM)
-
-        cut = _bisect(float(p_lo[axis]), float(np.nextafter(p_hi[axis], np.inf)),
-                      below_coord, target, tol_cost)
-        lower = coord < cut
-        base = below_coord(cut)
-        if total > 0.0 and abs(base - target) > tol_cost:
-            # a plane of particles next to the cut holds the target: split it by global id
-            if base < target:
-                above = coord >= cut
-                plane = comm.allreduce(float(coord[above].min()) if above.any() else np.inf,
-                                       op=MPI.MIN)
-            else:
-                under = coord < cut
-                plane = comm.allreduce(float(coord[under].max()) if under.any() else -np.inf,
-                                       op=MPI.MAX)
-            base = below_coord(plane)
-            tie = coord == plane
-            g_lo = comm.allreduce(int(g[tie].min()) if tie.any() else np.iinfo(np.int64).max,
-                                  op=MPI.MIN)
-            g_hi = comm.allreduce(int(g[tie].max()) if tie.any() else np.iinfo(np.int64).min,
-                                  op=MPI.MAX)
-            if g_lo <= g_hi:
-                def below_gid(t):
-                    return base + comm.allreduce(float(c[tie & (g < t)].sum()), op=MPI.SUM)
-
-                g_cut = _bisect(g_lo, g_hi + 1, below_gid, target, tol_cost, integer=True)
-                lower = (coord < plane) | (tie & (g < g_cut))
-                cut = plane
-        cut = min(max(cut, float(lo[axis])), float(hi[axis]))
+        if capacities[a:m].sum() == 0.0 or capacities[m:b].sum() == 0.0:
+            # a half of zero capacity holds nothing: the cut at its face of the box (the
+            # same on every rank: no collective)
+            axis = int(np.argmax(hi - lo))
+            left = bool(capacities[a:m].sum() > 0.0)      # all below the cut
+            lower = np.full(idx.shape[0], left)
+            cut = float(hi[axis] if left else lo[axis])
+        else:
+            lower, cut, axis = _cut(comm, x[idx], cost[idx], gid[idx], lo, hi,
+                                    capacities[a:m].sum() / capacities[a:b].sum(), tol)
         cuts.append((a, b, axis, cut))
         hi_l = hi.copy()
         hi_l[axis] = cut
@@ -129,3 +92,54 @@ def weighted_rcb(comm, x, cost, gid, capacities, domain_lo, domain_hi, tol=1e-3,
         stack.append((m, b, idx[~lower], lo_r, hi))
         stack.append((a, m, idx[lower], lo, hi_l))
     return Partition(dest, boxes, cuts)
+
+
+def _cut(comm, pts, c, g, lo, hi, fraction, tol):
+    """(below the cut, the cut, its axis) of one bisection of a group of ranks: the plane
+    across the particles' longest extent below which lies ``fraction`` of the group's cost
+    (a plane of particles at the cut split by global id)."""
+    ext = np.empty(6)
+    ext[:3] = pts.min(axis=0) if pts.size else np.inf
+    ext[3:] = -pts.max(axis=0) if pts.size else np.inf
+    comm.Allreduce(MPI.IN_PLACE, ext, op=MPI.MIN)
+    p_lo, p_hi = ext[:3], -ext[3:]
+    if not np.all(np.isfinite(p_lo)):        # the group holds no particle: split the box
+        p_lo, p_hi = lo, hi
+    axis = int(np.argmax(p_hi - p_lo))
+    total = comm.allreduce(float(c.sum()), op=MPI.SUM)
+    target = total * fraction
+    coord = pts[:, axis]
+    tol_cost = tol * total
+
+    def below_coord(t):
+        return comm.allreduce(float(c[coord < t].sum()), op=MPI.SUM)
+
+    cut = _bisect(float(p_lo[axis]), float(np.nextafter(p_hi[axis], np.inf)),
+                  below_coord, target, tol_cost)
+    lower = coord < cut
+    base = below_coord(cut)
+    if total > 0.0 and abs(base - target) > tol_cost:
+        # a plane of particles next to the cut holds the target: split it by global id
+        if base < target:
+            above = coord >= cut
+            plane = comm.allreduce(float(coord[above].min()) if above.any() else np.inf,
+                                   op=MPI.MIN)
+        else:
+            under = coord < cut
+            plane = comm.allreduce(float(coord[under].max()) if under.any() else -np.inf,
+                                   op=MPI.MAX)
+        base = below_coord(plane)
+        tie = coord == plane
+        g_lo = comm.allreduce(int(g[tie].min()) if tie.any() else np.iinfo(np.int64).max,
+                              op=MPI.MIN)
+        g_hi = comm.allreduce(int(g[tie].max()) if tie.any() else np.iinfo(np.int64).min,
+                              op=MPI.MAX)
+        if g_lo <= g_hi:
+            def below_gid(t):
+                return base + comm.allreduce(float(c[tie & (g < t)].sum()), op=MPI.SUM)
+
+            g_cut = _bisect(g_lo, g_hi + 1, below_gid, target, tol_cost, integer=True)
+            lower = (coord < plane) | (tie & (g < g_cut))
+            cut = plane
+    cut = min(max(cut, float(lo[axis])), float(hi[axis]))
+    return lower, cut, axis

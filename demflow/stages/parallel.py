@@ -12,7 +12,8 @@ import time
 
 import numpy as np
 
-from ..parallel.balance import affine_weights, imbalance, imbalance_due, new_weights
+from ..parallel.balance import (affine_weights, fastest_alone, imbalance, imbalance_due,
+                                new_weights)
 from ..pipeline import Stage, Trigger
 
 # the timer buckets of the compute kernels: with the emulated slowdown's, the load that the
@@ -196,6 +197,12 @@ class DecideRepartition(Stage):
         first = self.cfg.first_check
         self.first_check = state.step + first if 0 < first < self.cfg.check_every else -1
         self.early_end = state.step + self.cfg.check_every   # the early checks end before it
+        # the mix against its fastest rank alone (fastest_alone): the wall clock and step
+        # of the window's start, set at the first step (the set-up's compilation is no step)
+        self.wall_mark = None
+        self.advised = False
+        self.solo = None            # the rank given every particle (fastest_alone: take)
+        ctx.advice = None
         state.repartition = False
 
     def _cost_clock(self, ctx) -> float:
@@ -204,6 +211,8 @@ class DecideRepartition(Stage):
 
     def run(self, state, ctx):
         cfg, step = self.cfg, state.step
+        if self.wall_mark is None:
+            self.wall_mark = (time.perf_counter(), step)
         if self.local_cost is None:
             prime = ctx.prime_cpu_seconds if self.clock == "cpu" else ctx.prime_seconds
             self.local_cost = sum(prime.get(k, 0.0) for k in REPARTITION_KEYS)
@@ -224,9 +233,11 @@ class DecideRepartition(Stage):
         if not (due_period or due_rebuild or step % cfg.check_every == 0 or early):
             return
         affine = cfg.weighted and cfg.cost_model == "affine"
-        own = (ctx.load, self.local_cost) + ((float(state.particles.n_owned),) if affine else ())
+        own = (ctx.load, self.local_cost, float(state.particles.n_owned),
+               time.perf_counter() - self.wall_mark[0])
         gathered = np.array(ctx.comm.allgather(own))
         loads = gathered[:, 0]
+        solo_now = self._fastest_alone(state, ctx, gathered)
         self.cost = float(gathered[:, 1].max())      # the last repartition's, slowest rank
         lam = imbalance(loads)
         ctx.lam, ctx.loads = lam, loads
@@ -248,26 +259,64 @@ class DecideRepartition(Stage):
         # showed 0.16 after 5 steps in one run of 4, and 4 emulated unequal ranks 0.145
         # over the 14 steps after a good first correction
         persistent = lam > cfg.imbalance_threshold and run_so_far >= cfg.check_every
-        due_lambda = cfg.weighted and imbalance_due(loads, level, self.cost,
-                                                    cfg.cost_aware and self.clock != "work",
-                                                    ahead, persistent)
+        # once one rank holds everything, lambda measures nothing the shares could mend
+        due_lambda = cfg.weighted and self.solo is None and imbalance_due(
+            loads, level, self.cost, cfg.cost_aware and self.clock != "work", ahead,
+            persistent)
         ctx.repartition_cost = self.cost
         if lam < low:
             self.balanced = True
-        if not (due_period or due_rebuild or due_lambda):
+        if not (due_period or due_rebuild or due_lambda or solo_now):
             return
         if due_lambda:
             self.balanced = False
-        if cfg.weighted:
+        if self.solo is not None:
+            ctx.weights = np.where(np.arange(ctx.size) == self.solo, 1.0, 0.0)
+        elif cfg.weighted:
             ctx.weights = self._weights(ctx, loads, gathered[:, 2] if affine else None,
                                         run_so_far)
         ctx.history_log.append((step, lam, loads.tolist(), ctx.weights.tolist()))
         ctx.load_base = kernel_seconds(ctx.timers, self.clock, ctx.work, ctx.spin)
         ctx.load = 0.0
         self.since = step
+        self.wall_mark = (time.perf_counter(), step)
         self.cost_mark = self._cost_clock(ctx)
         state.repartition = True
         state.rebuild = True
+
+    def _fastest_alone(self, state, ctx, gathered) -> bool:
+        """Whether the mix is slower than its fastest rank alone would be (on the gathered
+        loads, particles and wall seconds, the same on every rank, so the same answer):
+        said once, on rank 0; with ``fastest_alone: take`` (weighted) that rank is given
+        every particle now. True where a repartition for it is due."""
+        cfg = self.cfg
+        steps = state.step - self.wall_mark[1]
+        if (cfg.fastest_alone == "off" or self.advised or self.clock == "work" or steps < 1
+                or state.step - self.since < cfg.check_every):
+            return False
+        mix_step = float(gathered[:, 3].max()) / steps
+        found = fastest_alone(gathered[:, 2], gathered[:, 0], state.step - self.since,
+                              mix_step)
+        if found is None:
+            return False
+        rank, alone = found
+        self.advised = True
+        take = cfg.fastest_alone == "take" and cfg.weighted and state.step < ctx.last_step
+        n_total = int(gathered[:, 2].sum())
+        ctx.advice = {"step": state.step, "rank": rank, "alone_step_s": alone,
+                      "mix_step_s": mix_step, "taken": take}
+        if ctx.rank == 0 and ctx.echo is not None:
+            ctx.echo(f"parallel: at step {state.step:,} rank {rank} alone would take about "
+                     f"{alone * 1e3:.3g} ms a step for all {n_total:,} particles at its "
+                     f"measured speed; this mix of {ctx.size} ranks takes "
+                     f"{mix_step * 1e3:.3g} ms (waits and exchanges included). "
+                     + (f"Rank {rank} now holds every particle (parallel.repartition."
+                        "fastest_alone: take)." if take else
+                        f"Run the scene on rank {rank}'s device alone, or set "
+                        "parallel.repartition.fastest_alone: take."))
+        if take:
+            self.solo = rank
+        return take
 
     def _weights(self, ctx, loads, owned, steps):
         """The next weights: the affine cost model's where it can fit (the same samples on

@@ -171,3 +171,66 @@ def test_more_ranks_than_occupied_regions(tmp_path):
     assert 0 in data["owned"]
     for k in ("x", "v", "omega"):
         assert snaps[1][0][k].tobytes() == snaps[4][0][k].tobytes()
+
+
+def test_fastest_alone_take_moves_everything_to_the_fast_rank(tmp_path):
+    """Three real ranks, the third slowed 20x (sleeping): the mix's step lasts the slow
+    rank's, several times what either fast rank would take alone for every particle. With
+    ``fastest_alone: take`` the first check (step 20) finds it, and from that repartition on
+    one fast rank owns every particle, the others none; the run ends bit for bit where one
+    rank's run ends (decomposition invariance with empty ranks)."""
+    from mpirun import last_snapshot
+    from test_decomposition import SCENE
+
+    d = json.loads(json.dumps(SCENE))
+    d["parallel"] = {"repartition": {"period": 0, "check_every": 20, "first_check": 0,
+                                     "fastest_alone": "take"},
+                     "slow": {2: 20.0}}
+    scene = write_scene(tmp_path / "s.yaml", d)
+    res = mpiexec(3, "run", scene, "--out", tmp_path / "o3", timeout=400)
+    assert res.returncode == 0, res.stderr[-3000:]
+    data = json.loads((tmp_path / "o3" / "balance.json").read_text())
+    advice = data["fastest_alone"]
+    assert advice is not None and advice["taken"] and advice["step"] == 20, advice
+    assert advice["rank"] in (0, 1) and advice["alone_step_s"] < advice["mix_step_s"]
+    owned = data["owned"]
+    assert owned[advice["rank"]] == sum(owned) and sum(owned) == 16 * 16 * 10, owned
+    assert [r["step"] for r in data["repartitions"]] == [20], data["repartitions"]
+    assert f"rank {advice['rank']} alone would take" in res.stdout + res.stderr
+    one = write_scene(tmp_path / "one.yaml", {**d, "parallel": {}})
+    res1 = mpiexec(1, "run", one, "--out", tmp_path / "o1", "--quiet")
+    assert res1.returncode == 0, res1.stderr[-3000:]
+    a, b = last_snapshot(tmp_path / "o3")[0], last_snapshot(tmp_path / "o1")[0]
+    for k in ("x", "v", "omega"):
+        assert a[k].tobytes() == b[k].tobytes(), k
+
+
+def test_pinned_ranks_hold_disjoint_cores(tmp_path):
+    """``parallel.pin`` on two ranks of one thread each: the layout line names a core for
+    each, the two different, and the run ends where the unpinned one does. Asking for one
+    thread more than the node's cores leaves the ranks unpinned and says why."""
+    import os
+    import re
+
+    from mpirun import last_snapshot
+    from test_decomposition import SCENE
+
+    cores = len(os.sched_getaffinity(0))
+    d = json.loads(json.dumps(SCENE))
+    d["time"]["steps"] = 60
+    d["output"] = {"snapshots": {"every": 60}}
+    d["parallel"] = {"threads": [1, 1], "pin": True}
+    res = mpiexec(2, "run", write_scene(tmp_path / "s.yaml", d), "--out", tmp_path / "o")
+    assert res.returncode == 0, res.stderr[-3000:]
+    m = re.search(r"pinned to cores 0: (\d+), 1: (\d+)", res.stderr)
+    if cores >= 2:
+        assert m and m.group(1) != m.group(2), res.stderr[-2000:]
+    d["parallel"] = {"threads": [1, cores], "pin": True}
+    res = mpiexec(2, "run", write_scene(tmp_path / "t.yaml", d), "--out", tmp_path / "p",
+                  NUMBA_NUM_THREADS=str(cores))
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert (f"not pinned: the node's ranks ask for {cores + 1} threads and may run on "
+            f"{cores} cores") in res.stderr
+    a, b = last_snapshot(tmp_path / "o")[0], last_snapshot(tmp_path / "p")[0]
+    for k in ("x", "v", "omega"):
+        assert a[k].tobytes() == b[k].tobytes(), k

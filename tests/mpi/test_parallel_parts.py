@@ -59,6 +59,27 @@ def test_rcb_on_comm_self_with_lattice_planes():
     assert np.all(np.abs(share - caps) <= 0.01 * caps)
 
 
+def test_rcb_gives_ranks_of_zero_capacity_nothing():
+    """Capacities (0, 1, 0, 0) and (0.5, 0, 0.5, 0): the ranks of zero capacity hold no
+    particle, the others their shares (1 % as above), and the boxes still tile the domain
+    (the empty ranks' boxes are flat, at a face of their group's box)."""
+    from demflow.scenes.lattice import lattice_packing
+
+    x, _, _ = lattice_packing((0, 0, 0), (1, 1, 0.5), (10, 10, 5), 0.9, (0, 0), 0)
+    for caps in ([0.0, 1.0, 0.0, 0.0], [0.5, 0.0, 0.5, 0.0]):
+        caps = np.array(caps)
+        part = weighted_rcb(MPI.COMM_SELF, x, np.ones(len(x)), np.arange(len(x)), caps,
+                            (0, 0, 0), (1, 1, 1), parts=4)
+        share = np.bincount(part.dest, minlength=4) / len(x)
+        assert np.all(share[caps == 0] == 0), (caps, share)
+        assert np.all(np.abs(share - caps) <= 0.01 * caps), (caps, share)
+        volume = np.prod(part.boxes[:, 1] - part.boxes[:, 0], axis=1)
+        assert volume.sum() == pytest.approx(1.0, rel=1e-12) and np.all(volume >= 0)
+    with pytest.raises(ValueError):
+        weighted_rcb(MPI.COMM_SELF, x, np.ones(len(x)), np.arange(len(x)), np.zeros(4),
+                     (0, 0, 0), (1, 1, 1), parts=4)
+
+
 def test_rcb_is_incremental():
     """A 1 % change of the capacities moves few particles: the cuts move a little, they are
     not drawn anew. 4 parts of a random cloud; at most ~3 % of the particles change rank

@@ -3,8 +3,8 @@
 
 import numpy as np
 
-from demflow.parallel.balance import (affine_fit, affine_shares, affine_weights, imbalance,
-                                      imbalance_due, new_weights)
+from demflow.parallel.balance import (affine_fit, affine_shares, affine_weights,
+                                      fastest_alone, imbalance, imbalance_due, new_weights)
 
 
 def test_lambda_of_given_loads():
@@ -99,16 +99,19 @@ def test_imbalance_trigger_waits_for_steps_that_repay_it():
 
 
 class ScriptedRanks:
-    """Four ranks' gathered (load, cost) as a function of the step: since the last
-    repartition (``since``) rank i's load has grown by ``per_step[i]`` s a step, and every
-    rank reports ``cost`` s as its repartition cost. Only the decision is under test here;
-    the collective itself is tested under mpiexec."""
+    """Four ranks' gathered (load, cost, particles, wall seconds) as a function of the step:
+    since the last repartition (``since``) rank i's load has grown by ``per_step[i]`` s a
+    step, every rank reports ``cost`` s as its repartition cost and holds 1,000 particles,
+    and the wall clock has run as the slowest rank's load (the others wait for it). Only the
+    decision is under test here; the collective itself is tested under mpiexec."""
 
     def __init__(self, state, per_step, cost):
         self.state, self.per_step, self.cost, self.since = state, per_step, cost, 0
 
     def allgather(self, _own):
-        return [((self.state.step - self.since) * p, self.cost) for p in self.per_step]
+        steps = self.state.step - self.since
+        return [(steps * p, self.cost, 1000.0, steps * max(self.per_step))
+                for p in self.per_step]
 
 
 def _early_checks(per_step, cost=0.15, steps=30, after=(0.01,) * 4, **repartition):
@@ -124,12 +127,13 @@ def _early_checks(per_step, cost=0.15, steps=30, after=(0.01,) * 4, **repartitio
 
     parallel = Parallel(repartition={"check_every": 20, "first_check": 5, "period": 0,
                                      **repartition}, load_clock="cpu")
-    state = SimpleNamespace(step=0, rebuild=False, repartition=False)
+    state = SimpleNamespace(step=0, rebuild=False, repartition=False,
+                            particles=SimpleNamespace(n_owned=1000))
     ctx = SimpleNamespace(scene=SimpleNamespace(parallel=parallel), timers=Timers(),
                           comm=ScriptedRanks(state, per_step, cost), load=0.0,
                           lambda_log=[], history_log=[], last_step=steps, work=None,
                           spin=False, weights=np.full(4, 0.25), prime_seconds={},
-                          prime_cpu_seconds={})
+                          prime_cpu_seconds={}, rank=0, size=4, echo=None)
     stage = DecideRepartition()
     stage.setup(state, ctx)
     repartitions = []
@@ -192,3 +196,76 @@ def test_no_period_repartition_at_the_last_step():
     30, the last step, the new partition would serve no step."""
     _, repartitions = _early_checks([0.01] * 4, period=10)
     assert repartitions == [10, 20]
+
+
+def test_fastest_alone_extrapolates_each_ranks_measured_speed():
+    """A GPU-like rank holding 900 of 1,000 particles for 0.45 s of kernels over 1,000 steps
+    would take 1000 * 0.45 / (900 * 1000) = 0.5 ms a step alone; two slow ranks of 50
+    particles, 1 s each: 20 ms. Against a mix step of 1 ms it is faster (rank 0, 0.5 ms);
+    against 0.5 ms exactly, or 0.4 ms, it is not. A rank with no particles or no load is not
+    estimated, and no steps estimate nothing."""
+    owned, loads = [900.0, 50.0, 50.0], [0.45, 1.0, 1.0]
+    rank, alone = fastest_alone(owned, loads, 1000, 1e-3)
+    assert rank == 0 and alone == 1000 * 0.45 / (900 * 1000)
+    assert fastest_alone(owned, loads, 1000, 0.5e-3) is None
+    assert fastest_alone(owned, loads, 1000, 0.4e-3) is None
+    assert fastest_alone([0.0, 50.0], [0.0, 1.0], 1000, 1.0)[0] == 1
+    assert fastest_alone(owned, loads, 0, 1.0) is None
+
+
+def _fastest(mode, per_step=(0.001, 0.04, 0.04, 0.04), steps=80):
+    """DecideRepartition with ranks whose loads stay (per_step) whatever their shares, as
+    ranks whose time is mostly fixed: the mix waits 0.04 s a step for the slow ranks, while
+    rank 0 alone would take 4 x 0.001 = 0.004 s (ScriptedRanks: 1,000 particles each)."""
+    from types import SimpleNamespace
+
+    from demflow.config.schema import Parallel
+    from demflow.stages.parallel import DecideRepartition
+    from demflow.state import Timers
+
+    parallel = Parallel(repartition={"check_every": 20, "first_check": 0, "period": 0,
+                                     "fastest_alone": mode}, load_clock="cpu")
+    state = SimpleNamespace(step=0, rebuild=False, repartition=False,
+                            particles=SimpleNamespace(n_owned=1000))
+    said = []
+    ctx = SimpleNamespace(scene=SimpleNamespace(parallel=parallel), timers=Timers(),
+                          comm=ScriptedRanks(state, list(per_step), 0.0), load=0.0,
+                          lambda_log=[], history_log=[], last_step=steps, work=None,
+                          spin=False, weights=np.full(4, 0.25), prime_seconds={},
+                          prime_cpu_seconds={}, rank=0, size=4, echo=said.append)
+    stage = DecideRepartition()
+    stage.setup(state, ctx)
+    repartitions = []
+    for step in range(1, steps + 1):
+        state.step = step
+        stage.run(state, ctx)
+        if state.repartition:
+            repartitions.append((step, ctx.weights.tolist()))
+            ctx.comm.since = step
+    return ctx, repartitions, said
+
+
+def test_fastest_alone_take_gives_that_rank_everything_and_keeps_it():
+    """take: at the first check (step 20) rank 0 is found 10x faster alone; the repartition
+    there gives it weight 1 and the others 0, and lambda (high: the others now wait on
+    rank 0) repartitions no more. The message names the rank and both step times."""
+    ctx, repartitions, said = _fastest("take")
+    assert repartitions == [(20, [1.0, 0.0, 0.0, 0.0])]
+    a = ctx.advice
+    assert a["rank"] == 0 and a["taken"] and a["step"] == 20
+    # the mix's wall clock starts at the first step: 0.8 s over the 19 steps since
+    assert a["alone_step_s"] == 4 * 0.001 and a["mix_step_s"] == 20 * 0.04 / 19
+    assert len(said) == 1 and "rank 0 alone would take about 4 ms" in said[0]
+    assert "takes 42.1 ms" in said[0]
+
+
+def test_fastest_alone_warn_says_so_once_and_changes_nothing():
+    """warn: the same finding, said once; the weights follow the lambda rule as without it
+    (off), and balance.json's record says it was not taken."""
+    ctx, repartitions, said = _fastest("warn")
+    ctx_off, repartitions_off, said_off = _fastest("off")
+    assert repartitions == repartitions_off and repartitions
+    assert repartitions[0][1] != [1.0, 0.0, 0.0, 0.0]
+    assert ctx.advice["rank"] == 0 and not ctx.advice["taken"]
+    assert len(said) == 1 and "fastest_alone: take" in said[0]
+    assert ctx_off.advice is None and said_off == []
