@@ -63,7 +63,7 @@ class DeviceMirror:
         # locked, as the buffers below: a copy into pageable memory is staged, twice as slow)
         self._block_moved = put(np.zeros(1))
         self._host_block_moved = cuda.pinned_array(1)
-        self._moved_rows = 0
+        self._moved_blocks = 0
         self.quantum = put(np.asarray(ctx.quantum, dtype=np.float64))   # periodic quantum (m)
         box = ctx.periodic
         self.period_lo = put(box.lo if box is not None else np.zeros(3))      # m
@@ -205,13 +205,13 @@ class DeviceMirror:
 
     def block_moved(self, n: int):
         """The first Verlet half's per-block maxima for n rows (grown, never shrunk); the
-        rows it covers are kept, for :meth:`largest_move` (an insertion or an outlet between
+        blocks it fills are kept, for :meth:`largest_move` (an insertion or an outlet between
         the two changes the owned rows)."""
         from .kernels.cuda import blocks
 
-        self._moved_rows = n
-        if self._block_moved.shape[0] < blocks(n):
-            size = int(blocks(n) * 1.25) + 1
+        self._moved_blocks = blocks(n) if n else 0
+        if self._block_moved.shape[0] < self._moved_blocks:
+            size = int(self._moved_blocks * 1.25) + 1
             self._block_moved = self.cuda.device_array(size)
             self._host_block_moved = self.cuda.pinned_array(size)
         return self._block_moved
@@ -219,12 +219,9 @@ class DeviceMirror:
     def largest_move(self) -> float:
         """max |x - x_ref|^2 (m^2) over the rows the first Verlet half moved, from its block
         maxima (a NaN wins: np.max propagates it); 0 without rows."""
-        from .kernels.cuda import blocks
-
-        n = self._moved_rows
-        if n == 0:
+        b = self._moved_blocks
+        if b == 0:
             return 0.0
-        b = blocks(n)
         host = self._host_block_moved[:b]
         self._block_moved[:b].copy_to_host(host)
         return float(host.max())

@@ -111,6 +111,7 @@ class CudaContactSearch(_OnDevice, ContactSearch):
     def setup(self, state, ctx):
         ContactSearch.setup(self, state, ctx)
         self.two_pass = ctx.scene.neighbour.kernel == "two_pass"
+        self._ident = None
 
     def _bin(self, n, x, lo, inv_h, dims, n_cells):
         cell = cuda.device_array(max(n, 1), dtype=np.int64)
@@ -138,7 +139,7 @@ class CudaContactSearch(_OnDevice, ContactSearch):
     def _identity(self, n):
         """The rows' order kept: 0, 1, ..., n - 1 on the device (made again only when the
         number of owned rows changes)."""
-        ident = getattr(self, "_ident", None)
+        ident = self._ident
         if ident is None or ident.shape[0] != max(n, 1):
             ident = self._ident = cuda.to_device(np.arange(max(n, 1), dtype=np.int64))
         return ident

@@ -114,26 +114,27 @@ class ScriptedRanks:
                 for p in self.per_step]
 
 
-def _early_checks(per_step, cost=0.15, steps=30, after=(0.01,) * 4, **repartition):
-    """Run DecideRepartition alone for ``steps`` steps (first_check 5, check_every 20, no
+def _run_decisions(repartition, per_step, cost, steps, after=None):
+    """Run DecideRepartition alone for ``steps`` steps on ScriptedRanks (check_every 20, no
     period, unless ``repartition`` says otherwise), the loads growing by ``per_step`` a step
-    until the first repartition and by ``after`` from there; return the steps it checked
-    lambda at and those it repartitioned at."""
+    until the first repartition and by ``after`` (if given) from there; return the context,
+    the (step, weights) of each repartition and what the run said."""
     from types import SimpleNamespace
 
     from demflow.config.schema import Parallel
     from demflow.stages.parallel import DecideRepartition
     from demflow.state import Timers
 
-    parallel = Parallel(repartition={"check_every": 20, "first_check": 5, "period": 0,
-                                     **repartition}, load_clock="cpu")
+    parallel = Parallel(repartition={"check_every": 20, "period": 0, **repartition},
+                        load_clock="cpu")
     state = SimpleNamespace(step=0, rebuild=False, repartition=False,
                             particles=SimpleNamespace(n_owned=1000))
+    said = []
     ctx = SimpleNamespace(scene=SimpleNamespace(parallel=parallel), timers=Timers(),
-                          comm=ScriptedRanks(state, per_step, cost), load=0.0,
+                          comm=ScriptedRanks(state, list(per_step), cost), load=0.0,
                           lambda_log=[], history_log=[], last_step=steps, work=None,
                           spin=False, weights=np.full(4, 0.25), prime_seconds={},
-                          prime_cpu_seconds={}, rank=0, size=4, echo=None)
+                          prime_cpu_seconds={}, rank=0, size=4, echo=said.append)
     stage = DecideRepartition()
     stage.setup(state, ctx)
     repartitions = []
@@ -141,9 +142,20 @@ def _early_checks(per_step, cost=0.15, steps=30, after=(0.01,) * 4, **repartitio
         state.step = step
         stage.run(state, ctx)
         if state.repartition:
-            repartitions.append(step)
-            ctx.comm.per_step, ctx.comm.since = list(after), step
-    return [s for s, _ in ctx.lambda_log], repartitions
+            repartitions.append((step, ctx.weights.tolist()))
+            if after is not None:
+                ctx.comm.per_step = list(after)
+            ctx.comm.since = step
+    return ctx, repartitions, said
+
+
+def _early_checks(per_step, cost=0.15, steps=30, after=(0.01,) * 4, **repartition):
+    """The decisions (first_check 5) with the loads growing by ``per_step`` a step until the
+    first repartition and by ``after`` from there; return the steps it checked lambda at
+    and those it repartitioned at."""
+    ctx, repartitions, _ = _run_decisions({"first_check": 5, **repartition}, per_step, cost,
+                                          steps, after)
+    return [s for s, _ in ctx.lambda_log], [s for s, _ in repartitions]
 
 
 def test_early_checks_repartition_once_the_imbalance_repays_the_cost():
@@ -217,32 +229,7 @@ def _fastest(mode, per_step=(0.001, 0.04, 0.04, 0.04), steps=80):
     """DecideRepartition with ranks whose loads stay (per_step) whatever their shares, as
     ranks whose time is mostly fixed: the mix waits 0.04 s a step for the slow ranks, while
     rank 0 alone would take 4 x 0.001 = 0.004 s (ScriptedRanks: 1,000 particles each)."""
-    from types import SimpleNamespace
-
-    from demflow.config.schema import Parallel
-    from demflow.stages.parallel import DecideRepartition
-    from demflow.state import Timers
-
-    parallel = Parallel(repartition={"check_every": 20, "first_check": 0, "period": 0,
-                                     "fastest_alone": mode}, load_clock="cpu")
-    state = SimpleNamespace(step=0, rebuild=False, repartition=False,
-                            particles=SimpleNamespace(n_owned=1000))
-    said = []
-    ctx = SimpleNamespace(scene=SimpleNamespace(parallel=parallel), timers=Timers(),
-                          comm=ScriptedRanks(state, list(per_step), 0.0), load=0.0,
-                          lambda_log=[], history_log=[], last_step=steps, work=None,
-                          spin=False, weights=np.full(4, 0.25), prime_seconds={},
-                          prime_cpu_seconds={}, rank=0, size=4, echo=said.append)
-    stage = DecideRepartition()
-    stage.setup(state, ctx)
-    repartitions = []
-    for step in range(1, steps + 1):
-        state.step = step
-        stage.run(state, ctx)
-        if state.repartition:
-            repartitions.append((step, ctx.weights.tolist()))
-            ctx.comm.since = step
-    return ctx, repartitions, said
+    return _run_decisions({"first_check": 0, "fastest_alone": mode}, per_step, 0.0, steps)
 
 
 def test_fastest_alone_take_gives_that_rank_everything_and_keeps_it():
