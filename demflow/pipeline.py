@@ -209,14 +209,21 @@ class Pipeline:
         try:
             state.rebuild = True
             with ctx.timers.time("setup"):
+                compiling = compile_clock.clock()
                 for s in self.stages:
                     if s.key in keys:
                         t0, c0 = time.perf_counter(), time.process_time()
+                        k0 = compiling.seconds
                         self.run_stage(s, state, ctx)
                         if state.device is not None:    # its kernels' time, not the launches'
                             state.device.synchronize()
-                        ctx.prime_seconds[s.key] = time.perf_counter() - t0
-                        ctx.prime_cpu_seconds[s.key] = time.process_time() - c0
+                        # the balancer weighs a repartition's cost by these seconds before
+                        # the first repartition: a first call's compilation (a fresh cache)
+                        # is no part of what a repartition costs, and would delay the first
+                        # one by tens of seconds' worth of imbalance
+                        k = compiling.seconds - k0
+                        ctx.prime_seconds[s.key] = max(time.perf_counter() - t0 - k, 0.0)
+                        ctx.prime_cpu_seconds[s.key] = max(time.process_time() - c0 - k, 0.0)
                 for s in self.stages:
                     if state.device is None:
                         s.warm(state, ctx)

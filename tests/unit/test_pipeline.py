@@ -87,6 +87,35 @@ def test_skeleton_order_and_timers():
     assert t.calls["contact_search"] == 0   # no particle moved: no rebuild after set-up
 
 
+def test_compilation_in_the_set_up_is_no_part_of_a_stages_prime_time():
+    """The set-up's force evaluation times each stage (the balancer's stand-in for a
+    repartition's cost before the first one); a kernel compiled at that first call (a fresh
+    cache) is left out of it, as from the loop's stage times."""
+    import numba
+
+    @numba.njit
+    def compiled_in_the_prime(x):
+        return 3.0 * x
+
+    class CompilingGravity(Gravity):
+        def run(self, state, ctx):
+            super().run(state, ctx)
+            compiled_in_the_prime(1.0)
+
+    d = scene_dict(particles=[{"list": [particle((0, 0, 0.5), 0.01)]}], gravity=[0, 0, -9.81],
+                   time={"dt": 1e-3, "steps": 1})
+    sim = make_sim(d, replace={"gravity": CompilingGravity()})
+    from demflow import compile_clock
+    before = compile_clock.clock().seconds
+    sim.start(1)
+    compiled = compile_clock.clock().seconds - before
+    # a numba compilation takes milliseconds; one particle's m g microseconds
+    assert compiled > 1e-3
+    assert "gravity" in sim.ctx.prime_seconds
+    assert sim.ctx.prime_seconds["gravity"] < 0.1 * compiled, sim.ctx.prime_seconds
+    assert sim.ctx.prime_cpu_seconds["gravity"] < 0.1 * compiled, sim.ctx.prime_cpu_seconds
+
+
 def test_compilation_inside_the_loop_is_booked_apart_from_the_stage():
     """numba compiling inside the time loop (here a function no earlier call compiled, in a
     stage) is not the stage's work: its seconds go to the ``compilation`` bucket, out of the
