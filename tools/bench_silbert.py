@@ -22,7 +22,7 @@ with a slip velocity v0 at the base added (A, h and v0 free; R^2 reported). Stea
 the kinetic energy of the last quarter against the third.
 
 Writes benchmarks/flows_silbert.md, benchmarks/flows_silbert.png and
-benchmarks/flows_silbert.json.
+benchmarks/flows_silbert.json (``--name`` renames them).
 """
 
 from __future__ import annotations
@@ -89,7 +89,7 @@ def loop_time(log: str) -> tuple[float, float]:
 
 
 def _scene(name: str, lx: float, ly: float, top: float, gravity, steps: int, sources,
-           snapshots: int) -> dict:
+           snapshots: int, dt: float) -> dict:
     """Silbert et al.'s law and units in a cell periodic along x and y, over a floor."""
     return {
         "name": name,
@@ -102,7 +102,7 @@ def _scene(name: str, lx: float, ly: float, top: float, gravity, steps: int, sou
                     "clip_attraction": False},
         "walls": {"box": True},
         "gravity": list(gravity),
-        "time": {"dt": DT, "steps": steps},
+        "time": {"dt": dt, "steps": steps},
         "neighbour": {"skin": SKIN},
         "particles": sources,
         "output": {"snapshots": {"every": max(steps // snapshots, 1)},
@@ -119,7 +119,7 @@ def _write_spheres(path: Path, x, v, omega) -> None:
 
 
 def write_settle(folder: Path, layers: int, lx: float, ly: float, settle: float,
-                 cut: float, seed: int = 3) -> int:
+                 cut: float, dt: float, seed: int = 3) -> int:
     """The bed, base included, poured from a disordered start onto the floor under
     vertical gravity: about ``layers`` + ``cut`` + 1.2 d of spheres at a packing fraction
     of 0.57."""
@@ -128,15 +128,15 @@ def write_settle(folder: Path, layers: int, lx: float, ly: float, settle: float,
     n = int(round((layers + cut + 1.2) * lx * ly * 0.57 / (math.pi / 6.0)))
     x = random_loose(n, lx, ly, 0.0, 0.25, rng)
     _write_spheres(folder / "loose.h5", x, 0.05 * rng.standard_normal(x.shape), np.zeros_like(x))
-    steps = int(round(settle / DT))
+    steps = int(round(settle / dt))
     scene = _scene("silbert_settle", lx, ly, float(x[:, 2].max()) + 2.0, (0.0, 0.0, -1.0),
-                   steps, [{"file": {"path": "loose.h5", "material": "lj"}}], 2)
+                   steps, [{"file": {"path": "loose.h5", "material": "lj"}}], 2, dt)
     (folder / "settle.yaml").write_text(yaml.safe_dump(scene, sort_keys=False))
     return n
 
 
 def write_flow(folder: Path, angle: float, end: float, lx: float, ly: float,
-               cut: float, thickness: float = 1.2) -> dict:
+               cut: float, dt: float, thickness: float = 1.2) -> dict:
     """Silbert et al.'s rough base from the settled bed: a slice of it, ``thickness`` d thick
     from the height ``cut`` (d) up, away from the layering that the flat floor orders, is
     fixed; the spheres below the slice are removed and the rest flow at ``angle`` degrees for
@@ -153,11 +153,11 @@ def write_flow(folder: Path, angle: float, end: float, lx: float, ly: float,
                    np.zeros_like(x[below]))
     _write_spheres(folder / "bed.h5", x[~below], v[~below], omega[~below])
     a = math.radians(angle)
-    steps = int(round(end / DT))
+    steps = int(round(end / dt))
     scene = _scene("silbert", lx, ly, float(x[:, 2].max()) + 10.0,
                    (math.sin(a), 0.0, -math.cos(a)), steps,
                    [{"file": {"path": "base.h5", "material": "lj"}, "fixed": True},
-                    {"file": {"path": "bed.h5", "material": "lj"}}], 40)
+                    {"file": {"path": "bed.h5", "material": "lj"}}], 40, dt)
     # the settled bed's contacts overlap by up to a few 1e-3 of a radius (the weight of ~20
     # layers on kn), which the initial check would take for a bad input
     scene["checks"] = {"max_initial_overlap": 0.02}
@@ -232,6 +232,13 @@ def main():
                     help="time of the pour under vertical gravity (time units)")
     ap.add_argument("--cut", type=float, default=2.0,
                     help="the fixed base is the settled bed's slice from this height (d) up")
+    ap.add_argument("--dt", type=float, default=DT,
+                    help="time step (time units; Silbert et al.: 1e-4, a 50th of the "
+                         "collision time 5.0e-3)")
+    ap.add_argument("--work", default=str(WORK),
+                    help="folder of the runs (the bed that --reuse-bed reuses)")
+    ap.add_argument("--name", default="flows_silbert",
+                    help="the results' file names in --out (.md, .png, .json)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
                     help="where the kernels run (a few thousand spheres: a GPU runs the "
@@ -242,30 +249,31 @@ def main():
     ap.add_argument("--analyse", action="store_true",
                     help="no run: the profiles of the last run of the same arguments")
     args = ap.parse_args()
+    work = Path(args.work)
     env = dict(os.environ, NUMBA_NUM_THREADS=str(args.threads))
 
     def run(scene: str, out: str) -> None:
         cmd = [sys.executable, "-m", "demflow", "run", scene, "--out", out, "--quiet",
                "--overwrite", "--threads", str(args.threads), "--device", args.device]
-        res = subprocess.run(cmd, cwd=WORK, env=env, capture_output=True, text=True,
+        res = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True,
                              timeout=36000)
         if res.returncode != 0:
             sys.exit(res.stderr[-3000:])
 
     if not (args.analyse or args.reuse_bed):
-        write_settle(WORK, args.layers, args.lx, args.ly, args.settle, args.cut)
+        write_settle(work, args.layers, args.lx, args.ly, args.settle, args.cut, args.dt)
         run("settle.yaml", "settle")
-    info = write_flow(WORK, args.angle, args.time, args.lx, args.ly, args.cut)
+    info = write_flow(work, args.angle, args.time, args.lx, args.ly, args.cut, args.dt)
     if not args.analyse:
         run("silbert.yaml", "run")
-    log = (WORK / "run" / "log.txt").read_text()
+    log = (work / "run" / "log.txt").read_text()
     seconds, rate = loop_time(log)
     thermo = np.array([[float(t), float(k)] for t, k in re.findall(
         r"^thermo:\s+[\d,]+\s+([\d.e+-]+)\s+([-\d.e+]+)", log, re.M)])
     ke = thermo[:, 1]
     q = len(ke) // 4
     steady = float(ke[-q:].mean() / ke[-2 * q:-q].mean())     # last quarter over the third
-    zc, phi, vx, used = profiles(WORK, info["base"], args.lx, args.ly)
+    zc, phi, vx, used = profiles(work, info["base"], args.lx, args.ly)
     base_top = info["base_top"]           # the highest fixed sphere's top
     flow = (phi > 0.05) & (zc > base_top) & np.isfinite(vx)
     z0 = zc[flow] - base_top
@@ -280,7 +288,7 @@ def main():
               "ke_per_sphere_last_quarter": float(ke[-q:].mean() / info["bed"])}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "flows_silbert.json").write_text(json.dumps(result, indent=1))
+    (out / f"{args.name}.json").write_text(json.dumps(result, indent=1))
     import matplotlib
 
     matplotlib.use("Agg")
@@ -302,10 +310,12 @@ def main():
     fig.suptitle(f"Chute flow at {args.angle:g} degrees (last quarter of {args.time:g}; kinetic "
                  f"energy of the last quarter / the third's: {steady:.3f})")
     fig.tight_layout()
-    fig.savefig(out / "flows_silbert.png", dpi=110)
+    fig.savefig(out / f"{args.name}.png", dpi=110)
     text = "\n".join([
         "# Flows: steady chute flow against Silbert et al. (2001)", "", header(command_line()),
-        f"- threads: {args.threads}, device: {args.device}", "", (__doc__.split("\n\n")[2]).replace("\n", " "), "",
+        f"- threads: {args.threads}, device: {args.device}; dt = {args.dt:g}; cell "
+        f"{args.lx:g} d x {args.ly:g} d, {args.layers} d of free spheres, {args.angle:g} degrees",
+        "", (__doc__.split("\n\n")[2]).replace("\n", " "), "",
         f"{info['base']} fixed and {info['bed']} free spheres, {info['steps']:,} steps "
         f"({seconds:.0f} s, {rate:.3g} particle-steps/s).", "",
         "| quantity | demflow | Silbert et al. 2001 |", "|---|---|---|",
@@ -315,8 +325,8 @@ def main():
         f"base v0 = {v0:.3g}) | "
         f"Bagnold's profile |", "",
         f"Steadiness: the kinetic energy of the last quarter is {steady:.3f} times the "
-        f"third's ({result['ke_per_sphere_last_quarter']:.3g} J per free sphere).", "", "![profiles](flows_silbert.png)", ""])
-    (out / "flows_silbert.md").write_text(text)
+        f"third's ({result['ke_per_sphere_last_quarter']:.3g} J per free sphere).", "", f"![profiles]({args.name}.png)", ""])
+    (out / f"{args.name}.md").write_text(text)
     print(text)
 
 

@@ -1,0 +1,240 @@
+"""The balancer where the load moves, on unequal devices: a hopper discharge of about a
+million spheres on one GPU rank beside CPU ranks of unequal thread counts (the paper's
+heterogeneous experiment, on a flowing scene), weighted against unweighted repartitioning
+against a static partition, beside the GPU alone and one CPU rank of the host's threads.
+
+    python tools/bench_hetero_hopper.py --out DIR [--parts gpu,cpu,mix] [--cells 110]
+        [--steps 3000] [--cpu-steps 300] [--threads 2,2,2,2,2,5] [--modes unweighted,
+        weighted,static,take] [--pin] [--first-device cuda]
+
+The scene is configs/hopper.yaml's conical silo (configs/geometry/hopper.stl: radius 50 mm,
+a 30-degree cone down to an orifice of radius 10 mm at z = 0, lengths in m) and its
+material and Hertz-Mindlin law, filled with the spheres of a cubic lattice of ``cells`` per axis in the box |x|, |y| < 33 mm,
+z from 42 to 108 mm, that lie in the cylinder of radius 33 mm (pi/4 of cells^3: 1,045,000
+spheres of diameter 0.48 mm, 0.8 of the spacing, at 110 cells), every sphere started at 1.5 m/s downwards (plus up to 0.1 m/s at random). Within the
+first thousand steps the lower layers land on the cone and the centre pours through the
+orifice, so contacts form, and the column moves down through the RCB cuts that the first
+partition set: a partition is soon wrong, which is what the balancer must follow. The
+spheres are written as a particle file (positions, radii, velocities) by this script.
+
+Modes, each on the same ranks (rank 0 the GPU, 1 thread; the CPU ranks of ``threads``):
+* weighted: repartition by the measured loads, every 1,000 steps or when lambda =
+  (L_max - L_avg) / L_max exceeds 0.1 (checked every 100 steps);
+* unweighted: the same triggers, equal-count partitions;
+* static: the first weighted repartition only (no period, no later check);
+* take: weighted, with ``fastest_alone: take`` (the fastest rank is given every particle
+  when it alone would be faster than the mix).
+The ideal gain of weighting, from the rank speeds of the unweighted run (particles x steps
+per kernel second): equal shares make a step last max(n_i / s_i), shares by speed N /
+sum(s_i). The cost of the repartitions on the GPU rank is its time in their migrations
+(``rcb_migrate``: the bisection, the exchange of the particles that move and their upload),
+against its loop time.
+
+Writes DIR/hetero_hopper.json and DIR/hetero_hopper.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_gpu import KERNEL_STAGES, demflow, parse, rate_after, run_parts  # noqa: E402
+from benchinfo import ROOT, command_line, header  # noqa: E402
+
+HALF = 0.033            # m, the radius of the lattice's cylinder (clear of the cone above
+                        # z = 40 mm)
+Z_LO, Z_HI = 0.042, 0.108     # m
+SPEED = 1.5             # m/s downwards
+THERMO_EVERY = 100
+# the stages of a repartition step that a step without one does not run
+REPARTITION_STAGES = ("rcb_migrate",)
+
+
+def write_bed(work: Path, cells: int, seed: int = 1) -> Path:
+    """The lattice of ``cells``^3 spheres, all falling, as a particle file."""
+    import h5py
+
+    spacing = 2.0 * HALF / cells
+    axis = -HALF + spacing * (np.arange(cells) + 0.5)
+    zs = Z_LO + (Z_HI - Z_LO) / cells * (np.arange(cells) + 0.5)
+    x = np.stack(np.meshgrid(axis, axis, zs, indexing="ij"), axis=-1).reshape(-1, 3)
+    x = x[np.hypot(x[:, 0], x[:, 1]) < HALF]      # the cylinder that clears the cone
+    rng = np.random.default_rng(seed)
+    v = 0.1 / math.sqrt(3.0) * rng.uniform(-1.0, 1.0, x.shape)
+    v[:, 2] -= SPEED
+    path = work / f"hopper-bed-{cells}.h5"
+    if path.exists():
+        return path
+    with h5py.File(path, "w") as f:
+        f["x"] = x
+        f["radius"] = np.full(len(x), 0.4 * min(spacing, (Z_HI - Z_LO) / cells))
+        f["v"] = v
+        f["omega"] = np.zeros_like(x)
+    return path
+
+
+def scene(work: Path, name: str, cells: int, parallel: dict | None) -> Path:
+    d = yaml.safe_load((ROOT / "configs" / "hopper.yaml").read_text())
+    d["name"] = name
+    d["walls"]["meshes"] = [{"file": str(ROOT / "configs" / "geometry" / "hopper.stl")}]
+    d["particles"] = [{"file": {"path": str(write_bed(work, cells)), "material": "beads"}}]
+    d["output"] = {"thermo": THERMO_EVERY}
+    d["time"] = {"dt": "auto", "steps": 1}       # the command line gives the steps
+    if parallel:
+        d["parallel"] = parallel
+    path = work / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(d, sort_keys=False))
+    return path
+
+
+def part_gpu(work, args):
+    path = scene(work, "hopper-gpu", args.cells, None)
+    return parse(demflow(["run", path, "--device", args.first_device, "--steps", args.steps,
+                          "--quiet", "--out", work / "hopper-gpu"]))
+
+
+def part_cpu(work, args):
+    path = scene(work, "hopper-cpu", args.cells, None)
+    env = {"NUMBA_NUM_THREADS": str(args.cpu_threads)}
+    return parse(demflow(["run", path, "--steps", args.cpu_steps, "--quiet", "--threads",
+                          args.cpu_threads, "--out", work / "hopper-cpu"], env))
+
+
+def repartition_of(mode: str) -> dict:
+    rep = {"weighted": mode != "unweighted", "period": 1000, "check_every": 100,
+           "imbalance_threshold": 0.1, "hysteresis": 0.05}
+    if mode == "static":      # the first repartition only: no period, no later check
+        rep.update(period=0, check_every=10 ** 9)
+    if mode == "take":
+        rep["fastest_alone"] = "take"
+    return rep
+
+
+def part_mix(work, args):
+    cpu = [int(t) for t in args.threads.split(",")]
+    threads, devices = [1] + cpu, [args.first_device] + ["cpu"] * len(cpu)
+    out = {"ranks": len(threads), "threads": threads, "devices": devices}
+    env = {"NUMBA_NUM_THREADS": str(max(threads))}
+    for mode in args.modes.split(","):
+        name = f"hopper-{mode}"
+        path = scene(work, name, args.cells, {"threads": threads, "devices": devices,
+                                              "repartition": repartition_of(mode),
+                                              "pin": args.pin})
+        run_dir = work / name
+        res = parse(demflow(["run", path, "--steps", args.steps, "--quiet", "--out", run_dir],
+                            env, ranks=len(threads)))
+        bal = json.loads((run_dir / "balance.json").read_text())
+        res["balance"] = bal
+        gpu = bal["seconds_per_stage"][0]
+        n_rep = len(bal["repartitions"])
+        res["gpu_repartition_s"] = sum(gpu.get(k, 0.0) for k in REPARTITION_STAGES)
+        res["repartitions"] = n_rep
+        advice = bal.get("fastest_alone")
+        if advice and advice.get("taken"):
+            res["rate_after_take"] = rate_after(run_dir / "log.txt",
+                                                advice["step"] + THERMO_EVERY)
+        out[mode] = res
+    if "unweighted" in out:
+        un = out["unweighted"]
+        speeds = []
+        for owned, sec in zip(un["balance"]["owned"], un["balance"]["seconds_per_stage"]):
+            kernel = sum(sec.get(k, 0.0) for k in KERNEL_STAGES)
+            speeds.append(owned * un["steps"] / kernel if kernel > 0 else 0.0)
+        n = sum(un["balance"]["owned"])
+        t_un = max(o / s for o, s in zip(un["balance"]["owned"], speeds) if s > 0)
+        out["rank_speeds"] = speeds
+        out["ideal_gain"] = 1.0 - (n / sum(speeds)) / t_un
+        for mode in ("weighted", "static", "take"):
+            if mode in out:
+                out[f"gain_{mode}"] = 1.0 - out[mode]["seconds"] / un["seconds"]
+    return out
+
+
+def report(res, args) -> str:
+    lines = ["# The balancer where the load moves: a hopper on one GPU rank and CPU ranks", "",
+             header(command_line()), "", f"GPU: {res.get('card', 'none')}", "",
+             " ".join(__doc__.split("\n\n")[2].split()), "",
+             __doc__.split("\n\n")[3], ""]
+    alone = {}
+    if "gpu" in res:
+        r = res["gpu"]
+        alone["the GPU alone"] = r["rate"]
+        lines.append(f"- the GPU alone ({args.first_device}): {r['steps']:,} steps in "
+                     f"{r['seconds']:.2f} s, {r['rate']:.3e} particle-steps/s")
+    if "cpu" in res:
+        r = res["cpu"]
+        alone[f"one CPU rank of {args.cpu_threads} threads"] = r["rate"]
+        lines.append(f"- one CPU rank of {args.cpu_threads} threads: {r['steps']:,} steps in "
+                     f"{r['seconds']:.2f} s, {r['rate']:.3e} particle-steps/s")
+    if alone:
+        lines.append("")
+    if "mix" in res:
+        m = res["mix"]
+        lines += [f"{m['ranks']} ranks, devices {m['devices']}, threads {m['threads']}; "
+                  f"{'pinned to cores of their own' if args.pin else 'not pinned'}.", "",
+                  "| mode | loop (s) | particle-steps/s | repartitions | the GPU rank's "
+                  "repartition time (s, share of the loop) | final owned |",
+                  "|---|---|---|---|---|---|"]
+        for mode in ("unweighted", "weighted", "static", "take"):
+            if mode not in m:
+                continue
+            r = m[mode]
+            lines.append(f"| {mode} | {r['seconds']:.2f} | {r['rate']:.3e} | "
+                         f"{r['repartitions']} | {r['gpu_repartition_s']:.3f} "
+                         f"({100 * r['gpu_repartition_s'] / r['seconds']:.1f} %) | "
+                         f"{r['balance']['owned']} |")
+        if "ideal_gain" in m:
+            lines += ["", "Rank speeds (particle-steps per kernel second, unweighted run): "
+                      f"{[f'{s:.3g}' for s in m['rank_speeds']]}; ideal gain of weighting "
+                      f"{100 * m['ideal_gain']:.1f} %."]
+            for mode in ("weighted", "static", "take"):
+                if f"gain_{mode}" in m:
+                    g = m[f"gain_{mode}"]
+                    lines.append(f"- {mode}: time saved against unweighted "
+                                 f"{100 * g:.1f} %, {g / m['ideal_gain']:.2f} of the ideal")
+        for mode in ("weighted", "take"):
+            if mode in m:
+                reps = m[mode]["balance"]["repartitions"]
+                lines += ["", f"Repartitions of the {mode} run (step: lambda): " + "; ".join(
+                    f"{r['step']}: {r['lambda']:.3f}" for r in reps)]
+        after = m.get("take", {}).get("rate_after_take")
+        if after:
+            lines += ["", f"take, after the repartition that took every particle: "
+                      f"{after:.3e} particle-steps/s."]
+        if alone:
+            best = max(r["rate"] for k, r in m.items() if isinstance(r, dict) and "rate" in r)
+            fastest = max(alone.values())
+            lines += ["", f"Best mixed run / fastest run alone: {best / fastest:.2f}; ideal "
+                      f"from the speeds alone (their sum): {sum(alone.values()):.3e} "
+                      "particle-steps/s."]
+    return "\n".join(lines) + "\n"
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--parts", default="gpu,cpu,mix")
+    ap.add_argument("--cells", type=int, default=110, help="the lattice's spheres per axis")
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--cpu-steps", type=int, default=300)
+    ap.add_argument("--cpu-threads", type=int, default=16)
+    ap.add_argument("--threads", default="2,2,2,2,2,5", help="the CPU ranks' threads")
+    ap.add_argument("--modes", default="unweighted,weighted,static,take")
+    ap.add_argument("--pin", action="store_true", help="parallel.pin: each rank its cores")
+    ap.add_argument("--first-device", choices=("cuda", "cpu"), default="cuda",
+                    help="rank 0's device (cpu: a smoke run on a machine without a GPU)")
+    args = ap.parse_args()
+    parts = {"gpu": part_gpu, "cpu": part_cpu, "mix": part_mix}
+    run_parts(Path(args.out), "hetero_hopper", parts, args, report)
+    print((Path(args.out) / "hetero_hopper.md").read_text())
+
+
+if __name__ == "__main__":
+    main()
