@@ -11,7 +11,8 @@ The scene is configs/hopper.yaml's conical silo (configs/geometry/hopper.stl: ra
 a 30-degree cone down to an orifice of radius 10 mm at z = 0, lengths in m) and its
 material and Hertz-Mindlin law, filled with the spheres of a cubic lattice of ``cells`` per axis in the box |x|, |y| < 33 mm,
 z from 42 to 108 mm, that lie in the cylinder of radius 33 mm (pi/4 of cells^3: 1,045,000
-spheres of diameter 0.48 mm, 0.8 of the spacing, at 110 cells), every sphere started at 1.5 m/s downwards (plus up to 0.1 m/s at random). Within the
+spheres of diameter 0.48 mm, 0.8 of the spacing, at 110 cells), every sphere started at 1.5 m/s downwards (plus up to 0.1 m/s at random); the neighbour
+skin is half a diameter. Within the
 first thousand steps the lower layers land on the cone and the centre pours through the
 orifice, so contacts form, and the column moves down through the RCB cuts that the first
 partition set: a partition is soon wrong, which is what the balancer must follow. The
@@ -52,9 +53,15 @@ HALF = 0.033            # m, the radius of the lattice's cylinder (clear of the 
                         # z = 40 mm)
 Z_LO, Z_HI = 0.042, 0.108     # m
 SPEED = 1.5             # m/s downwards
+SKIN_D = 0.5            # the neighbour skin, in diameters
 THERMO_EVERY = 100
 # the stages of a repartition step that a step without one does not run
 REPARTITION_STAGES = ("rcb_migrate",)
+
+
+def diameter(cells: int) -> float:
+    """The spheres' diameter (m): 0.8 of the lattice spacing."""
+    return 0.8 * min(2.0 * HALF, Z_HI - Z_LO) / cells
 
 
 def write_bed(work: Path, cells: int, seed: int = 1) -> Path:
@@ -74,7 +81,7 @@ def write_bed(work: Path, cells: int, seed: int = 1) -> Path:
         return path
     with h5py.File(path, "w") as f:
         f["x"] = x
-        f["radius"] = np.full(len(x), 0.4 * min(spacing, (Z_HI - Z_LO) / cells))
+        f["radius"] = np.full(len(x), 0.5 * diameter(cells))
         f["v"] = v
         f["omega"] = np.zeros_like(x)
     return path
@@ -85,6 +92,9 @@ def scene(work: Path, name: str, cells: int, parallel: dict | None) -> Path:
     d["name"] = name
     d["walls"]["meshes"] = [{"file": str(ROOT / "configs" / "geometry" / "hopper.stl")}]
     d["particles"] = [{"file": {"path": str(write_bed(work, cells)), "material": "beads"}}]
+    # the skin scaled to these spheres (hopper.yaml's 1 mm is 0.3 of its 3.3 mm spheres, two
+    # diameters of these: hundreds of list entries a sphere)
+    d["neighbour"] = {"skin": SKIN_D * diameter(cells)}
     d["output"] = {"thermo": THERMO_EVERY}
     d["time"] = {"dt": "auto", "steps": 1}       # the command line gives the steps
     if parallel:
