@@ -412,6 +412,10 @@ def _layout(sim, comm) -> str:
                        + ", ".join(wide))
     mine = (numba.get_num_threads(), sim.ctx.device)
     every = [mine] if comm is None else comm.allgather(mine)
+    if max(t for t, _ in every) > 1:      # the layer of this rank (the same for all ranks)
+        from .threading_layer import name
+
+        pinned += f"; numba threading layer {name()}"
     if len(set(every)) == 1:
         threads, device = every[0]
         return (f"layout: {len(every)} rank{'s' if len(every) > 1 else ''} x {threads} "

@@ -1,0 +1,44 @@
+"""numba's CPU threading layer: GNU OpenMP first, then numba's own work queue, TBB last.
+
+numba picks TBB first where the library is installed (a distribution's libtbb12, the ``tbb``
+wheel). With oneTBB 2021 each parallel kernel call costs about 280 us of launch against 15 us
+with OpenMP (a prange loop over 20,000 elements on 2 threads, 18,000 calls: 5 s against
+0.3 s), and the process's exit waits on TBB's finalisation in proportion to the calls made:
+17 s after 18,000 calls, hours after a long run of millions of kernel calls, spinning on a
+core the whole time (numba's ``unload_tbb`` in ``tbb::finalize``). A DEM run makes ten kernel
+calls a step, so demflow asks for OpenMP first. A layer chosen by the user
+(``NUMBA_THREADING_LAYER`` or ``NUMBA_THREADING_LAYER_PRIORITY`` in the environment) is kept.
+The results do not depend on the layer: every kernel writes each row from one thread.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+PRIORITY = ["omp", "workqueue", "tbb"]
+
+
+def prefer() -> None:
+    """Set numba's layer priority, unless the environment names one; before the first
+    parallel kernel call (numba starts its layer then), so at demflow's import. Before numba
+    is imported the environment variable carries it (numba reads it at its import, and a
+    child process, an MPI rank, inherits it); after, numba's config."""
+    if "NUMBA_THREADING_LAYER" in os.environ or "NUMBA_THREADING_LAYER_PRIORITY" in os.environ:
+        return
+    if "numba" not in sys.modules:
+        os.environ["NUMBA_THREADING_LAYER_PRIORITY"] = " ".join(PRIORITY)
+        return
+    from numba.core import config
+
+    config.THREADING_LAYER_PRIORITY = list(PRIORITY)
+
+
+def name() -> str:
+    """The layer in use ('none' before the first parallel call)."""
+    import numba
+
+    try:
+        return numba.threading_layer()
+    except ValueError:          # no parallel kernel has run yet
+        return "none"
