@@ -221,6 +221,32 @@ def bagnold_fit(z, v):
     return best
 
 
+def fixed_h_fit(z, v, h):
+    """(A, v0, R^2) of v = v0 + A (h^1.5 - (h - z)^1.5) with h given (the measured flow
+    height), by least squares."""
+    basis = h ** 1.5 - np.clip(h - z, 0.0, None) ** 1.5
+    ones = np.ones_like(z)
+    (v0, a), *_ = np.linalg.lstsq(np.column_stack([ones, basis]), v, rcond=None)
+    res = v - v0 - a * basis
+    return float(a), float(v0), 1.0 - float(res @ res) / float(((v - v.mean()) ** 2).sum())
+
+
+def linear_fit(z, v):
+    """R^2 of the straight line through v(z) (the profile of a thin, creeping pile)."""
+    coef = np.polyfit(z, v, 1)
+    res = v - np.polyval(coef, z)
+    return 1.0 - float(res @ res) / float(((v - v.mean()) ** 2).sum())
+
+
+def surface_height(zc, phi, bulk_phi, base_top):
+    """Height of the free surface above the base's top: where phi(z) falls to half the bulk
+    packing fraction, interpolated between slabs."""
+    above = np.nonzero((zc > base_top) & (phi < 0.5 * bulk_phi))[0]
+    k = above[0]
+    z0, z1, p0, p1 = zc[k - 1], zc[k], phi[k - 1], phi[k]
+    return float(z0 + (0.5 * bulk_phi - p0) * (z1 - z0) / (p1 - p0)) - base_top
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--angle", type=float, default=22.0)
@@ -281,9 +307,14 @@ def main():
     top = zc[flow].max()
     bulk &= zc < top - 3.0
     a, h, v0, r2 = bagnold_fit(z0, vx[flow])
+    h_s = surface_height(zc, phi, float(phi[bulk].mean()), base_top)
+    a_s, v0_s, r2_s = fixed_h_fit(z0, vx[flow], h_s)
+    r2_lin = linear_fit(z0, vx[flow])
     result = {"angle": args.angle, "time": args.time, "base": info["base"], "free": info["bed"],
               "phi_bulk": float(phi[bulk].mean()), "phi_bulk_std": float(phi[bulk].std()),
-              "bagnold_A": a, "bagnold_h": h, "bagnold_slip": v0, "bagnold_r2": r2, "snapshots": used,
+              "bagnold_A": a, "bagnold_h": h, "bagnold_slip": v0, "bagnold_r2": r2,
+              "surface_h": h_s, "bagnold_surface_A": a_s, "bagnold_surface_slip": v0_s,
+              "bagnold_surface_r2": r2_s, "linear_r2": r2_lin, "snapshots": used,
               "seconds": seconds, "rate": rate, "ke_last_over_third_quarter": steady,
               "ke_per_sphere_last_quarter": float(ke[-q:].mean() / info["bed"])}
     out = Path(args.out)
@@ -305,8 +336,12 @@ def main():
     ax[1].plot(vx[flow], zc[flow], "o", ms=3, label="demflow")
     basis = h ** 1.5 - np.clip(h - z0, 0.0, None) ** 1.5
     ax[1].plot(v0 + a * basis, zc[flow], "-", label=f"Bagnold fit, R$^2$ = {r2:.4f}")
+    basis_s = h_s ** 1.5 - np.clip(h_s - z0, 0.0, None) ** 1.5
+    ax[1].plot(v0_s + a_s * basis_s, zc[flow], "--",
+               label=f"Bagnold, h = {h_s:.1f} d measured, R$^2$ = {r2_s:.4f}")
+    ax[1].axhline(base_top + h_s, color="0.6", lw=0.8)
     ax[1].set(xlabel="mean v_x (d per time unit)")
-    ax[1].legend()
+    ax[1].legend(loc="upper left")
     fig.suptitle(f"Chute flow at {args.angle:g} degrees (last quarter of {args.time:g}; kinetic "
                  f"energy of the last quarter / the third's: {steady:.3f})")
     fig.tight_layout()
@@ -323,7 +358,11 @@ def main():
         f"{result['phi_bulk_std']:.3f}) | about 0.58 (20 deg) to 0.55 (26 deg) |",
         f"| Bagnold fit of v_x(z), R^2 | {r2:.4f} (h = {h:.1f} d, A = {a:.3g}, slip at the "
         f"base v0 = {v0:.3g}) | "
-        f"Bagnold's profile |", "",
+        f"Bagnold's profile |",
+        f"| Bagnold's profile with h the measured flow height ({h_s:.1f} d: phi at half the "
+        f"bulk's), R^2 | {r2_s:.4f} (A = {a_s:.3g}, v0 = {v0_s:.3g}) | Bagnold's profile |",
+        f"| a straight line, R^2 | {r2_lin:.4f} | (the profile of a pile near its stopping "
+        f"height) |", "",
         f"Steadiness: the kinetic energy of the last quarter is {steady:.3f} times the "
         f"third's ({result['ke_per_sphere_last_quarter']:.3g} J per free sphere).", "", f"![profiles]({args.name}.png)", ""])
     (out / f"{args.name}.md").write_text(text)

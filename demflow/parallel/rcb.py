@@ -110,9 +110,16 @@ def _cut(comm, pts, c, g, lo, hi, fraction, tol):
     target = total * fraction
     coord = pts[:, axis]
     tol_cost = tol * total
+    # the local cost below a coordinate from one sort: a binary search per bisection step
+    # instead of a pass over the group's particles (a GPU rank holding most particles makes
+    # the 50 or so steps of each cut otherwise, while the other ranks wait for it)
+    order = np.argsort(coord)
+    sorted_coord = coord[order]
+    cost_below = np.concatenate(([0.0], np.cumsum(c[order])))
 
     def below_coord(t):
-        return comm.allreduce(float(c[coord < t].sum()), op=MPI.SUM)
+        k = int(np.searchsorted(sorted_coord, t, side="left"))      # coord < t
+        return comm.allreduce(float(cost_below[k]), op=MPI.SUM)
 
     cut = _bisect(float(p_lo[axis]), float(np.nextafter(p_hi[axis], np.inf)),
                   below_coord, target, tol_cost)
@@ -135,8 +142,14 @@ def _cut(comm, pts, c, g, lo, hi, fraction, tol):
         g_hi = comm.allreduce(int(g[tie].max()) if tie.any() else np.iinfo(np.int64).min,
                               op=MPI.MAX)
         if g_lo <= g_hi:
+            g_tie = g[tie]
+            by_gid = np.argsort(g_tie)
+            sorted_gid = g_tie[by_gid]
+            tie_below = np.concatenate(([0.0], np.cumsum(c[tie][by_gid])))
+
             def below_gid(t):
-                return base + comm.allreduce(float(c[tie & (g < t)].sum()), op=MPI.SUM)
+                k = int(np.searchsorted(sorted_gid, t, side="left"))     # g < t
+                return base + comm.allreduce(float(tie_below[k]), op=MPI.SUM)
 
             g_cut = _bisect(g_lo, g_hi + 1, below_gid, target, tol_cost, integer=True)
             lower = (coord < plane) | (tie & (g < g_cut))
