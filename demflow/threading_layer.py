@@ -1,11 +1,12 @@
 """numba's CPU threading layer: GNU OpenMP first, then numba's own work queue, TBB last.
 
 numba picks TBB first where the library is installed (a distribution's libtbb12, the ``tbb``
-wheel). With oneTBB 2021 each parallel kernel call costs about 280 us of launch against 15 us
-with OpenMP (a prange loop over 20,000 elements on 2 threads, 18,000 calls: 5 s against
-0.3 s), and the process's exit waits on TBB's finalisation in proportion to the calls made:
-17 s after 18,000 calls, hours after a long run of millions of kernel calls, spinning on a
-core the whole time (numba's ``unload_tbb`` in ``tbb::finalize``). A DEM run makes ten kernel
+wheel). With oneTBB 2021 a parallel kernel call costs about 430 us of launch against 10 us
+with OpenMP (a prange loop over 20,000 elements on 2 threads, 18,000 calls:
+``tools/bench_threading_layer.py``, benchmarks/threading_layer.md), and the process's exit
+waits on TBB's finalisation, longer the more calls were made: 3 s after 18,000 calls on a
+quiet machine, 17 s with one core busy, and a run stopped after 655,871 steps was still in
+it two minutes later, spinning on a core (numba's ``unload_tbb`` in ``tbb::finalize``). A DEM run makes ten kernel
 calls a step, so demflow asks for OpenMP first. A layer chosen by the user
 (``NUMBA_THREADING_LAYER`` or ``NUMBA_THREADING_LAYER_PRIORITY`` in the environment) is kept.
 The results do not depend on the layer: every kernel writes each row from one thread.

@@ -341,7 +341,7 @@ def main():
                label=f"Bagnold, h = {h_s:.1f} d measured, R$^2$ = {r2_s:.4f}")
     ax[1].axhline(base_top + h_s, color="0.6", lw=0.8)
     ax[1].set(xlabel="mean v_x (d per time unit)")
-    ax[1].legend(loc="upper left")
+    ax[1].legend(loc="lower right")
     fig.suptitle(f"Chute flow at {args.angle:g} degrees (last quarter of {args.time:g}; kinetic "
                  f"energy of the last quarter / the third's: {steady:.3f})")
     fig.tight_layout()
