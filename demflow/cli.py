@@ -412,7 +412,7 @@ def _layout(sim, comm) -> str:
                        + ", ".join(wide))
     mine = (numba.get_num_threads(), sim.ctx.device)
     every = [mine] if comm is None else comm.allgather(mine)
-    if max(t for t, _ in every) > 1:      # the layer of this rank (the same for all ranks)
+    if max(t for t, _ in every) > 1:      # this rank's layer (the ranks share one environment)
         from .threading_layer import name
 
         pinned += f"; numba threading layer {name()}"

@@ -6,8 +6,8 @@ with OpenMP (a prange loop over 20,000 elements on 2 threads, 18,000 calls:
 ``tools/bench_threading_layer.py``, benchmarks/threading_layer.md), and the process's exit
 waits on TBB's finalisation, longer the more calls were made: 3 s after 18,000 calls on a
 quiet machine, 17 s with one core busy, and a run stopped after 655,871 steps was still in
-it two minutes later, spinning on a core (numba's ``unload_tbb`` in ``tbb::finalize``). A DEM run makes ten kernel
-calls a step, so demflow asks for OpenMP first. A layer chosen by the user
+it two minutes later, spinning on a core (numba's ``unload_tbb`` in ``tbb::finalize``). A
+DEM run makes ten kernel calls a step, so demflow asks for OpenMP first. A layer chosen by the user
 (``NUMBA_THREADING_LAYER`` or ``NUMBA_THREADING_LAYER_PRIORITY`` in the environment) is kept.
 The results do not depend on the layer: every kernel writes each row from one thread.
 """

@@ -8,15 +8,16 @@ against a static partition, beside the GPU alone and one CPU rank of the host's 
         weighted,static,take] [--pin] [--first-device cuda]
 
 The scene is configs/hopper.yaml's conical silo (configs/geometry/hopper.stl: radius 50 mm,
-a 30-degree cone down to an orifice of radius 10 mm at z = 0, lengths in m) and its
-material and Hertz-Mindlin law, filled with the spheres of a cubic lattice of ``cells`` per axis in the box |x|, |y| < 33 mm,
-z from 42 to 108 mm, that lie in the cylinder of radius 33 mm (pi/4 of cells^3: 1,045,000
-spheres of diameter 0.48 mm, 0.8 of the spacing, at 110 cells), every sphere started at 1.5 m/s downwards (plus up to 0.1 m/s at random); the neighbour
-skin is half a diameter. Within the
-first thousand steps the lower layers land on the cone and the centre pours through the
-orifice, so contacts form, and the column moves down through the RCB cuts that the first
-partition set: a partition is soon wrong, which is what the balancer must follow. The
-spheres are written as a particle file (positions, radii, velocities) by this script.
+a 30-degree cone down to an orifice of radius 10 mm at z = 0, lengths in m) and its material
+and Hertz-Mindlin law, filled with the spheres of a cubic lattice of ``cells`` per axis in
+the box |x|, |y| < 33 mm, z from 42 to 108 mm, that lie in the cylinder of radius 33 mm
+(pi/4 of cells^3: 1,045,000 spheres of diameter 0.48 mm, 0.8 of the spacing, at 110 cells),
+every sphere started at 1.5 m/s downwards (plus up to 0.1 m/s at random); the neighbour skin
+is half a diameter. Within the first thousand steps the outer lower layers land on the cone
+and pile up there (0.08 contacts per sphere at step 3,000), while the column moves down
+through the RCB cuts that the first partition set (about 8 mm, 16 diameters, in 3,000 steps
+of 1.7 us): a partition is soon wrong, which is what the balancer must follow. The spheres
+are written as a particle file (positions, radii, velocities) by this script.
 
 Modes, each on the same ranks (rank 0 the GPU, 1 thread; the CPU ranks of ``threads``):
 * weighted: repartition by the measured loads, every 1,000 steps or when lambda =

@@ -364,7 +364,8 @@ def main():
         f"| a straight line, R^2 | {r2_lin:.4f} | (the profile of a pile near its stopping "
         f"height) |", "",
         f"Steadiness: the kinetic energy of the last quarter is {steady:.3f} times the "
-        f"third's ({result['ke_per_sphere_last_quarter']:.3g} J per free sphere).", "", f"![profiles]({args.name}.png)", ""])
+        f"third's ({result['ke_per_sphere_last_quarter']:.3g} J per free sphere).", "",
+        f"![profiles]({args.name}.png)", ""])
     (out / f"{args.name}.md").write_text(text)
     print(text)
 
