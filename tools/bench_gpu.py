@@ -120,12 +120,7 @@ def part_hetero(work, args):
     env = {"NUMBA_NUM_THREADS": str(max(threads))}
     modes = args.modes.split(",")
     for tag in modes * args.pairs:       # alternating
-        repartition = {"weighted": tag != "unweighted", "period": 1000, "check_every": 100,
-                       "imbalance_threshold": 0.1, "hysteresis": 0.05}
-        if tag == "affine":
-            repartition["cost_model"] = "affine"
-        if tag == "take":       # the fastest rank alone, when it would be faster
-            repartition["fastest_alone"] = "take"
+        repartition = repartition_of(tag)
         output = {"thermo": THERMO_EVERY}
         if args.rerun:
             output["rerun"] = {"every": 100, "recording": False}
@@ -150,18 +145,8 @@ def part_hetero(work, args):
     if "unweighted" not in out or "weighted" not in out:
         return out          # the gain of weighting needs both
     # rank speeds (particles x steps per kernel second) from the unweighted runs
-    un = out["unweighted"][-1]["balance"]
     steps = out["unweighted"][-1]["steps"]
-    speeds, shares = [], []
-    for owned, sec in zip(un["owned"], un["seconds_per_stage"]):
-        kernel = sum(sec.get(k, 0.0) for k in KERNEL_STAGES)
-        speeds.append(owned * steps / kernel if kernel > 0 else 0.0)
-        shares.append(owned)
-    n = sum(shares)
-    t_un = max(s / v for s, v in zip(shares, speeds) if v > 0)
-    t_w = n / sum(speeds)
-    out["rank_speeds"] = speeds
-    out["ideal_gain"] = 1.0 - t_w / t_un
+    out["rank_speeds"], out["ideal_gain"] = ideal_gain(out["unweighted"][-1]["balance"], steps)
     tw = min(r["seconds"] for r in out["weighted"])
     tu = min(r["seconds"] for r in out["unweighted"])
     out["achieved_gain"] = 1.0 - tw / tu
@@ -170,6 +155,34 @@ def part_hetero(work, args):
 
 
 THERMO_EVERY = 100
+
+
+def repartition_of(mode: str) -> dict:
+    """parallel.repartition of a heterogeneous mode: every 1,000 steps or when lambda > 0.1
+    (checked every 100); unweighted: equal shares; affine: the affine cost model; static:
+    the first repartition only (no period, no later check); take: weighted, the fastest
+    rank alone when it would be faster."""
+    rep = {"weighted": mode != "unweighted", "period": 1000, "check_every": 100,
+           "imbalance_threshold": 0.1, "hysteresis": 0.05}
+    if mode == "affine":
+        rep["cost_model"] = "affine"
+    if mode == "static":
+        rep.update(period=0, check_every=10 ** 9)
+    if mode == "take":
+        rep["fastest_alone"] = "take"
+    return rep
+
+
+def ideal_gain(balance: dict, steps: int) -> tuple[list, float]:
+    """(rank speeds, ideal gain of weighting) from an unweighted run's balance.json: each
+    rank's particles x steps per kernel second; equal shares make a step last
+    max(n_i / s_i), shares by speed N / sum(s_i)."""
+    speeds = []
+    for owned, sec in zip(balance["owned"], balance["seconds_per_stage"]):
+        kernel = sum(sec.get(k, 0.0) for k in KERNEL_STAGES)
+        speeds.append(owned * steps / kernel if kernel > 0 else 0.0)
+    t_un = max(o / v for o, v in zip(balance["owned"], speeds) if v > 0)
+    return speeds, 1.0 - (sum(balance["owned"]) / sum(speeds)) / t_un
 
 
 def rate_after(log: Path, step: int) -> float | None:

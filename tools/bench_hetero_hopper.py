@@ -47,7 +47,8 @@ import numpy as np
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_gpu import KERNEL_STAGES, demflow, parse, rate_after, run_parts  # noqa: E402
+from bench_gpu import (demflow, ideal_gain, parse, rate_after, repartition_of,  # noqa: E402
+                       run_parts)
 from benchinfo import ROOT, command_line, header  # noqa: E402
 
 HALF = 0.033            # m, the radius of the lattice's cylinder (clear of the cone above
@@ -118,16 +119,6 @@ def part_cpu(work, args):
                           args.cpu_threads, "--out", work / "hopper-cpu"], env))
 
 
-def repartition_of(mode: str) -> dict:
-    rep = {"weighted": mode != "unweighted", "period": 1000, "check_every": 100,
-           "imbalance_threshold": 0.1, "hysteresis": 0.05}
-    if mode == "static":      # the first repartition only: no period, no later check
-        rep.update(period=0, check_every=10 ** 9)
-    if mode == "take":
-        rep["fastest_alone"] = "take"
-    return rep
-
-
 def part_mix(work, args):
     cpu = [int(t) for t in args.threads.split(",")]
     threads, devices = [1] + cpu, [args.first_device] + ["cpu"] * len(cpu)
@@ -154,14 +145,7 @@ def part_mix(work, args):
         out[mode] = res
     if "unweighted" in out:
         un = out["unweighted"]
-        speeds = []
-        for owned, sec in zip(un["balance"]["owned"], un["balance"]["seconds_per_stage"]):
-            kernel = sum(sec.get(k, 0.0) for k in KERNEL_STAGES)
-            speeds.append(owned * un["steps"] / kernel if kernel > 0 else 0.0)
-        n = sum(un["balance"]["owned"])
-        t_un = max(o / s for o, s in zip(un["balance"]["owned"], speeds) if s > 0)
-        out["rank_speeds"] = speeds
-        out["ideal_gain"] = 1.0 - (n / sum(speeds)) / t_un
+        out["rank_speeds"], out["ideal_gain"] = ideal_gain(un["balance"], un["steps"])
         for mode in ("weighted", "static", "take"):
             if mode in out:
                 out[f"gain_{mode}"] = 1.0 - out[mode]["seconds"] / un["seconds"]
