@@ -32,7 +32,9 @@ sum(s_i). The cost of the repartitions on the GPU rank is its time in their migr
 (``rcb_migrate``: the bisection, the exchange of the particles that move and their upload),
 against its loop time.
 
-Writes DIR/hetero_hopper.json and DIR/hetero_hopper.md.
+Writes DIR/hetero_hopper.json, DIR/hetero_hopper.md and DIR/hetero_hopper.png (lambda over
+the steps in each mode, the GPU rank's weight, the per-rank loads at each weighted
+repartition); ``--report-only`` writes the report and the plot again from the json.
 """
 
 from __future__ import annotations
@@ -152,9 +154,58 @@ def part_mix(work, args):
     return out
 
 
+def plot(mix: dict, path: Path) -> None:
+    """Three panels: lambda at each imbalance check of every mode; the GPU rank's (rank 0's)
+    weight from each repartition on; the kernel seconds of each rank since the previous
+    repartition, at each repartition of the weighted run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    modes = [m for m in ("unweighted", "weighted", "static", "take") if m in mix]
+    if not modes:
+        return
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
+    last = 1
+    for mode in modes:
+        bal = mix[mode]["balance"]
+        checks = bal["checks"]
+        ax[0].plot([c["step"] for c in checks], [c["lambda"] for c in checks], marker=".",
+                   label=mode)
+        reps = bal["repartitions"]
+        end = max([c["step"] for c in checks] + [r["step"] for r in reps] + [1])
+        last = max(last, end)
+        steps = [0] + [r["step"] for r in reps] + [end]
+        w0 = [1.0 / mix["ranks"]] + [r["weights"][0] for r in reps]
+        ax[1].step(steps, w0 + w0[-1:], where="post", label=mode)
+    ax[0].set(xlabel="step", ylabel="lambda (1)", title="lambda = (Lmax - Lavg)/Lmax")
+    ax[0].legend(fontsize=7)
+    ax[1].set(xlabel="step", ylabel="weight (1)", title="the GPU rank's share of the particles")
+    ax[1].legend(fontsize=7)
+    mode = "weighted" if "weighted" in mix else modes[0]
+    reps = mix[mode]["balance"]["repartitions"]
+    for r in range(mix["ranks"]):
+        ax[2].plot([x["step"] for x in reps], [x["loads"][r] for x in reps], marker="o",
+                   label=f"rank {r} ({mix['devices'][r]}, {mix['threads'][r]} thr.)")
+    ax[2].set(xlabel="step", ylabel="kernel time since last repartition (s)",
+              title=f"per-rank load at each repartition ({mode})")
+    ax[2].legend(fontsize=6)
+    for a in ax:
+        a.set_xlim(0, last)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
 def report(res, args) -> str:
+    # the run's own header and settings, kept in the json, so that --report-only on another
+    # machine does not name that machine
+    meta = res.setdefault("meta", {"header": header(command_line()),
+                                   "first_device": args.first_device,
+                                   "cpu_threads": args.cpu_threads, "pin": args.pin})
+    args = argparse.Namespace(**{k: v for k, v in meta.items() if k != "header"})
     lines = ["# The balancer where the load moves: a hopper on one GPU rank and CPU ranks", "",
-             header(command_line()), "", f"GPU: {res.get('card', 'none')}", "",
+             meta["header"], "", f"GPU: {res.get('card', 'none')}", "",
              " ".join(__doc__.split("\n\n")[2].split()), "",
              __doc__.split("\n\n")[3], ""]
     alone = {}
@@ -209,6 +260,7 @@ def report(res, args) -> str:
             lines += ["", f"Best mixed run / fastest run alone: {best / fastest:.2f}; ideal "
                       f"from the speeds alone (their sum): {sum(alone.values()):.3e} "
                       "particle-steps/s."]
+        lines += ["", "![lambda, the GPU rank's weight and the loads](hetero_hopper.png)"]
     return "\n".join(lines) + "\n"
 
 
@@ -225,10 +277,20 @@ def main():
     ap.add_argument("--pin", action="store_true", help="parallel.pin: each rank its cores")
     ap.add_argument("--first-device", choices=("cuda", "cpu"), default="cuda",
                     help="rank 0's device (cpu: a smoke run on a machine without a GPU)")
+    ap.add_argument("--report-only", action="store_true",
+                    help="write the report and the plot again from DIR/hetero_hopper.json")
     args = ap.parse_args()
-    parts = {"gpu": part_gpu, "cpu": part_cpu, "mix": part_mix}
-    run_parts(Path(args.out), "hetero_hopper", parts, args, report)
-    print((Path(args.out) / "hetero_hopper.md").read_text())
+    out = Path(args.out)
+    if args.report_only:
+        res = json.loads((out / "hetero_hopper.json").read_text())
+        (out / "hetero_hopper.md").write_text(report(res, args))
+    else:
+        parts = {"gpu": part_gpu, "cpu": part_cpu, "mix": part_mix}
+        res = run_parts(out, "hetero_hopper", parts, args, report)
+        (out / "hetero_hopper.json").write_text(json.dumps(res, indent=1))   # with its meta
+    if "mix" in res:
+        plot(res["mix"], out / "hetero_hopper.png")
+    print((out / "hetero_hopper.md").read_text())
 
 
 if __name__ == "__main__":
