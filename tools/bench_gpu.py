@@ -161,7 +161,10 @@ def repartition_of(mode: str) -> dict:
     """parallel.repartition of a heterogeneous mode: every 1,000 steps or when lambda > 0.1
     (checked every 100); unweighted: equal shares; affine: the affine cost model; static:
     the first repartition only (no period, no later check); take: weighted, the fastest
-    rank alone when it would be faster."""
+    rank alone when it would be faster. One trigger each, weighted, after the first
+    repartition that every mode makes from the first checks: period: every 500 steps, no
+    imbalance check; imbalance: lambda > 0.1 only; skin: whenever the neighbour skin is
+    used up (``on_rebuild``), nothing else."""
     rep = {"weighted": mode != "unweighted", "period": 1000, "check_every": 100,
            "imbalance_threshold": 0.1, "hysteresis": 0.05}
     if mode == "affine":
@@ -170,6 +173,12 @@ def repartition_of(mode: str) -> dict:
         rep.update(period=0, check_every=10 ** 9)
     if mode == "take":
         rep["fastest_alone"] = "take"
+    if mode == "period":
+        rep.update(period=500, check_every=10 ** 9)
+    if mode == "imbalance":
+        rep["period"] = 0
+    if mode == "skin":
+        rep.update(period=0, check_every=10 ** 9, on_rebuild=True)
     return rep
 
 

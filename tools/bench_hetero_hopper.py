@@ -25,7 +25,9 @@ Modes, each on the same ranks (rank 0 the GPU, 1 thread; the CPU ranks of ``thre
 * unweighted: the same triggers, equal-count partitions;
 * static: the first weighted repartition only (no period, no later check);
 * take: weighted, with ``fastest_alone: take`` (the fastest rank is given every particle
-  when it alone would be faster than the mix).
+  when it alone would be faster than the mix);
+* period, imbalance, skin: weighted, with one trigger each after the first repartition
+  (every 500 steps; lambda > 0.1 only; whenever the neighbour skin is used up).
 The ideal gain of weighting, from the rank speeds of the unweighted run (particles x steps
 per kernel second): equal shares make a step last max(n_i / s_i), shares by speed N /
 sum(s_i). The cost of the repartitions on the GPU rank is its time in their migrations
@@ -61,6 +63,7 @@ SKIN_D = 0.5            # the neighbour skin, in diameters
 THERMO_EVERY = 100
 # the stages of a repartition step that a step without one does not run
 REPARTITION_STAGES = ("rcb_migrate",)
+MODES = ("unweighted", "weighted", "static", "take", "period", "imbalance", "skin")
 
 
 def diameter(cells: int) -> float:
@@ -148,7 +151,7 @@ def part_mix(work, args):
     if "unweighted" in out:
         un = out["unweighted"]
         out["rank_speeds"], out["ideal_gain"] = ideal_gain(un["balance"], un["steps"])
-        for mode in ("weighted", "static", "take"):
+        for mode in MODES[1:]:
             if mode in out:
                 out[f"gain_{mode}"] = 1.0 - out[mode]["seconds"] / un["seconds"]
     return out
@@ -163,7 +166,7 @@ def plot(mix: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    modes = [m for m in ("unweighted", "weighted", "static", "take") if m in mix]
+    modes = [m for m in MODES if m in mix]
     if not modes:
         return
     fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
@@ -228,7 +231,7 @@ def report(res, args) -> str:
                   "| mode | loop (s) | particle-steps/s | repartitions | the GPU rank's "
                   "repartition time (s, share of the loop) | final owned |",
                   "|---|---|---|---|---|---|"]
-        for mode in ("unweighted", "weighted", "static", "take"):
+        for mode in MODES:
             if mode not in m:
                 continue
             r = m[mode]
@@ -240,12 +243,12 @@ def report(res, args) -> str:
             lines += ["", "Rank speeds (particle-steps per kernel second, unweighted run): "
                       f"{[f'{s:.3g}' for s in m['rank_speeds']]}; ideal gain of weighting "
                       f"{100 * m['ideal_gain']:.1f} %."]
-            for mode in ("weighted", "static", "take"):
+            for mode in MODES[1:]:
                 if f"gain_{mode}" in m:
                     g = m[f"gain_{mode}"]
                     lines.append(f"- {mode}: time saved against unweighted "
                                  f"{100 * g:.1f} %, {g / m['ideal_gain']:.2f} of the ideal")
-        for mode in ("weighted", "take"):
+        for mode in MODES[1:]:
             if mode in m:
                 reps = m[mode]["balance"]["repartitions"]
                 lines += ["", f"Repartitions of the {mode} run (step: lambda): " + "; ".join(
