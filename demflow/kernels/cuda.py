@@ -29,7 +29,13 @@ import numpy as np
 if not hasattr(np, "row_stack"):
     np.row_stack = np.vstack
 
+from numba import config as _numba_config  # noqa: E402
 from numba import cuda  # noqa: E402
+
+if _numba_config.ENABLE_CUDASIM:      # the GPU tests' simulator: see cudasim.py
+    from . import cudasim
+
+    cudasim.apply()
 
 from . import laws, rows, wall_rows
 from .jitable import LAW_FUNCTIONS
