@@ -37,6 +37,9 @@ against its loop time.
 Writes DIR/hetero_hopper.json, DIR/hetero_hopper.md and DIR/hetero_hopper.png (lambda over
 the steps in each mode, the GPU rank's weight, the per-rank loads at each weighted
 repartition); ``--report-only`` writes the report and the plot again from the json.
+``--from-logs DIR`` reads runs cut short instead (DIR/<mode>_log.txt, and
+DIR/unweighted_balance.json for the rank speeds): each mode's rate over the thermo intervals
+after the first, its time saved against unweighted, and the ideal gain.
 """
 
 from __future__ import annotations
@@ -267,9 +270,28 @@ def report(res, args) -> str:
     return "\n".join(lines) + "\n"
 
 
+def from_logs(folder: Path, steps: int) -> str:
+    """The modes' rates after their first thermo interval (which holds the set-up's first
+    exchanges) from their logs, the gain of each against unweighted and the ideal gain."""
+    rates = {m: rate_after(folder / f"{m}_log.txt", THERMO_EVERY) for m in MODES
+             if (folder / f"{m}_log.txt").exists()}
+    lines = [f"particle-steps/s from step {THERMO_EVERY} on (thermo intervals):"]
+    lines += [f"- {m}: {r:.3e}" for m, r in rates.items()]
+    bal = folder / "unweighted_balance.json"
+    if "unweighted" in rates and bal.exists():
+        speeds, ideal = ideal_gain(json.loads(bal.read_text()), steps)
+        lines.append(f"rank speeds (unweighted run): {[f'{v:.3g}' for v in speeds]}; ideal "
+                     f"gain {100 * ideal:.1f} %")
+        for m, r in rates.items():
+            if m != "unweighted":
+                g = 1.0 - rates["unweighted"] / r
+                lines.append(f"- {m}: time saved {100 * g:.1f} %, {g / ideal:.2f} of the ideal")
+    return "\n".join(lines)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", required=True)
+    ap.add_argument("--out")
     ap.add_argument("--parts", default="gpu,cpu,mix")
     ap.add_argument("--cells", type=int, default=110, help="the lattice's spheres per axis")
     ap.add_argument("--steps", type=int, default=3000)
@@ -282,7 +304,14 @@ def main():
                     help="rank 0's device (cpu: a smoke run on a machine without a GPU)")
     ap.add_argument("--report-only", action="store_true",
                     help="write the report and the plot again from DIR/hetero_hopper.json")
+    ap.add_argument("--from-logs", metavar="DIR",
+                    help="rates and gains from the logs in DIR (runs cut short)")
     args = ap.parse_args()
+    if args.from_logs:
+        print(from_logs(Path(args.from_logs), args.steps))
+        return
+    if not args.out:
+        ap.error("--out is required (except with --from-logs)")
     out = Path(args.out)
     if args.report_only:
         res = json.loads((out / "hetero_hopper.json").read_text())
