@@ -2,7 +2,7 @@
 simulator, ``NUMBA_ENABLE_CUDASIM=1``, which numba reads at import) is chosen before numba
 loads. Each case prints one JSON object; ``test_cuda_backend.py`` asserts on it.
 
-    python tests/gpu/cases.py compare|scan|neighbours|rows|walls|periodic|flows|stage_times
+    python tests/gpu/cases.py compare|scan|neighbours|rows|walls|periodic|flows|stage_times|shared
 """
 
 from __future__ import annotations
@@ -303,6 +303,48 @@ def case_reductions():
         e = x - x_ref
         d2 = (e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1]) + e[:, 2] * e[:, 2]
         res[f"drift {n}"] = bool(abs(moved.copy_to_host().max() - d2.max()) <= 1e-15 * d2.max())
+    return res
+
+
+def _block_sum(out):
+    """out[block, t] = the sum of the thread indices 0 .. 31 that the block's threads wrote
+    to one shared array."""
+    buf = cuda.shared.array(32, np.int64)  # noqa: F821  (case_shared binds cuda)
+    t = cuda.threadIdx.x  # noqa: F821
+    buf[t] = t
+    cuda.syncthreads()  # noqa: F821
+    s = 0
+    for j in range(32):
+        s += buf[j]
+    out[cuda.blockIdx.x, t] = s  # noqa: F821
+
+
+def case_shared():
+    """Under the simulator (demflow.kernels.cudasim): every thread of a block sees the same
+    shared array, with the interpreter switching threads every microsecond (the simulator's
+    own look-up, unlocked, gave two arrays in two of three runs of 60 launches so); the
+    switch interval that demflow sets. On a real GPU only the sums are checked."""
+    from numba import config, cuda
+
+    from demflow.kernels import cudasim
+    from demflow.kernels import cuda as k  # noqa: F401  (applies cudasim under the simulator)
+
+    # a module-level name: the simulator swaps the module's ``cuda`` global for its own
+    globals()["cuda"] = cuda
+    block_sum = cuda.jit(_block_sum)
+    res = {"simulator": bool(config.ENABLE_CUDASIM), "interval": sys.getswitchinterval()}
+    if config.ENABLE_CUDASIM:
+        from numba.cuda.simulator.kernelapi import FakeCUDAShared
+
+        res["locked"] = FakeCUDAShared.array.__module__ == cudasim.__name__
+        sys.setswitchinterval(1e-6)
+    out = np.zeros((4, 32), np.int64)
+    wrong = 0
+    for _ in range(200):
+        block_sum[4, 32](out)
+        wrong += int((out != 31 * 32 // 2).sum())
+    res["wrong"] = wrong
+    res["expected_interval"] = cudasim.SWITCH_INTERVAL
     return res
 
 

@@ -59,6 +59,15 @@ def test_device_prefix_sum_equals_numpy():
     assert all(case("scan").values())
 
 
+def test_every_thread_of_a_block_sees_one_shared_array():
+    r = case("shared")
+    assert r["wrong"] == 0, r
+    if r["simulator"]:
+        assert r["locked"], "the simulator's shared-array look-up is not locked (cudasim.py)"
+        # the interpreter keeps the interval in microseconds: 1e-4 s reads back as 9.99...e-05
+        assert r["interval"] == pytest.approx(r["expected_interval"], rel=1e-6)
+
+
 def test_block_reductions_equal_numpy():
     r = case("reductions")
     assert all(r.values()), [k for k, ok in r.items() if not ok]
