@@ -306,17 +306,22 @@ def case_reductions():
     return res
 
 
+# numba.cuda, bound by case_shared (numba is imported inside the cases, after the environment
+# is set); a kernel must reach it as a module global, which the simulator swaps for its own
+cuda = None
+
+
 def _block_sum(out):
     """out[block, t] = the sum of the thread indices 0 .. 31 that the block's threads wrote
     to one shared array."""
-    buf = cuda.shared.array(32, np.int64)  # noqa: F821  (case_shared binds cuda)
-    t = cuda.threadIdx.x  # noqa: F821
+    buf = cuda.shared.array(32, np.int64)
+    t = cuda.threadIdx.x
     buf[t] = t
-    cuda.syncthreads()  # noqa: F821
+    cuda.syncthreads()
     s = 0
     for j in range(32):
         s += buf[j]
-    out[cuda.blockIdx.x, t] = s  # noqa: F821
+    out[cuda.blockIdx.x, t] = s
 
 
 def case_shared():
@@ -324,13 +329,16 @@ def case_shared():
     shared array, with the interpreter switching threads every microsecond (the simulator's
     own look-up, unlocked, gave two arrays in two of three runs of 60 launches so); the
     switch interval that demflow sets. On a real GPU only the sums are checked."""
-    from numba import config, cuda
+    import importlib
+
+    from numba import config
+    from numba import cuda as numba_cuda
 
     from demflow.kernels import cudasim
-    from demflow.kernels import cuda as k  # noqa: F401  (applies cudasim under the simulator)
 
-    # a module-level name: the simulator swaps the module's ``cuda`` global for its own
-    globals()["cuda"] = cuda
+    importlib.import_module("demflow.kernels.cuda")     # applies cudasim under the simulator
+    global cuda
+    cuda = numba_cuda
     block_sum = cuda.jit(_block_sum)
     res = {"simulator": bool(config.ENABLE_CUDASIM), "interval": sys.getswitchinterval()}
     if config.ENABLE_CUDASIM:
