@@ -38,6 +38,10 @@ def apply() -> bool:
         from numba.cuda.simulator.kernelapi import FakeCUDAShared
     except ImportError:
         return False
+    import numpy as np
+    from numba.core import types
+    from numba.np import numpy_support
+
     original = FakeCUDAShared.array
     probe = FakeCUDAShared(0)
     if not isinstance(getattr(probe, "_allocations", None), dict):
@@ -47,10 +51,6 @@ def apply() -> bool:
     def array(self, shape, dtype, alignment=None):
         if alignment is not None or shape == 0:
             return original(self, shape, dtype, alignment)   # not used by demflow's kernels
-        from numba.core import types
-        from numba.np import numpy_support
-        import numpy as np
-
         if isinstance(dtype, types.Type):
             dtype = numpy_support.as_dtype(dtype)
         frame = sys._getframe(1)
