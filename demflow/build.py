@@ -203,18 +203,16 @@ class Simulation:
         return out
 
 
-def initial_partition(scene: Scene, init: InitialParticles, size: int, weights) -> np.ndarray:
-    """The rank of every particle: the weighted RCB of all particles, computed identically by
-    every rank (each holds the whole initial state)."""
-    if size == 1:
-        return np.zeros(init.n, dtype=np.int64)
+def initial_partition(scene: Scene, init: InitialParticles, size: int, weights):
+    """The weighted RCB of all particles into ``size`` parts (a
+    :class:`demflow.parallel.rcb.Partition`: every particle's rank, the boxes, the cuts),
+    computed identically by every rank (each holds the whole initial state)."""
     from mpi4py import MPI
 
     from .parallel.rcb import weighted_rcb
 
-    part = weighted_rcb(MPI.COMM_SELF, init.x, np.ones(init.n), np.arange(init.n), weights,
+    return weighted_rcb(MPI.COMM_SELF, init.x, np.ones(init.n), np.arange(init.n), weights,
                         scene.domain.lo, scene.domain.hi, parts=size)
-    return part.dest, part.boxes
 
 
 def _run_id(comm) -> str:
@@ -272,10 +270,11 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
     rotate = physics.needs_rotation(scene)
     weights = (np.full(size, 1.0 / size) if weights is None
                else np.asarray(weights, dtype=np.float64) / np.sum(weights))
-    boxes = None
+    boxes = axes = None
     if size > 1:
-        dest, boxes = initial_partition(scene, init, size, weights)
-        mine = np.nonzero(dest == rank)[0]
+        part = initial_partition(scene, init, size, weights)
+        boxes, axes = part.boxes, part.axes
+        mine = np.nonzero(part.dest == rank)[0]
     else:
         mine = np.arange(init.n)
     p = Particles(len(mine), real=real, n_walls=walls.n_analytic, wall_history=history,
@@ -295,7 +294,8 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
                      walls=walls,
                      gravity=np.asarray(scene.gravity, dtype=np.float64), out_dir=out,
                      history=history, rotate=rotate, rank=rank, size=size, comm=comm,
-                     weights=weights, boxes=boxes, device=on, run_id=_run_id(comm),
+                     weights=weights, boxes=boxes, rcb_axes=axes, device=on,
+                     run_id=_run_id(comm),
                      overwrite=overwrite)
     ctx.r_max = r_max
     ctx.n_particles = init.n

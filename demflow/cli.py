@@ -495,16 +495,35 @@ def _report_compilation(sim, comm, say):
                 f"({seconds:.2f} s, booked as compilation, not as the stages' work): {listed}")
 
 
+def migration_summary(migrations) -> str:
+    """One line on the repartitions' migrations from every rank's ``migration_log`` (the
+    same steps on every rank): the share of the particles that changed rank, and the time of
+    the slowest rank (its cuts, then its exchange, waits included)."""
+    moved = [sum(rank[i]["sent"] for rank in migrations)
+             / max(sum(rank[i]["owned"] for rank in migrations), 1)
+             for i in range(len(migrations[0]))]
+    took = [max(rank[i]["cuts_s"] + rank[i]["migrate_s"] for rank in migrations)
+            for i in range(len(migrations[0]))]
+    cuts = max(m["cuts_s"] for rank in migrations for m in rank)
+    return (f"migrations: {len(moved)}; particles that changed rank "
+            f"{100 * min(moved):.3g}-{100 * max(moved):.3g} % "
+            f"(mean {100 * sum(moved) / len(moved):.3g} %); slowest rank "
+            f"{min(took):.3g}-{max(took):.3g} s a migration (cuts at most {cuts:.3g} s)")
+
+
 def _report_balance(sim, comm, say):
     counts = comm.gather(sim.state.particles.n_owned, root=0)
     loads = comm.gather(sim.ctx.load, root=0)
     timers = comm.gather(dict(sim.ctx.timers.seconds), root=0)
     devices = comm.gather(sim.ctx.device, root=0)
+    migrations = comm.gather(sim.ctx.migration_log, root=0)
     say(f"ranks: owned particles {counts}; weights "
         f"{[round(float(w), 4) for w in sim.ctx.weights]}; last lambda {sim.ctx.lam:.4f}; "
         f"{len(sim.ctx.history_log)} repartitions")
     if loads is not None and max(loads) > 0:
         say(f"load since the last repartition (s): {[round(float(x), 4) for x in loads]}")
+    if migrations is not None and migrations[0]:
+        say(migration_summary(migrations))
     if comm.rank == 0:
         import json
 
@@ -516,6 +535,7 @@ def _report_balance(sim, comm, say):
             "last_repartition_cost_s": float(getattr(sim.ctx, "repartition_cost", 0.0)),
             "fastest_alone": getattr(sim.ctx, "advice", None),
             "checks": [{"step": s, "lambda": lam} for s, lam in sim.ctx.lambda_log],
+            "migrations": migrations,
             "repartitions": [{"step": s, "lambda": lam, "loads": ld, "weights": w}
                              for s, lam, ld, w in sim.ctx.history_log]}, indent=1))
 

@@ -130,7 +130,11 @@ class Particles:
         """New zeroed arrays of n_owned + n_ghost rows; the first n_kept are the old ``rows``."""
         for name, arr in self.per_particle_arrays().items():
             new = np.zeros((n_owned + n_ghost,) + arr.shape[1:], dtype=arr.dtype)
-            new[:n_kept] = arr[rows]
+            if isinstance(rows, slice):
+                new[:n_kept] = arr[rows]
+            elif n_kept:
+                # gathered straight into place: no temporary of the kept rows
+                np.take(arr, rows, axis=0, out=new[:n_kept])
             setattr(self, name, new)
         self.n_owned, self.n_ghost = n_owned, n_ghost
 
@@ -318,11 +322,14 @@ class RunContext:
     lam: float = 0.0
     loads: np.ndarray = None
     boxes: np.ndarray = None
+    rcb_axes: dict = None      # the last partition's cut axis of each rank range (a, b)
     ghosts: object = None      # the GhostExchanger (MPI): outputs refresh the ghosts with it
     flows: object = None       # stages.flows.FlowState: insertion and outlet counters
     particle_steps: float = 0.0    # particles summed over the steps run (insertion changes n)
     history_log: list = field(default_factory=list)   # (step, lambda, loads, new weights)
     lambda_log: list = field(default_factory=list)    # (step, lambda) at every check
+    # this rank's migrations: step, seconds of the cuts and of the exchange, rows sent, owned
+    migration_log: list = field(default_factory=list)
     # seconds of each stage in the set-up force evaluation (Pipeline.prime), this rank
     prime_seconds: dict = field(default_factory=dict)
     prime_cpu_seconds: dict = field(default_factory=dict)   # process CPU time

@@ -24,6 +24,8 @@ Modes, each on the same ranks (rank 0 the GPU, 1 thread; the CPU ranks of ``thre
   (L_max - L_avg) / L_max exceeds 0.1 (checked every 100 steps);
 * unweighted: the same triggers, equal-count partitions;
 * static: the first weighted repartition only (no period, no later check);
+* affine: weighted, with the affine cost model (a rank's step time a + b n fitted to its
+  last windows: a GPU rank's launch overhead is its a);
 * take: weighted, with ``fastest_alone: take`` (the fastest rank is given every particle
   when it alone would be faster than the mix);
 * period, imbalance, skin: weighted, with one trigger each after the first repartition
@@ -32,7 +34,9 @@ The ideal gain of weighting, from the rank speeds of the unweighted run (particl
 per kernel second): equal shares make a step last max(n_i / s_i), shares by speed N /
 sum(s_i). The cost of the repartitions on the GPU rank is its time in their migrations
 (``rcb_migrate``: the bisection, the exchange of the particles that move and their upload),
-against its loop time.
+against its loop time; balance.json's ``migrations`` give each one's time on every rank and
+the particles that changed rank. Each call adds its modes to DIR/hetero_hopper.json (runs of
+the same ranks), so that the modes can be run in several calls.
 
 Writes DIR/hetero_hopper.json, DIR/hetero_hopper.md and DIR/hetero_hopper.png (lambda over
 the steps in each mode, the GPU rank's weight, the per-rank loads at each weighted
@@ -66,7 +70,7 @@ SKIN_D = 0.5            # the neighbour skin, in diameters
 THERMO_EVERY = 100
 # the stages of a repartition step that a step without one does not run
 REPARTITION_STAGES = ("rcb_migrate",)
-MODES = ("unweighted", "weighted", "static", "take", "period", "imbalance", "skin")
+MODES = ("unweighted", "weighted", "affine", "static", "take", "period", "imbalance", "skin")
 
 
 def diameter(cells: int) -> float:
@@ -131,6 +135,11 @@ def part_mix(work, args):
     cpu = [int(t) for t in args.threads.split(",")]
     threads, devices = [1] + cpu, [args.first_device] + ["cpu"] * len(cpu)
     out = {"ranks": len(threads), "threads": threads, "devices": devices}
+    earlier = work.parent / "hetero_hopper.json"
+    if earlier.exists():      # the modes of earlier calls on the same ranks stay
+        prev = json.loads(earlier.read_text()).get("mix") or {}
+        if all(prev.get(k) == out[k] for k in out):
+            out = prev
     env = {"NUMBA_NUM_THREADS": str(max(threads))}
     for mode in args.modes.split(","):
         name = f"hopper-{mode}"
@@ -146,6 +155,7 @@ def part_mix(work, args):
         n_rep = len(bal["repartitions"])
         res["gpu_repartition_s"] = sum(gpu.get(k, 0.0) for k in REPARTITION_STAGES)
         res["repartitions"] = n_rep
+        res["migrations"] = migration_costs(bal)
         advice = bal.get("fastest_alone")
         if advice and advice.get("taken"):
             res["rate_after_take"] = rate_after(run_dir / "log.txt",
@@ -157,6 +167,22 @@ def part_mix(work, args):
         for mode in MODES[1:]:
             if mode in out:
                 out[f"gain_{mode}"] = 1.0 - out[mode]["seconds"] / un["seconds"]
+    return out
+
+
+def migration_costs(bal: dict) -> list:
+    """Per migration (from balance.json): its step, the share of the particles that changed
+    rank, the GPU rank's (rank 0's) time and the slowest rank's (cuts and exchange, s)."""
+    ranks = bal.get("migrations") or []
+    if not ranks:
+        return []
+    out = []
+    for i, first in enumerate(ranks[0]):
+        owned = sum(r[i]["owned"] for r in ranks)
+        out.append({"step": first["step"],
+                    "moved": sum(r[i]["sent"] for r in ranks) / max(owned, 1),
+                    "gpu_s": first["cuts_s"] + first["migrate_s"],
+                    "slowest_s": max(r[i]["cuts_s"] + r[i]["migrate_s"] for r in ranks)})
     return out
 
 
@@ -251,11 +277,19 @@ def report(res, args) -> str:
                     g = m[f"gain_{mode}"]
                     lines.append(f"- {mode}: time saved against unweighted "
                                  f"{100 * g:.1f} %, {g / m['ideal_gain']:.2f} of the ideal")
-        for mode in MODES[1:]:
+        for mode in MODES:
             if mode in m:
                 reps = m[mode]["balance"]["repartitions"]
-                lines += ["", f"Repartitions of the {mode} run (step: lambda): " + "; ".join(
-                    f"{r['step']}: {r['lambda']:.3f}" for r in reps)]
+                lines += ["", f"Repartitions of the {mode} run (step: lambda): " + ("; ".join(
+                    f"{r['step']}: {r['lambda']:.3f}" for r in reps) or "none")]
+                loop = m[mode]["seconds"]
+                costs = m[mode].get("migrations") or []
+                if costs:
+                    lines.append("each migration (step: particles that changed rank; the GPU "
+                                 "rank's time, its share of the loop): " + "; ".join(
+                                     f"{c['step']}: {100 * c['moved']:.2g} %; "
+                                     f"{c['gpu_s']:.3f} s, {100 * c['gpu_s'] / loop:.2f} %"
+                                     for c in costs))
         after = m.get("take", {}).get("rate_after_take")
         if after:
             lines += ["", f"take, after the repartition that took every particle: "

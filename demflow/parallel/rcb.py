@@ -10,7 +10,11 @@ plane), the plane is split by global id with a second bisection, so the target i
 lattices too; the box cut lies on that plane. Every rank takes part in every cut, so the sequence of
 collectives is the same everywhere; the particles stay where they are while the cuts are
 found. The same input gives the same cuts; a small change of capacities moves each cut a
-little, so repartitioning moves few particles.
+little, so repartitioning moves few particles. A repartition keeps each group's cut axis
+of the partition before it (``axes``) while that axis's extent is at least ``KEEP_AXIS`` of
+the longest: where the extents are alike (a column as wide as it is tall) the longest axis
+otherwise changes with the flow, and a new axis sends most particles to another rank (as
+Zoltan's RCB_LOCK_DIRECTIONS, with a limit on how flat the kept cut may make the boxes).
 """
 
 from __future__ import annotations
@@ -21,6 +25,9 @@ import numpy as np
 from mpi4py import MPI
 
 MAX_ITERATIONS = 200
+# a previous cut axis is kept while its extent is at least this share of the longest: the
+# cut plane is then at most 1.5 times the area of a cut across the longest extent
+KEEP_AXIS = 2.0 / 3.0
 
 
 @dataclass
@@ -28,6 +35,11 @@ class Partition:
     dest: np.ndarray        # destination rank of each local particle
     boxes: np.ndarray       # (P, 2, 3): lo, hi of each rank's RCB box (they tile the domain)
     cuts: list              # (rank range a, b, axis, coordinate) in the order they were made
+
+    @property
+    def axes(self) -> dict:
+        """The cut axis of each rank range (a, b): a later partition's ``axes``."""
+        return {(a, b): axis for a, b, axis, _ in self.cuts}
 
 
 def _bisect(lo, hi, below_of, target, tol_cost, integer=False):
@@ -51,9 +63,12 @@ def _bisect(lo, hi, below_of, target, tol_cost, integer=False):
 
 
 def weighted_rcb(comm, x, cost, gid, capacities, domain_lo, domain_hi, tol=1e-3,
-                 parts=None) -> Partition:
+                 parts=None, axes=None) -> Partition:
     """Partition the particles ``x`` (n, 3) of every rank of ``comm`` into ``parts`` parts
-    (default: one per rank). With ``MPI.COMM_SELF`` one process partitions all particles."""
+    (default: one per rank). With ``MPI.COMM_SELF`` one process partitions all particles.
+    ``axes``: the previous partition's :attr:`Partition.axes` (the same on every rank), whose
+    axes are kept where their extent allows."""
+    axes = {} if axes is None else axes
     size = comm.size if parts is None else parts
     capacities = np.asarray(capacities, dtype=np.float64)
     if capacities.shape != (size,) or np.any(capacities < 0) or capacities.sum() <= 0:
@@ -83,7 +98,8 @@ def weighted_rcb(comm, x, cost, gid, capacities, domain_lo, domain_hi, tol=1e-3,
             cut = float(hi[axis] if left else lo[axis])
         else:
             lower, cut, axis = _cut(comm, x[idx], cost[idx], gid[idx], lo, hi,
-                                    capacities[a:m].sum() / capacities[a:b].sum(), tol)
+                                    capacities[a:m].sum() / capacities[a:b].sum(), tol,
+                                    axes.get((a, b)))
         cuts.append((a, b, axis, cut))
         hi_l = hi.copy()
         hi_l[axis] = cut
@@ -94,10 +110,11 @@ def weighted_rcb(comm, x, cost, gid, capacities, domain_lo, domain_hi, tol=1e-3,
     return Partition(dest, boxes, cuts)
 
 
-def _cut(comm, pts, c, g, lo, hi, fraction, tol):
+def _cut(comm, pts, c, g, lo, hi, fraction, tol, keep=None):
     """(below the cut, the cut, its axis) of one bisection of a group of ranks: the plane
-    across the particles' longest extent below which lies ``fraction`` of the group's cost
-    (a plane of particles at the cut split by global id)."""
+    across the particles' longest extent (or across axis ``keep`` while its extent is at
+    least KEEP_AXIS of that) below which lies ``fraction`` of the group's cost (a plane of
+    particles at the cut split by global id)."""
     ext = np.empty(6)
     ext[:3] = pts.min(axis=0) if pts.size else np.inf
     ext[3:] = -pts.max(axis=0) if pts.size else np.inf
@@ -105,7 +122,10 @@ def _cut(comm, pts, c, g, lo, hi, fraction, tol):
     p_lo, p_hi = ext[:3], -ext[3:]
     if not np.all(np.isfinite(p_lo)):        # the group holds no particle: split the box
         p_lo, p_hi = lo, hi
-    axis = int(np.argmax(p_hi - p_lo))
+    extent = p_hi - p_lo
+    axis = int(np.argmax(extent))
+    if keep is not None and extent[keep] >= KEEP_AXIS * extent[axis]:
+        axis = int(keep)
     total = comm.allreduce(float(c.sum()), op=MPI.SUM)
     target = total * fraction
     coord = pts[:, axis]

@@ -373,13 +373,22 @@ class RcbMigrate(Stage):
                 d.upload(state)
             rows, springs = DeviceRows(d, state.particles), d.stored_springs()
         n = rows.n_owned
+        t0 = time.perf_counter()
         part = weighted_rcb(ctx.comm, rows.owned("x"), np.ones(n), rows.owned("gid"),
-                            ctx.weights, ctx.scene.domain.lo, ctx.scene.domain.hi)
-        ctx.boxes = part.boxes
+                            ctx.weights, ctx.scene.domain.lo, ctx.scene.domain.hi,
+                            axes=ctx.rcb_axes)
+        ctx.boxes, ctx.rcb_axes = part.boxes, part.axes
+        t1 = time.perf_counter()
+        sent = int(np.count_nonzero(part.dest != ctx.rank))
         state.neighbours = migrate(ctx.comm, rows, springs, part.dest, ctx.history, state.step,
                                    skin)
         if d is not None:
             d.set_neighbours(state.neighbours)
+        # this rank's share of the repartition's cost (balance.json): the cuts, then the
+        # exchange with its waits; the ghost rebuild and list build after it are timed apart
+        ctx.migration_log.append({"step": state.step, "cuts_s": t1 - t0,
+                                  "migrate_s": time.perf_counter() - t1, "sent": sent,
+                                  "owned": rows.n_owned})
 
 
 class GhostExchange(Stage):

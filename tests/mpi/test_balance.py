@@ -69,6 +69,22 @@ def test_lambda_falls_below_five_percent_within_three_repartitions(slowed):
     assert np.allclose(w, np.array([4, 4, 2, 1]) / 11, rtol=0.05), w
 
 
+def test_each_migration_is_recorded_on_every_rank(slowed):
+    """balance.json keeps each rank's migrations, one at each repartition's step: the owned
+    rows after it sum to the 32,000 particles; the rows a rank sent are no more than it
+    owned before; a weight change from 1/4 to 4/11 at the first must have moved rows."""
+    data, _ = slowed
+    steps = [r["step"] for r in data["repartitions"]]
+    migrations = data["migrations"]
+    assert len(migrations) == 4
+    for rank in migrations:
+        assert [m["step"] for m in rank] == steps
+        assert all(m["cuts_s"] >= 0.0 and m["migrate_s"] >= 0.0 for m in rank)
+    for i in range(len(steps)):
+        assert sum(rank[i]["owned"] for rank in migrations) == 40 * 40 * 20
+    assert sum(rank[0]["sent"] for rank in migrations) > 0
+
+
 def test_first_check_comes_early(slowed):
     """The initial partition knows nothing of the speeds: the first imbalance check comes
     first_check (default 5) steps after the start, not check_every (40) steps, and the

@@ -94,3 +94,47 @@ def test_rcb_is_incremental():
                      (0, 0, 0), (1, 1, 1), parts=4)
     moved = np.mean(a.dest != b.dest)
     assert 0 < moved < 0.03
+
+
+def _cube_cloud(n=20000, seed=5):
+    return np.random.default_rng(seed).uniform(0.0, 1.0, size=(n, 3))
+
+
+def test_rcb_keeps_its_axes_while_a_flow_reshapes_the_cloud():
+    """A column as wide as it is tall: the flow makes z the longest extent by 1 % and x, y
+    shrink; drawn anew, the first cut turns from x to z and about half the particles change
+    rank; with the last partition's axes kept (their extent is 0.98 of the longest, above
+    KEEP_AXIS) the cuts stay on their axes and only the particles near them move (the
+    slab a cut sweeps as the cloud shrinks by 1 %: about 1 % of the particles each)."""
+    x = _cube_cloud()
+    caps = np.full(4, 0.25)
+    first = weighted_rcb(MPI.COMM_SELF, x, np.ones(len(x)), np.arange(len(x)), caps,
+                         (-1, -1, -1), (2, 2, 2), parts=4)
+    assert first.axes[(0, 4)] == 0                 # x: the longest by a hair in this cloud
+    moved = x * np.array([0.99, 0.99, 1.0])         # z now the longest extent
+    anew = weighted_rcb(MPI.COMM_SELF, moved, np.ones(len(x)), np.arange(len(x)), caps,
+                        (-1, -1, -1), (2, 2, 2), parts=4)
+    kept = weighted_rcb(MPI.COMM_SELF, moved, np.ones(len(x)), np.arange(len(x)), caps,
+                        (-1, -1, -1), (2, 2, 2), parts=4, axes=first.axes)
+    assert anew.axes[(0, 4)] == 2
+    assert kept.axes == first.axes
+    assert np.mean(anew.dest != first.dest) > 0.3
+    assert np.mean(kept.dest != first.dest) < 0.03
+
+
+def test_rcb_turns_its_axis_once_the_cloud_is_much_longer_another_way():
+    """Kept axes never make flat slabs: once another extent exceeds the kept one by more
+    than 1 / KEEP_AXIS (here z grows to 2x), the cut turns to the longest extent."""
+    from demflow.parallel.rcb import KEEP_AXIS
+
+    x = _cube_cloud()
+    caps = np.full(2, 0.5)
+    first = weighted_rcb(MPI.COMM_SELF, x, np.ones(len(x)), np.arange(len(x)), caps,
+                         (-1, -1, -1), (3, 3, 3), parts=2)
+    axis = first.axes[(0, 2)]
+    for stretch, turns in ((0.99 / KEEP_AXIS, False), (1.01 / KEEP_AXIS, True)):
+        grown = x.copy()
+        grown[:, (axis + 1) % 3] *= stretch
+        part = weighted_rcb(MPI.COMM_SELF, grown, np.ones(len(x)), np.arange(len(x)), caps,
+                            (-1, -1, -1), (3, 3, 3), parts=2, axes=first.axes)
+        assert (part.axes[(0, 2)] != axis) == turns, stretch
