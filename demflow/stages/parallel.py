@@ -358,6 +358,21 @@ class RcbMigrate(Stage):
     def needed(cls, scene, ctx):
         return _parallel_only(ctx)
 
+    def warm_device(self, state, ctx):
+        """Compile the kernels that gather the stored springs (the only device kernels a
+        migration launches that the set-up's list build and ghost exchange do not): else the
+        first repartition would carry their compilation, on every rank that waits for it."""
+        from ..kernels import cuda as k
+
+        d = state.device
+        nl = d.neighbours
+        if nl is None:
+            return
+        empty = d.cuda.device_array(1, dtype=np.int64)
+        k.count_stored[1, k.THREADS](0, nl.offsets, nl.spring, empty)
+        k.gather_stored[1, k.THREADS](0, nl.offsets, nl.nbr_gid, nl.spring, empty, empty, empty,
+                                      d.cuda.device_array((1, 3), dtype=nl.spring.dtype))
+
     def run(self, state, ctx):
         from ..parallel.migrate import migrate, stored_springs
         from ..parallel.rcb import weighted_rcb
