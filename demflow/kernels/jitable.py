@@ -31,7 +31,14 @@ for _fn in LAW_FUNCTIONS:
     register_jitable(error_model="numpy", inline="always")(_fn)
 
 # the row bodies of the kernels are inlined into their loops at numba IR level: a call
-# would pass every array structure on each row
+# would pass every array structure on each row. Not so a wall's law and the sphere-triangle
+# test: called once per wall contact or candidate triangle, not per row, inlined at IR level
+# they made numba take 166 s over the mesh wall kernel alone (37 s called; the cold set-up
+# of configs/hopper.yaml 225 s)
+CALLED_ROW_FUNCTIONS = (wall_rows.triangle_contact, wall_rows.wall_law)
 ROW_FUNCTIONS = rows.ROW_FUNCTIONS + wall_rows.WALL_ROW_FUNCTIONS
 for _fn in ROW_FUNCTIONS:
-    register_jitable(error_model="numpy", inline="always")(_fn)
+    if _fn in CALLED_ROW_FUNCTIONS:
+        register_jitable(error_model="numpy")(_fn)
+    else:
+        register_jitable(error_model="numpy", inline="always")(_fn)
