@@ -10,7 +10,7 @@ benchmarks/walls.md. With --hopper it also times
 configs/hopper.yaml (this checkout only: a triangle mesh of 1,920 triangles).
 
     python tools/bench_walls.py --against /tmp/before [--cells 32 32 32] [--steps 200]
-                                [--pairs 3] [--threads N] [--hopper 3000]
+                                [--pairs 3] [--threads N] [--hopper 3000] [--ab-walls mesh]
 """
 
 from __future__ import annotations
@@ -120,13 +120,17 @@ def main():
     ap.add_argument("--pairs", type=int, default=3)
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--hopper", type=int, default=0, help="steps of configs/hopper.yaml")
+    ap.add_argument("--ab-walls", choices=("planes", "mesh"), default="planes",
+                    help="the box's walls in the A/B runs: six planes or a mesh of 12 "
+                         "triangles")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "walls.md"))
     args = ap.parse_args()
     trees = {"A (this checkout)": str(ROOT), f"B ({args.against})": str(Path(args.against))}
     runs = {k: [] for k in trees}
     for _ in range(args.pairs):
         for label, tree in trees.items():
-            r = child(tree, "box", args.cells, args.steps, args.threads)
+            r = child(tree, "box" if args.ab_walls == "planes" else "box-mesh", args.cells,
+                      args.steps, args.threads)
             runs[label].append(r)
             print(f"{label:28s} {r['rate']:.4g} particle-steps/s, walls "
                   f"{1e9 * r['walls']:.3g} ns per particle-step ({100 * r['share']:.1f} %)",
@@ -135,9 +139,10 @@ def main():
     rate_ratio = [x["rate"] / y["rate"] for x, y in zip(a, b)]
     wall_ratio = [x["walls"] / y["walls"] for x, y in zip(a, b)]
     n = a[0]["particles"]
-    lines = ["# The walls stage: one wall row (A) against the commit before it (B)", "",
+    lines = ["# The walls stage: this checkout (A) against another (B)", "",
              header(command_line()), f"- threads: {a[0]['threads']}",
-             f"- scene: {n:,} touching spheres on a {args.cells} lattice in a box (six planes), "
+             f"- scene: {n:,} touching spheres on a {args.cells} lattice in a box ("
+             f"{'six planes' if args.ab_walls == 'planes' else 'a mesh of 12 triangles'}), "
              f"gravity, Hertz-Mindlin with history; {args.steps} steps per run, {args.pairs} "
              f"alternating pairs, each run in its own process after a warm-up", "",
              "| tree | particle-steps/s (median) | walls, ns per particle-step (median) | "

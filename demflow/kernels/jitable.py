@@ -31,11 +31,13 @@ for _fn in LAW_FUNCTIONS:
     register_jitable(error_model="numpy", inline="always")(_fn)
 
 # the row bodies of the kernels are inlined into their loops at numba IR level: a call
-# would pass every array structure on each row. Not so a wall's law and the sphere-triangle
-# test: called once per wall contact or candidate triangle, not per row, inlined at IR level
-# they made numba take 166 s over the mesh wall kernel alone (37 s called; the cold set-up
-# of configs/hopper.yaml 225 s)
-CALLED_ROW_FUNCTIONS = (wall_rows.triangle_contact, wall_rows.wall_law)
+# would pass every array structure on each row. Not so a wall's law (called once per wall
+# contact, not per row) and the sphere-triangle test's small helpers, which LLVM inlines
+# itself: inlined at IR level, with the law at each of its two sites, they made numba take
+# 166 s over the mesh wall kernel alone (54 s so; the cold set-up of configs/hopper.yaml took
+# 225 s)
+CALLED_ROW_FUNCTIONS = (wall_rows.wall_law, wall_rows.dot_from, wall_rows.edge_side,
+                        wall_rows.point_contact)
 ROW_FUNCTIONS = rows.ROW_FUNCTIONS + wall_rows.WALL_ROW_FUNCTIONS
 for _fn in ROW_FUNCTIONS:
     if _fn in CALLED_ROW_FUNCTIONS:
