@@ -496,14 +496,14 @@ def _report_compilation(sim, comm, say):
 
 
 def migration_summary(migrations) -> str:
-    """One line on the repartitions' migrations from every rank's ``migration_log`` (the
-    same steps on every rank): the share of the particles that changed rank, and the time of
-    the slowest rank (its cuts, then its exchange, waits included)."""
-    moved = [sum(rank[i]["sent"] for rank in migrations)
-             / max(sum(rank[i]["owned"] for rank in migrations), 1)
-             for i in range(len(migrations[0]))]
-    took = [max(rank[i]["cuts_s"] + rank[i]["migrate_s"] for rank in migrations)
-            for i in range(len(migrations[0]))]
+    """One line on the repartitions' migrations from every rank's ``migration_log``: the
+    share of the particles that changed rank, and the time of the slowest rank (its cuts,
+    then its exchange, waits included)."""
+    from .parallel.migrate import migration_costs
+
+    costs = migration_costs(migrations)
+    moved = [c["moved"] for c in costs]
+    took = [c["slowest_s"] for c in costs]
     cuts = max(m["cuts_s"] for rank in migrations for m in rank)
     return (f"migrations: {len(moved)}; particles that changed rank "
             f"{100 * min(moved):.3g}-{100 * max(moved):.3g} % "

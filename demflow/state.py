@@ -130,11 +130,7 @@ class Particles:
         """New zeroed arrays of n_owned + n_ghost rows; the first n_kept are the old ``rows``."""
         for name, arr in self.per_particle_arrays().items():
             new = np.zeros((n_owned + n_ghost,) + arr.shape[1:], dtype=arr.dtype)
-            if isinstance(rows, slice):
-                new[:n_kept] = arr[rows]
-            elif n_kept:
-                # gathered straight into place: no temporary of the kept rows
-                np.take(arr, rows, axis=0, out=new[:n_kept])
+            new[:n_kept] = arr[rows]
             setattr(self, name, new)
         self.n_owned, self.n_ghost = n_owned, n_ghost
 

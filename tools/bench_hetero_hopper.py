@@ -62,6 +62,8 @@ from bench_gpu import (demflow, ideal_gain, parse, rate_after, repartition_of,  
                        run_parts)
 from benchinfo import ROOT, command_line, header  # noqa: E402
 
+from demflow.parallel.migrate import migration_costs  # noqa: E402
+
 HALF = 0.033            # m, the radius of the lattice's cylinder (clear of the cone above
                         # z = 40 mm)
 Z_LO, Z_HI = 0.042, 0.108     # m
@@ -155,7 +157,7 @@ def part_mix(work, args):
         n_rep = len(bal["repartitions"])
         res["gpu_repartition_s"] = sum(gpu.get(k, 0.0) for k in REPARTITION_STAGES)
         res["repartitions"] = n_rep
-        res["migrations"] = migration_costs(bal)
+        res["migrations"] = migration_costs(bal.get("migrations"))
         advice = bal.get("fastest_alone")
         if advice and advice.get("taken"):
             res["rate_after_take"] = rate_after(run_dir / "log.txt",
@@ -167,22 +169,6 @@ def part_mix(work, args):
         for mode in MODES[1:]:
             if mode in out:
                 out[f"gain_{mode}"] = 1.0 - out[mode]["seconds"] / un["seconds"]
-    return out
-
-
-def migration_costs(bal: dict) -> list:
-    """Per migration (from balance.json): its step, the share of the particles that changed
-    rank, the GPU rank's (rank 0's) time and the slowest rank's (cuts and exchange, s)."""
-    ranks = bal.get("migrations") or []
-    if not ranks:
-        return []
-    out = []
-    for i, first in enumerate(ranks[0]):
-        owned = sum(r[i]["owned"] for r in ranks)
-        out.append({"step": first["step"],
-                    "moved": sum(r[i]["sent"] for r in ranks) / max(owned, 1),
-                    "gpu_s": first["cuts_s"] + first["migrate_s"],
-                    "slowest_s": max(r[i]["cuts_s"] + r[i]["migrate_s"] for r in ranks)})
     return out
 
 
@@ -288,7 +274,7 @@ def report(res, args) -> str:
                     lines.append("each migration (step: particles that changed rank; the GPU "
                                  "rank's time, its share of the loop): " + "; ".join(
                                      f"{c['step']}: {100 * c['moved']:.2g} %; "
-                                     f"{c['gpu_s']:.3f} s, {100 * c['gpu_s'] / loop:.2f} %"
+                                     f"{c['rank0_s']:.3f} s, {100 * c['rank0_s'] / loop:.2f} %"
                                      for c in costs))
         after = m.get("take", {}).get("rate_after_take")
         if after:

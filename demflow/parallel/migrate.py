@@ -97,6 +97,22 @@ def migrate(comm, rows, springs, dest: np.ndarray, history: bool, step: int,
     return history_as_list(gid, rows.real, hist_in, history, skin)
 
 
+def migration_costs(migrations) -> list:
+    """Per migration, from every rank's ``RunContext.migration_log`` (rank order; the same
+    steps on every rank): its step, the share of the particles that changed rank, rank 0's
+    time and the slowest rank's (cuts and exchange, waits included; s)."""
+    if not migrations or not migrations[0]:
+        return []
+    out = []
+    for i, first in enumerate(migrations[0]):
+        owned = sum(r[i]["owned"] for r in migrations)
+        out.append({"step": first["step"],
+                    "moved": sum(r[i]["sent"] for r in migrations) / max(owned, 1),
+                    "rank0_s": first["cuts_s"] + first["migrate_s"],
+                    "slowest_s": max(r[i]["cuts_s"] + r[i]["migrate_s"] for r in migrations)})
+    return out
+
+
 def history_as_list(gid: np.ndarray, real, hist: np.ndarray, history: bool,
                     skin: float) -> NeighbourList:
     """History rows (owner id, partner id, spring) as the list of the owned rows whose ids
