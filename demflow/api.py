@@ -151,6 +151,8 @@ class Sim:
             getattr(p, k)[:n][order] = a
         if self._sim.state.device is not None:
             self._sim.state.device.host_dirty = True
+        if self._sim.state.neighbours is not None:
+            self._sim.state.neighbours.touching_step = -1   # its flags are the old positions'
         self._changed = True
         return self
 

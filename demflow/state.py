@@ -196,6 +196,9 @@ class NeighbourList:
     # each row's candidate triangles (kernels.mesh_search), empty without meshes
     tri_off: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     tri_list: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    # the step whose positions ``touching`` describes (the CPU pair pass's last run), -1 for
+    # none: the guards' scan trusts the flags only at that step
+    touching_step: int = -1
 
     @property
     def n_entries(self) -> int:

@@ -599,16 +599,17 @@ def thermo_rows(n, mass, radius, x, v, w, gid, offsets, nbr, nbr_gid, out):
 # --- guards ---------------------------------------------------------------------------------
 
 @cuda.jit(cache=True)
-def guard_scan(n, x, v, w, radius, gid, lo, hi, geo, offsets, nbr, nbr_gid,
+def guard_scan(n, x, v, w, radius, gid, lo, hi, geo, offsets, nbr, nbr_gid, touching,
                out):
     """out[0] = max code (1 non-finite, 2 outside the domain; as floats), out[1] = largest
-    overlap over the smaller radius (:func:`demflow.kernels.rows.guard_row`)."""
+    overlap over the smaller radius (:func:`demflow.kernels.rows.guard_row`; ``touching``
+    empty: every entry measured)."""
     i = cuda.grid(1)
     c = 0.0
     best = 0.0
     if i < n:
         code, best = _guard_row(i, x, v, w, radius, gid, lo, hi, geo, offsets,
-                                nbr, nbr_gid)
+                                nbr, nbr_gid, touching)
         c = float(code)
     # one atomic per block (_block_max); every thread of the block takes part
     c = _block_max(c)

@@ -401,10 +401,13 @@ def gather_contacts_row(i, gid, x, v, w, radius, mass, mat, offsets, nbr, nbr_gi
 
 # --- guards ---------------------------------------------------------------------------------
 
-def guard_row(i, x, v, w, radius, gid, lo, hi, geo, offsets, nbr, nbr_gid):
+def guard_row(i, x, v, w, radius, gid, lo, hi, geo, offsets, nbr, nbr_gid, touching):
     """Particle i: (code, ratio) with code 1 non-finite state, 2 outside the domain, and ratio
-    the largest overlap over the smaller radius (pairs counted at their lower id, and analytic
-    walls)."""
+    the largest overlap over the smaller radius (pairs counted at their higher id, and
+    analytic walls). ``touching``, where not empty, holds the pair pass's flags at these very
+    positions: every kernel leaves the higher-id row's entry of a pair exact, so an entry
+    flagged 0 is out of contact and its partner's row is not read (on the chute, 4 of 5
+    entries); empty, every entry is measured."""
     c = 0
     for d in range(3):
         s = x[i, d] + v[i, d] + w[i, d]
@@ -418,8 +421,9 @@ def guard_row(i, x, v, w, radius, gid, lo, hi, geo, offsets, nbr, nbr_gid):
         dd = slot_gap(i, x, geo, q)[0]
         best = max(best, (ri - dd) / ri)
     gi = gid[i]
+    flagged = touching.shape[0] != 0
     for k in range(offsets[i], offsets[i + 1]):
-        if gi > nbr_gid[k]:
+        if gi < nbr_gid[k] or (flagged and touching[k] == 0):
             continue
         j = nbr[k]
         r2, rs = separation_sq(i, j, x, radius)

@@ -342,12 +342,15 @@ class _DeviceScan:
         device."""
         if not hasattr(self, "d_lo"):
             self.d_lo, self.d_hi = cuda.to_device(scan.lo), cuda.to_device(scan.hi)
+            # no touch flags: the device scan measures every entry
+            self.d_unflagged = cuda.to_device(np.zeros(0, dtype=np.int8))
         a, nl = d.arrays, d.neighbours
         n = d.n_owned if n is None else n
         d.guard_out.copy_to_device(d.zeros)
         k.guard_scan[k.blocks(n), k.THREADS](n, a["x"], a["v"], a["omega"], a["radius"],
                                              a["gid"], self.d_lo, self.d_hi, d.geo,
-                                             nl.offsets, nl.nbr, nl.nbr_gid, d.guard_out)
+                                             nl.offsets, nl.nbr, nl.nbr_gid,
+                                             self.d_unflagged, d.guard_out)
         return d.guard_out.copy_to_host(d.host_guard)
 
 

@@ -57,6 +57,7 @@ class ContactForces(Stage):
             cpu.gather_contacts(nl.n_rows, p.gid, p.x, p.v, p.omega, p.radius, p.mass, p.material,
                                 nl.offsets, nl.nbr, nl.nbr_gid, t.e_star, t.g_star, self.prm, opt,
                                 nl.spring, nl.touching, p.force, p.torque, state.status)
+        nl.touching_step = state.step
         if state.status[0] == cpu.STATUS_COINCIDENT:
             raise PhysicsError(
                 "two particles have coincident centres", step=state.step,

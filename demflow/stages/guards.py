@@ -19,12 +19,12 @@ from ..pipeline import Stage, Trigger
 
 
 @parallel_kernel
-def _scan(n, x, v, w, radius, gid, lo, hi, geo, offsets, nbr, nbr_gid, code, ratio):
+def _scan(n, x, v, w, radius, gid, lo, hi, geo, offsets, nbr, nbr_gid, touching, code, ratio):
     """Per particle: code 1 non-finite state, 2 outside the domain; ratio the largest overlap
     over the smaller radius (:func:`demflow.kernels.rows.guard_row`)."""
     for i in prange(n):
         c, r = rows.guard_row(np.int64(i), x, v, w, radius, gid, lo, hi, geo, offsets, nbr,
-                              nbr_gid)
+                              nbr_gid, touching)
         code[i] = c
         ratio[i] = r
 
@@ -77,11 +77,15 @@ class StateScan:
         self.limit = ctx.scene.guards.max_overlap
         self.code = np.zeros(0, dtype=np.int8)
         self.ratio = np.zeros(0)
+        self.unflagged = np.zeros(0, dtype=np.int8)
 
     def _args(self, state, ctx):
         p, nl = state.particles, state.neighbours
+        # the pair pass's touch flags stand for these positions only if it ran in this step
+        # (positions move in the next step's first stage, or by Sim.set between runs)
+        touching = nl.touching if nl.touching_step == state.step else self.unflagged
         return (p.x, p.v, p.omega, p.radius, p.gid, self.lo, self.hi, ctx.walls.geo,
-                nl.offsets, nl.nbr, nl.nbr_gid, self.code, self.ratio)
+                nl.offsets, nl.nbr, nl.nbr_gid, touching, self.code, self.ratio)
 
     def warm(self, state, ctx):
         _scan.warm(state.particles.n_owned, *self._args(state, ctx))

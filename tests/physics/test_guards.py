@@ -64,3 +64,55 @@ def test_particle_leaving_the_domain_exits_with_status_3(tmp_path):
     assert step in (50, 60)
     # the failed state is kept for inspection
     assert (tmp_path / "o" / "ckpt" / f"failure_step_{step:010d}.h5").exists()
+
+
+def dense_gas(kernel):
+    """A periodic gas of 1,000 spheres on a lattice of their diameter, fast enough that
+    contacts open and close every few steps: the pair pass's touch flags change."""
+    return scene_dict(domain={"lo": [0, 0, 0], "hi": [0.1, 0.1, 0.1], "periodic": ["x", "y", "z"]},
+                      contact={"restitution": 0.8, "friction": 0.3},
+                      time={"dt": 2.0e-6, "steps": 1}, neighbour={"kernel": kernel},
+                      particles=[{"lattice": {"region": {"lo": [0, 0, 0], "hi": [0.1] * 3},
+                                              "cells": [10, 10, 10], "diameter_fraction": 1.0,
+                                              "speed": [0.0, 2.0], "seed": 3,
+                                              "material": "m"}}])
+
+
+@pytest.mark.parametrize("kernel", ["two_pass", "gather"])
+def test_the_scan_skipping_entries_out_of_contact_finds_every_overlap(kernel):
+    """The guards' scan reads the partner of an entry only where the pair pass of the same
+    step flagged a contact. Its overlap ratios must equal those of the scan that measures
+    every entry, particle by particle, at each of 30 steps; a kernel whose flag at the
+    higher-id row were stale would drop pairs there."""
+    sim = make_sim(dense_gas(kernel))
+    overlapping = []
+    for _ in range(30):
+        steps(sim, 1)
+        st, scan = sim.state, sim.pipeline["guards"].scanner
+        assert st.neighbours.touching_step == st.step
+        scan.failure(st, sim.ctx)
+        flagged = scan.ratio.copy()
+        st.neighbours.touching_step = -1
+        scan.failure(st, sim.ctx)
+        np.testing.assert_array_equal(flagged, scan.ratio)
+        overlapping.append(int((flagged > 0).sum()))
+    assert min(overlapping) > 0 and max(overlapping) > 100, overlapping
+
+
+def test_positions_set_between_runs_are_scanned_in_full():
+    """Sim.set moves particles after the last pair pass: an overlap it makes must be seen
+    (the flags describe the old positions)."""
+    import demflow
+
+    # 1e-3 R apart: listed neighbours, not in contact (their entry's flag is 0)
+    d = scene_dict(particles=[{"list": [particle((-R - 5e-4 * R, 0, 0), R),
+                                        particle((R + 5e-4 * R, 0, 0), R)]}])
+    sim = demflow.api.Sim(make_sim(d))
+    sim.run(2)
+    assert sim._sim.state.neighbours.n_entries == 2
+    x = sim.particles("x")["x"]
+    x[1] = x[0] + [1.5 * R, 0, 0]      # an overlap of half a radius
+    sim.set(x=x)
+    scan = sim._sim.pipeline["guards"].scanner
+    scan.failure(sim._sim.state, sim._sim.ctx)
+    assert scan.ratio.max() == pytest.approx(0.5, rel=1e-9)
