@@ -114,7 +114,10 @@ class GhostExchanger:
         x = p.owned("x").astype(np.float64)
         bounds = np.array(comm.allgather(_bounds_of(x)))
         self.send, shift = select_ghosts(x, bounds, comm.rank, self.halo, self.shifts)
-        self.send_shift = np.concatenate(shift) if self.shifts is not None else None
+        # C order, as the warm-up compiled copy_images for (a one-rank concatenation may
+        # hand back an F-ordered array, which numba compiles anew inside the time loop)
+        self.send_shift = (np.ascontiguousarray(np.concatenate(shift))
+                           if self.shifts is not None else None)
         send_counts = np.array([len(s) for s in self.send], dtype=np.int64)
         self.recv_counts = np.empty_like(send_counts)
         comm.Alltoall(send_counts, self.recv_counts)
