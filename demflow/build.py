@@ -23,7 +23,7 @@ from .scenes import INITIAL_BYTES, InitialParticles, fixed_marks, generate
 from .stages.forces import ContactForces
 from .stages.checkpoint import Checkpoint
 from .stages.guards import Guards
-from .stages.integrate import IntegrateFinal, IntegrateFirst
+from .stages.integrate import IntegrateFinal, IntegrateFirst, fold_gravity
 from .stages.neighbours import ContactSearch, HistoryRemap, RebuildCheck
 from .stages.parallel import (DecideRepartition, EmulatedSlowdown, GhostExchange, MeasureLoad,
                               RcbMigrate)
@@ -321,6 +321,9 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
                 cls = CUDA_STAGES.get(key, cls)
             stage = (replace or {}).get(key) or _make_stage(cls, scene)
             stages.append(stage)
+    if on == "cpu" and fold_gravity(stages):
+        ok, why = reasons["gravity"]
+        reasons["gravity"] = (ok, why + ", added in integrate_final's pass (set-up: here)")
     ctx.stage_keys = [s.key for s in stages]
     ctx.assigning_force_stage = next((s.key for s in stages if s.key in FORCE_WRITERS), "")
     pipeline = Pipeline(stages, INITIAL_FIELDS)

@@ -367,6 +367,28 @@ def verlet_final(n, v, w, force, torque, inv_mass, inv_inertia, dt, rotate):
                 w[i, d] += b * torque[i, d]
 
 
+@parallel_kernel(min_rows=STREAMING_MIN)
+def verlet_final_gravity(n, v, w, force, torque, inv_mass, inv_inertia, mass, g, assign, dt,
+                         rotate):
+    """:func:`body_force` then :func:`verlet_final` in one pass over the rows: F += m g (or
+    F = m g with ``assign``) stored, then v += F/m dt/2 from the stored F (so F and v have
+    the bits of the two passes), omega += T/I dt/2."""
+    half = 0.5 * dt
+    for i in prange(n):
+        m = max(mass[i], 0.0)
+        a = half * inv_mass[i]
+        for d in range(3):
+            if assign:
+                force[i, d] = m * g[d]
+            else:
+                force[i, d] += m * g[d]
+            v[i, d] += a * force[i, d]
+        if rotate:
+            b = half * inv_inertia[i]
+            for d in range(3):
+                w[i, d] += b * torque[i, d]
+
+
 @jit
 def count_overlapping(n_rows, gid, x, radius, offsets, nbr, nbr_gid):
     """Number of overlapping pairs (0 < |x_j - x_i|^2 < (R_i + R_j)^2, the pair pass's own

@@ -9,8 +9,10 @@ Second order in dt; symplectic for conservative forces.
 
 from __future__ import annotations
 
+import numpy as np
+
 from ..kernels import cpu
-from ..pipeline import Stage
+from ..pipeline import Stage, Trigger
 
 
 class IntegrateFirst(Stage):
@@ -42,15 +44,62 @@ class IntegrateFinal(Stage):
     reads = ("v", "omega", "force", "torque", "inv_mass", "inv_inertia")
     writes = ("v", "omega")
     doc = "v += F/m dt/2; omega += T/I dt/2"
+    with_gravity = False    # set by fold_gravity: this pass adds m g to F first
 
     @staticmethod
     def _args(state, ctx):
         p = state.particles
         return p.v, p.omega, p.force, p.torque, p.inv_mass, p.inv_inertia, state.dt, ctx.rotate
 
+    def setup(self, state, ctx):
+        if self.with_gravity:
+            self.g = np.asarray(ctx.gravity, dtype=np.float64)
+            self.assign = ctx.assigning_force_stage == "gravity"
+
+    def _gravity_args(self, state, ctx):
+        p = state.particles
+        return (p.v, p.omega, p.force, p.torque, p.inv_mass, p.inv_inertia, p.mass, self.g,
+                self.assign, state.dt, ctx.rotate)
+
     def warm(self, state, ctx):
-        cpu.verlet_final.warm(state.particles.n_owned, *self._args(state, ctx))
+        n = state.particles.n_owned
+        if self.with_gravity:
+            cpu.verlet_final_gravity.warm(n, *self._gravity_args(state, ctx))
+        else:
+            cpu.verlet_final.warm(n, *self._args(state, ctx))
 
     def run(self, state, ctx):
-        if state.particles.n_owned:
-            cpu.verlet_final(state.particles.n_owned, *self._args(state, ctx))
+        n = state.particles.n_owned
+        if not n:
+            return
+        if self.with_gravity:
+            cpu.verlet_final_gravity(n, *self._gravity_args(state, ctx))
+        else:
+            cpu.verlet_final(n, *self._args(state, ctx))
+
+
+class PrimingOnly(Trigger):
+    """A stage that runs in the set-up's force evaluation (:meth:`Pipeline.prime`, which
+    runs the force stages whatever their trigger) and never in the time loop."""
+
+    def __call__(self, state, ctx):
+        return False
+
+    def __repr__(self):
+        return "in the set-up only"
+
+
+def fold_gravity(stages) -> bool:
+    """Where the CPU's gravity stage comes right before the final half-kick, let the
+    half-kick add m g in its own pass over the rows (the force and velocity bits are those of
+    the two passes; one read and write of F per row fewer: 2 % of the chute's step). The
+    gravity stage stays for the set-up's force evaluation. A stage put in its place
+    (``build(replace=)``) or a GPU rank's stages are left as they are."""
+    from .walls import Gravity
+
+    for a, b in zip(stages, stages[1:]):
+        if type(a) is Gravity and type(b) is IntegrateFinal:
+            a.trigger = PrimingOnly()
+            b.with_gravity = True
+            return True
+    return False

@@ -1,11 +1,12 @@
 """The stage pipeline: only what the scene requires is built, data flow is checked, and any
 stage can be replaced by key."""
 
+import numpy as np
 import pytest
 
 from demflow.pipeline import DataFlowError, Pipeline, Stage
 from demflow.stages.walls import Gravity
-from helpers import make_sim, particle, scene_dict, steps
+from helpers import by_gid, make_sim, particle, scene_dict, steps
 
 TWO = [{"list": [particle((0, 0, 0), 0.01), particle((0.05, 0, 0), 0.01)]}]
 
@@ -143,3 +144,29 @@ def test_compilation_inside_the_loop_is_booked_apart_from_the_stage():
     assert t.seconds["compilation"] > 1e-3 and t.calls["compilation"] == 1
     assert t.seconds["gravity"] < 0.1 * t.seconds["compilation"], dict(t.seconds)
     assert sim.ctx.loop_compiled == ["compiled_at_first_call"]
+
+
+@pytest.mark.parametrize("n_spheres", [1, 60])
+def test_gravity_folded_into_the_final_half_kick_keeps_the_bits(n_spheres):
+    """On the CPU, without walls, the final half-kick adds m g in its own pass. The forces,
+    velocities and positions must be those of the separate gravity pass, bit for bit (a
+    Gravity subclass put in the stage's place is not folded): with one sphere the fold
+    assigns F = m g (no contact stage), with 60 it adds m g to the contacts' sums."""
+    class SeparateGravity(Gravity):
+        pass
+
+    rng = np.random.default_rng(4)
+    grid = np.stack(np.meshgrid(*[np.arange(k) for k in (5, 4, 3)]), -1).reshape(-1, 3)
+    spheres = [particle(0.0202 * c, 0.01, rng.normal(0, 0.5, 3)) for c in grid[:n_spheres]]
+    d = scene_dict(particles=[{"list": spheres}], gravity=[0.3, -1.2, -9.81],
+                   contact={"friction": 0.3, "restitution": 0.7},
+                   guards={"max_overlap": 1.0}, time={"dt": 2e-6, "steps": 1})
+    folded = make_sim(d)
+    separate = make_sim(d, replace={"gravity": SeparateGravity()})
+    assert folded.pipeline["integrate_final"].with_gravity
+    assert not separate.pipeline["integrate_final"].with_gravity
+    steps(folded, 300)
+    steps(separate, 300)
+    for name in ("force", "v", "x", "omega"):
+        np.testing.assert_array_equal(by_gid(folded, name), by_gid(separate, name))
+    assert folded.ctx.timers.seconds.get("gravity", 0.0) == 0.0    # not run in the loop
