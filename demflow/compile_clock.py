@@ -12,6 +12,13 @@ run's timing table shows and the balancer's load leaves out.
 
 A compilation of one kernel compiles the functions that it calls within the same event pair;
 only the outermost pair is counted (numba's ``numba:compile`` events nest).
+
+numba-cuda compiles a GPU kernel at its first launch for a new set of argument types, and
+raises no ``numba:compile`` event for it: on a GPU rank the clock also times numba-cuda's
+compiler lock (``numba-cuda:compiler_lock``, in numba-cuda's own event registry), which
+that compilation holds (:func:`listen_to_cuda`). Without it a cold cache's kernel
+compilations of the set-up's force evaluation counted as the cost of a repartition, and the
+balancer put off the first one for as long as that cost outweighed the imbalance.
 """
 
 from __future__ import annotations
@@ -43,7 +50,9 @@ class CompileClock(event.Listener):
             self.seconds += time.perf_counter() - self._t0
             disp = ev.data.get("dispatcher") if isinstance(ev.data, dict) else None
             fn = getattr(disp, "py_func", None)
-            self.kernels.append(getattr(fn, "__name__", "?"))
+            # numba-cuda's lock events name no kernel
+            self.kernels.append(getattr(fn, "__name__", None) or
+                                ("a CUDA kernel" if ev.kind == CUDA_LOCK else "?"))
 
 
 _CLOCK: CompileClock | None = None
@@ -56,3 +65,29 @@ def clock() -> CompileClock:
         _CLOCK = CompileClock()
         event.register("numba:compile", _CLOCK)
     return _CLOCK
+
+
+CUDA_LOCK = "numba-cuda:compiler_lock"
+_CUDA_LISTENING = False
+
+
+def listen_to_cuda() -> None:
+    """Time numba-cuda's compilations too (a GPU rank, once; numba-cuda imported only
+    here, where the rank uses it)."""
+    global _CUDA_LISTENING
+    if _CUDA_LISTENING:
+        return
+    from numba.cuda.core import event as cuda_event
+
+    class Relay(cuda_event.Listener):
+        """numba-cuda's registry takes only its own listeners: this one hands the lock's
+        events to the process's clock (one nesting depth for both registries)."""
+
+        def on_start(self, ev):
+            clock().on_start(ev)
+
+        def on_end(self, ev):
+            clock().on_end(ev)
+
+    cuda_event.register(CUDA_LOCK, Relay())
+    _CUDA_LISTENING = True

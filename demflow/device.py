@@ -414,7 +414,11 @@ def gpu_count() -> int:
 
 
 def activate(device: str) -> None:
-    """Make this process's CUDA context live on the chosen GPU."""
+    """Make this process's CUDA context live on the chosen GPU, and time its kernel
+    compilations apart from the stages' work (:mod:`demflow.compile_clock`)."""
+    from .compile_clock import listen_to_cuda
+
+    listen_to_cuda()
     if device.startswith("cuda:"):
         from numba import cuda
 

@@ -146,6 +146,38 @@ def test_compilation_inside_the_loop_is_booked_apart_from_the_stage():
     assert sim.ctx.loop_compiled == ["compiled_at_first_call"]
 
 
+def test_a_cuda_kernel_compilation_is_booked_apart_from_the_stage():
+    """numba-cuda compiles a GPU kernel at its first launch holding its compiler lock, and
+    raises no ``numba:compile`` event: a GPU rank's clock times that lock. Here a stage holds
+    the lock for 50 ms (as such a compilation would, nested as numba-cuda's are) in one step:
+    the seconds go to ``compilation``, not to the stage."""
+    import time
+
+    from numba.cuda.core import event as cuda_event
+
+    from demflow import compile_clock
+
+    compile_clock.listen_to_cuda()
+
+    class CompilingGravity(Gravity):
+        def run(self, state, ctx):
+            super().run(state, ctx)
+            if state.step == 2:
+                with cuda_event.trigger_event(compile_clock.CUDA_LOCK):
+                    with cuda_event.trigger_event(compile_clock.CUDA_LOCK):
+                        time.sleep(0.05)
+
+    d = scene_dict(particles=[{"list": [particle((0, 0, 0.5), 0.01)]}], gravity=[0, 0, -9.81],
+                   time={"dt": 1e-3, "steps": 3})
+    sim = make_sim(d, replace={"gravity": CompilingGravity()})
+    sim.start(3)
+    sim.pipeline.run(sim.state, sim.ctx, 3)
+    t = sim.ctx.timers
+    assert 0.05 <= t.seconds["compilation"] < 0.5 and t.calls["compilation"] == 1
+    assert t.seconds["gravity"] < 0.01, dict(t.seconds)
+    assert sim.ctx.loop_compiled == ["a CUDA kernel"]
+
+
 @pytest.mark.parametrize("n_spheres", [1, 60])
 def test_gravity_folded_into_the_final_half_kick_keeps_the_bits(n_spheres):
     """On the CPU, without walls, the final half-kick adds m g in its own pass. The forces,
