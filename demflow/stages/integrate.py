@@ -92,7 +92,8 @@ class PrimingOnly(Trigger):
 def fold_gravity(stages) -> bool:
     """Where the CPU's gravity stage comes right before the final half-kick, let the
     half-kick add m g in its own pass over the rows (the force and velocity bits are those of
-    the two passes; one read and write of F per row fewer: 2 % of the chute's step). The
+    the two passes; one read and write of F per row fewer, where the gravity pass took 2 % of
+    the chute's step). The
     gravity stage stays for the set-up's force evaluation. A stage put in its place
     (``build(replace=)``) or a GPU rank's stages are left as they are."""
     from .walls import Gravity
