@@ -321,7 +321,7 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
                 cls = CUDA_STAGES.get(key, cls)
             stage = (replace or {}).get(key) or _make_stage(cls, scene)
             stages.append(stage)
-    if on == "cpu" and fold_gravity(stages):
+    if fold_gravity(stages):      # the CPU's own stages only (a GPU rank's are subclasses)
         ok, why = reasons["gravity"]
         reasons["gravity"] = (ok, why + ", added in integrate_final's pass (set-up: here)")
     ctx.stage_keys = [s.key for s in stages]

@@ -117,6 +117,23 @@ def test_compilation_in_the_set_up_is_no_part_of_a_stages_prime_time():
     assert sim.ctx.prime_cpu_seconds["gravity"] < 0.1 * compiled, sim.ctx.prime_cpu_seconds
 
 
+def run_compiling_in_a_stage(compile_once):
+    """Three steps of one falling sphere whose gravity stage calls ``compile_once()`` at
+    step 2 (the set-up's force evaluation ran the stage too); returns the simulation."""
+    class CompilingGravity(Gravity):
+        def run(self, state, ctx):
+            super().run(state, ctx)
+            if state.step == 2:
+                compile_once()
+
+    d = scene_dict(particles=[{"list": [particle((0, 0, 0.5), 0.01)]}], gravity=[0, 0, -9.81],
+                   time={"dt": 1e-3, "steps": 3})
+    sim = make_sim(d, replace={"gravity": CompilingGravity()})
+    sim.start(3)
+    sim.pipeline.run(sim.state, sim.ctx, 3)
+    return sim
+
+
 def test_compilation_inside_the_loop_is_booked_apart_from_the_stage():
     """numba compiling inside the time loop (here a function no earlier call compiled, in a
     stage) is not the stage's work: its seconds go to the ``compilation`` bucket, out of the
@@ -127,17 +144,7 @@ def test_compilation_inside_the_loop_is_booked_apart_from_the_stage():
     def compiled_at_first_call(x):
         return 2.0 * x
 
-    class CompilingGravity(Gravity):
-        def run(self, state, ctx):
-            super().run(state, ctx)
-            if state.step == 2:      # the set-up's force evaluation ran this stage too
-                compiled_at_first_call(1.0)
-
-    d = scene_dict(particles=[{"list": [particle((0, 0, 0.5), 0.01)]}], gravity=[0, 0, -9.81],
-                   time={"dt": 1e-3, "steps": 3})
-    sim = make_sim(d, replace={"gravity": CompilingGravity()})
-    sim.start(3)
-    sim.pipeline.run(sim.state, sim.ctx, 3)
+    sim = run_compiling_in_a_stage(lambda: compiled_at_first_call(1.0))
     t = sim.ctx.timers
     # a numba compilation of even this function takes milliseconds; the stage's own work
     # (one particle's m g) microseconds
@@ -159,19 +166,12 @@ def test_a_cuda_kernel_compilation_is_booked_apart_from_the_stage():
 
     compile_clock.listen_to_cuda()
 
-    class CompilingGravity(Gravity):
-        def run(self, state, ctx):
-            super().run(state, ctx)
-            if state.step == 2:
-                with cuda_event.trigger_event(compile_clock.CUDA_LOCK):
-                    with cuda_event.trigger_event(compile_clock.CUDA_LOCK):
-                        time.sleep(0.05)
+    def hold_the_lock():
+        with cuda_event.trigger_event(compile_clock.CUDA_LOCK):
+            with cuda_event.trigger_event(compile_clock.CUDA_LOCK):
+                time.sleep(0.05)
 
-    d = scene_dict(particles=[{"list": [particle((0, 0, 0.5), 0.01)]}], gravity=[0, 0, -9.81],
-                   time={"dt": 1e-3, "steps": 3})
-    sim = make_sim(d, replace={"gravity": CompilingGravity()})
-    sim.start(3)
-    sim.pipeline.run(sim.state, sim.ctx, 3)
+    sim = run_compiling_in_a_stage(hold_the_lock)
     t = sim.ctx.timers
     assert 0.05 <= t.seconds["compilation"] < 0.5 and t.calls["compilation"] == 1
     assert t.seconds["gravity"] < 0.01, dict(t.seconds)
