@@ -310,7 +310,41 @@ class DeviceRows:
         """New arrays for n_owned + n_ghost rows keeping the first owned rows (as many as
         fit); the others are zero."""
         keep = min(self.d.n_owned, n_owned)
+        if keep == n_owned and self._ghosts_in_place(n_ghost):
+            return
         self._reallocate(None, keep, n_owned, n_ghost)
+
+    def _ghosts_in_place(self, n_ghost: int) -> bool:
+        """As ``Particles._ghosts_in_place``, on the device: where every array's storage
+        (``DeviceMirror.storage``, made by the last reallocation) has room, the arrays become
+        its first n_owned + n_ghost rows and only the ghost rows are zeroed, instead of a new
+        allocation and a copy of the whole state per rebuild."""
+        from .kernels import cuda as k
+
+        d = self.d
+        total = d.n_owned + n_ghost
+        stores = getattr(d, "storage", {})
+
+        def room(name, a):
+            return a.shape[0] == total or (name in stores and stores[name][0] is a
+                                           and stores[name][1].shape[0] >= total)
+
+        if not all(room(name, a) for name, a in d.arrays.items()):
+            return False
+        for name, a in list(d.arrays.items()):
+            view = a if a.shape[0] == total else stores[name][1][:total]
+            ghosts = view[d.n_owned:]
+            if ghosts.size:
+                k.zero_flat[k.blocks(ghosts.size), k.THREADS](ghosts.size,
+                                                               ghosts.reshape(ghosts.size))
+            d.arrays[name] = view
+            if name in stores:
+                stores[name] = (view, stores[name][1])
+        d.n_ghost = n_ghost
+        self.p.n_ghost = n_ghost
+        d.device_dirty = True
+        d.host_dirty = False
+        return True
 
     def compact(self, keep: np.ndarray, n_owned: int) -> None:
         """New arrays for ``n_owned`` owned rows (no ghosts) whose first ``len(keep)`` are
@@ -323,16 +357,22 @@ class DeviceRows:
         from .kernels import cuda as k
 
         total = n_owned + n_ghost
+        # room for a quarter more ghosts, so that the next rebuilds resize in place
+        room = total + n_ghost // 4 + 16 if n_ghost else total
+        storage = {}
         for name, a in list(self.d.arrays.items()):
             if rows_dev is not None:
                 head = self._gather(a, rows_dev, n_kept)
-            new = self.d.cuda.device_array((total,) + a.shape[1:], dtype=a.dtype)
-            flat = new.reshape(new.size) if new.ndim > 1 else new
-            if new.size:
-                k.zero_flat[k.blocks(new.size), k.THREADS](new.size, flat)
+            store = self.d.cuda.device_array((room,) + a.shape[1:], dtype=a.dtype)
+            if store.size:
+                k.zero_flat[k.blocks(store.size), k.THREADS](store.size,
+                                                              store.reshape(store.size))
+            new = store[:total] if room > total else store
             if n_kept and new.size:
                 new[:n_kept].copy_to_device(head if rows_dev is not None else a[:n_kept])
             self.d.arrays[name] = new
+            storage[name] = (new, store)
+        self.d.storage = storage
         self.d.n_owned, self.d.n_ghost = n_owned, n_ghost
         # the host copy is stale from here on: its sizes follow, its data come at download
         self.p.n_owned, self.p.n_ghost = n_owned, n_ghost

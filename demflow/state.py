@@ -119,7 +119,33 @@ class Particles:
         """Reallocate every array for n_owned + n_ghost rows, keeping the first
         ``keep_owned`` owned rows (default: as many as fit)."""
         keep = min(self.n_owned, n_owned) if keep_owned is None else keep_owned
+        if keep == n_owned == self.n_owned and self._ghosts_in_place(n_ghost):
+            return
         self._reallocate(slice(0, keep), keep, n_owned, n_ghost)
+
+    def _ghosts_in_place(self, n_ghost: int) -> bool:
+        """A new ghost count with the owned rows unchanged (every ghost rebuild): where each
+        array's storage has room, it becomes the first n_owned + n_ghost rows of that storage
+        and only the ghost rows are zeroed -- the owned rows stay where they are, which saves
+        a copy of every array per rebuild (hundreds of bytes per particle). False where some
+        array has no room (then everything is reallocated, with headroom for the ghosts)."""
+        total = self.n_owned + n_ghost
+        arrays = self.per_particle_arrays()
+        stores = getattr(self, "_storage", {})
+
+        def room(k, a):
+            s = stores.get(k)
+            return a.shape[0] == total or (s is not None and s.shape[0] >= total
+                                           and (a is s or a.base is s))
+
+        if not all(room(k, a) for k, a in arrays.items()):
+            return False
+        for name, a in arrays.items():
+            view = a if a.shape[0] == total else stores[name][:total]
+            view[self.n_owned:] = 0
+            setattr(self, name, view)
+        self.n_ghost = n_ghost
+        return True
 
     def compact(self, keep: np.ndarray, n_owned: int) -> None:
         """Reallocate for ``n_owned`` owned rows (no ghosts) whose first ``len(keep)`` are the
@@ -128,10 +154,15 @@ class Particles:
 
     def _reallocate(self, rows, n_kept: int, n_owned: int, n_ghost: int) -> None:
         """New zeroed arrays of n_owned + n_ghost rows; the first n_kept are the old ``rows``."""
+        total = n_owned + n_ghost
+        # room for a quarter more ghosts, so that the next rebuilds resize in place
+        room = total + n_ghost // 4 + 16 if n_ghost else total
+        self._storage = {}
         for name, arr in self.per_particle_arrays().items():
-            new = np.zeros((n_owned + n_ghost,) + arr.shape[1:], dtype=arr.dtype)
-            new[:n_kept] = arr[rows]
-            setattr(self, name, new)
+            store = np.zeros((room,) + arr.shape[1:], dtype=arr.dtype)
+            store[:n_kept] = arr[rows]
+            self._storage[name] = store
+            setattr(self, name, store[:total] if room > total else store)
         self.n_owned, self.n_ghost = n_owned, n_ghost
 
     def set_mass_properties(self, density_of_material: np.ndarray, fixed=None,

@@ -111,6 +111,9 @@ class GhostExchanger:
         :class:`Particles` or a GPU rank's :class:`demflow.device.DeviceRows`."""
         comm = self.comm
         n = p.n_owned
+        if self.shifts is None and sum(c > 0 for c in comm.allgather(n)) <= 1:
+            self._none_to_send(p)
+            return
         x = p.owned("x").astype(np.float64)
         bounds = np.array(comm.allgather(_bounds_of(x)))
         self.send, shift = select_ghosts(x, bounds, comm.rank, self.halo, self.shifts)
@@ -128,6 +131,19 @@ class GhostExchanger:
         self.version += 1
         p.resize(n, n_ghost)
         self._exchange(p, Particles.GHOST_FULL)
+
+    def _none_to_send(self, p) -> None:
+        """Every particle on one rank (or none anywhere) and no periodic axis: no rank has a
+        ghost to send, known from the counts alone (every rank decides it from the same
+        gathered counts), so neither the positions (a GPU rank's download) nor the selection
+        are needed, as after ``fastest_alone: take``."""
+        size = self.comm.size
+        self.send = [np.zeros(0, dtype=np.int64)] * size
+        self.send_shift = None
+        self.recv_counts = np.zeros(size, dtype=np.int64)
+        self.idle = True
+        self.version += 1
+        p.resize(p.n_owned, 0)
 
     def refresh(self, p: Particles) -> None:
         """x, v and omega of the ghosts, through buffers kept from one rebuild to the next
@@ -180,10 +196,14 @@ class GhostExchanger:
         recv = self.exchange_rows(sendbuf, width)
         p.unpack_into(recv, p.n_owned, names)
 
-    def exchange_rows(self, sendbuf: np.ndarray, width: int) -> np.ndarray:
-        """Packed float64 rows (in send-list order) out, the ghosts' rows in."""
+    def exchange_rows(self, sendbuf: np.ndarray, width: int, recvbuf=None) -> np.ndarray:
+        """Packed float64 rows (in send-list order) out, the ghosts' rows in (into
+        ``recvbuf``, a contiguous float64 array of at least that many rows, where given: a
+        GPU rank's pinned buffer)."""
         send_counts = np.array([len(s) for s in self.send], dtype=np.int64)
-        recvbuf = np.empty(int(self.recv_counts.sum()) * width)
+        n_recv = int(self.recv_counts.sum())
+        recvbuf = (np.empty(n_recv * width) if recvbuf is None
+                   else recvbuf.reshape(-1)[:n_recv * width])
         s_sizes = send_counts * width
         r_sizes = self.recv_counts * width
         self.comm.Alltoallv([np.ascontiguousarray(sendbuf).ravel(), (s_sizes, _displ(s_sizes)),

@@ -430,6 +430,7 @@ class GhostExchange(Stage):
         ctx.ghosts = self.exchanger
         # a GPU rank's device buffers of the send lists, made again when these change
         self._rows_version = self._images_version = None
+        self._room = (-1, -1)       # rows the refresh's staging buffers hold (out, in)
 
     def warm(self, state, ctx):
         self.exchanger.warm(state.particles)
@@ -472,23 +473,43 @@ class GhostExchange(Stage):
             self._n_send = len(rows)
             self._n_recv = int(ex.recv_counts.sum())
             self._rows = cuda.to_device(rows if len(rows) else np.zeros(1, dtype=np.int64))
-            self._send_dev = cuda.device_array((max(self._n_send, 1), 9), dtype=np.float64)
-            self._send_host = np.empty((max(self._n_send, 1), 9))
-            self._recv_dev = cuda.device_array((max(self._n_recv, 1), 9), dtype=np.float64)
+            self._staging(self._n_send, self._n_recv)
             self._rows_version = ex.version
         a = d.arrays
-        if self._n_send:
-            k.pack_ghost_rows[k.blocks(self._n_send), k.THREADS](
-                self._n_send, self._rows, a["x"], a["v"], a["omega"], self._send_dev)
-        self._send_dev.copy_to_host(self._send_host)
-        ex.shift_positions(self._send_host[:self._n_send], 0)     # periodic images
-        recv = ex.exchange_rows(self._send_host[:self._n_send], 9)
-        if self._n_recv:
-            self._recv_dev[:self._n_recv].copy_to_device(np.ascontiguousarray(recv))
+        n_send, n_recv = self._n_send, self._n_recv
+        if n_send:
+            k.pack_ghost_rows[k.blocks(n_send), k.THREADS](
+                n_send, self._rows, a["x"], a["v"], a["omega"], self._send_dev)
+            self._send_dev[:n_send].copy_to_host(self._send_host[:n_send])
+        ex.shift_positions(self._send_host[:n_send], 0)     # periodic images
+        ex.exchange_rows(self._send_host[:n_send], 9, self._recv_host)
+        if n_recv:
+            self._recv_dev[:n_recv].copy_to_device(self._recv_host[:n_recv])
             k.unpack_ghost_rows[k.blocks(self._n_recv), k.THREADS](
                 self._n_recv, d.n_owned, self._recv_dev, a["x"], a["v"], a["omega"])
         d.device_dirty = True
         d.synchronize()
+
+    def _staging(self, n_send: int, n_recv: int) -> None:
+        """The step refresh's buffers for n_send rows out and n_recv in (9 float64 each):
+        on the device, and on the host in page-locked memory, which the copies between them
+        move at the bus's speed (pageable memory goes through the driver's staging copy, a
+        few times slower; the rows cross twice a step). Kept while they are large enough,
+        with room for a quarter more, since the counts change at every rebuild."""
+        from numba import cuda
+
+        room = self._room
+        if n_send > room[0]:
+            cap = n_send + n_send // 4 + 16
+            self._send_dev = cuda.device_array((cap, 9), dtype=np.float64)
+            self._send_host = cuda.pinned_array((cap, 9), dtype=np.float64)
+            room = (cap, room[1])
+        if n_recv > room[1]:
+            cap = n_recv + n_recv // 4 + 16
+            self._recv_dev = cuda.device_array((cap, 9), dtype=np.float64)
+            self._recv_host = cuda.pinned_array((cap, 9), dtype=np.float64)
+            room = (room[0], cap)
+        self._room = room
 
     def _images_on_device(self, d, ex):
         """One rank: its periodic images of its own rows, written on the device by one kernel

@@ -47,6 +47,26 @@ def test_ghosts_equal_brute_force(result):
     assert (out["ghosts"]["count"] > 0) == (n > 1)
 
 
+def test_a_ghost_rebuild_keeps_the_owned_rows_in_place(result):
+    """The rebuild after a step: the ghosts of the moved positions (brute force again),
+    the owned rows unchanged, and the arrays' storage reused (the first rebuild left room
+    for more ghosts)."""
+    n, out = result
+    again = out["ghosts_again"]
+    assert again["same_set"] and again["exact_copies"] and again["owned_kept"], again
+    assert again["in_place"], again
+
+
+def test_no_ghosts_when_one_rank_holds_every_particle(result):
+    """Every particle on rank 0 (the others empty, as after ``fastest_alone: take``): the
+    exchange is idle on every rank, no ghost is made, and no rank read its positions (on a
+    GPU rank a download of the whole column per rebuild)."""
+    _, out = result
+    alone = out["alone"]
+    assert alone["idle"] and alone["ghosts"] == 0 and alone["owned_kept"], alone
+    assert alone["reads"] == 0, alone
+
+
 def test_rcb_on_comm_self_with_lattice_planes():
     """A lattice puts many particles on one plane; the plane is split by id to meet the share."""
     from demflow.scenes.lattice import lattice_packing

@@ -93,5 +93,61 @@ moved = bool(np.array_equal(p.x[n:p.n_total], x_all[p.gid[n:p.n_total]] + 0.001)
 out["ghosts"] = {"same_set": comm.allreduce(same, op=MPI.LAND),
                  "exact_copies": comm.allreduce(exact and moved, op=MPI.LAND),
                  "count": comm.allreduce(int(p.n_ghost), op=MPI.SUM)}
+
+# the next rebuild: the ghosts of the moved positions, the owned rows where they were (the
+# arrays' storage kept where it has room: the ghost rows alone are rewritten)
+owned_before = {k: getattr(p, k)[:n].copy() for k in ("gid", "x", "v", "mass", "radius")}
+x_store = p.x
+gx.rebuild(p)
+again = np.sort(p.gid[n:p.n_total])
+bounds = np.array(comm.allgather(owned_bounds(p)))
+expect = []
+for q in range(size):
+    if q != rank:
+        pts = x_all[owner[q]] + 0.001
+        d = np.maximum(np.maximum(bounds[rank][0] - pts, pts - bounds[rank][1]), 0.0)
+        expect.append(owner[q][np.einsum("ij,ij->i", d, d) <= halo * halo])
+expect = np.sort(np.concatenate(expect)) if expect else np.zeros(0, np.int64)
+kept = all(np.array_equal(getattr(p, k)[:n], a) for k, a in owned_before.items())
+out["ghosts_again"] = {
+    "same_set": comm.allreduce(bool(np.array_equal(again, expect)), op=MPI.LAND),
+    "exact_copies": comm.allreduce(bool(np.array_equal(p.x[n:p.n_total],
+                                                       x_all[p.gid[n:p.n_total]] + 0.001)),
+                                   op=MPI.LAND),
+    "owned_kept": comm.allreduce(kept, op=MPI.LAND),
+    "in_place": comm.allreduce(bool(np.shares_memory(x_store, p.x)), op=MPI.LAND)}
+
+
+# every particle on rank 0, the others empty (as after fastest_alone: take): no rank has a
+# ghost to send, which the counts alone tell, so no rank reads its positions
+class Counted:
+    """The rows of ``p``, counting the reads of owned columns (a GPU rank's downloads)."""
+
+    def __init__(self, p):
+        self.p, self.reads = p, 0
+
+    def owned(self, name):
+        self.reads += 1
+        return self.p.owned(name)
+
+    def __getattr__(self, name):
+        return getattr(self.p, name)
+
+
+alone = Particles(N if rank == 0 else 0)
+if rank == 0:
+    alone.gid[:] = np.arange(N)
+    alone.x[:] = x_all
+counted = Counted(alone)
+gx_alone = GhostExchanger(comm, halo)
+gx_alone.rebuild(counted)
+gx_alone.refresh(alone)
+out["alone"] = {"idle": comm.allreduce(bool(gx_alone.idle), op=MPI.LAND),
+                "ghosts": comm.allreduce(int(alone.n_ghost), op=MPI.SUM),
+                "reads": comm.allreduce(counted.reads, op=MPI.SUM),
+                "owned_kept": comm.allreduce(bool(alone.n_owned == (N if rank == 0 else 0)
+                                                  and np.array_equal(alone.x[:alone.n_owned],
+                                                                     x_all[:alone.n_owned])),
+                                             op=MPI.LAND)}
 if rank == 0:
     print(json.dumps(out))
