@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..state import Particles
+from .rcb import point_bounds
 
 
 def _displ(sizes) -> np.ndarray:
@@ -31,9 +32,7 @@ def owned_bounds(p: Particles) -> np.ndarray:
 
 
 def _bounds_of(x: np.ndarray) -> np.ndarray:
-    if x.shape[0] == 0:
-        return np.array([[np.inf] * 3, [-np.inf] * 3])
-    return np.stack([x.min(axis=0), x.max(axis=0)])
+    return np.stack(point_bounds(x))
 
 
 def select_ghosts(x: np.ndarray, bounds: np.ndarray, rank: int, halo: float, shifts=None):

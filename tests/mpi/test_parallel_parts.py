@@ -158,3 +158,15 @@ def test_rcb_turns_its_axis_once_the_cloud_is_much_longer_another_way():
         part = weighted_rcb(MPI.COMM_SELF, grown, np.ones(len(x)), np.arange(len(x)), caps,
                             (-1, -1, -1), (3, 3, 3), parts=2, axes=first.axes)
         assert (part.axes[(0, 2)] != axis) == turns, stretch
+
+
+def test_point_bounds_are_numpys_extremes():
+    """The column-by-column bounds equal numpy's reduction over axis 0, bit for bit, and
+    no point gives (+inf, -inf), which every comparison against a box treats as empty."""
+    from demflow.parallel.rcb import point_bounds
+
+    x = np.random.default_rng(9).normal(size=(1001, 3))
+    lo, hi = point_bounds(x)
+    assert lo.tobytes() == x.min(axis=0).tobytes() and hi.tobytes() == x.max(axis=0).tobytes()
+    lo, hi = point_bounds(np.zeros((0, 3)))
+    assert np.all(lo == np.inf) and np.all(hi == -np.inf)
