@@ -310,48 +310,50 @@ class DeviceRows:
         """New arrays for n_owned + n_ghost rows keeping the first owned rows (as many as
         fit); the others are zero."""
         keep = min(self.d.n_owned, n_owned)
-        if keep == n_owned and self._ghosts_in_place(n_ghost):
+        if keep == n_owned and self._in_place(keep, n_owned, n_ghost):
             return
         self._reallocate(None, keep, n_owned, n_ghost)
-
-    def _ghosts_in_place(self, n_ghost: int) -> bool:
-        """As ``Particles._ghosts_in_place``, on the device: where every array's storage
-        (``DeviceMirror.storage``, made by the last reallocation) has room, the arrays become
-        its first n_owned + n_ghost rows and only the ghost rows are zeroed, instead of a new
-        allocation and a copy of the whole state per rebuild."""
-        from .kernels import cuda as k
-
-        d = self.d
-        total = d.n_owned + n_ghost
-        stores = getattr(d, "storage", {})
-
-        def room(name, a):
-            return a.shape[0] == total or (name in stores and stores[name][0] is a
-                                           and stores[name][1].shape[0] >= total)
-
-        if not all(room(name, a) for name, a in d.arrays.items()):
-            return False
-        for name, a in list(d.arrays.items()):
-            view = a if a.shape[0] == total else stores[name][1][:total]
-            ghosts = view[d.n_owned:]
-            if ghosts.size:
-                k.zero_flat[k.blocks(ghosts.size), k.THREADS](ghosts.size,
-                                                               ghosts.reshape(ghosts.size))
-            d.arrays[name] = view
-            if name in stores:
-                stores[name] = (view, stores[name][1])
-        d.n_ghost = n_ghost
-        self.p.n_ghost = n_ghost
-        d.device_dirty = True
-        d.host_dirty = False
-        return True
 
     def compact(self, keep: np.ndarray, n_owned: int) -> None:
         """New arrays for ``n_owned`` owned rows (no ghosts) whose first ``len(keep)`` are
         the old rows ``keep``, in that order; the others are zero."""
+        from .state import is_prefix
+
+        if is_prefix(keep, self.d.n_owned) and self._in_place(len(keep), n_owned, 0):
+            return
         keep = np.ascontiguousarray(keep, dtype=np.int64)
         rows_dev = self.d.cuda.to_device(keep) if len(keep) else None
         self._reallocate(rows_dev, len(keep), n_owned, 0)
+
+    def _in_place(self, n_kept: int, n_owned: int, n_ghost: int) -> bool:
+        """As ``Particles._in_place``, on the device: rows [0, n_kept) kept where they are,
+        the rest up to n_owned + n_ghost zeroed, in each array's storage
+        (``DeviceMirror.storage``, made by the last reallocation; an array not made there is
+        a whole allocation, its own storage) where it has room -- instead of a new
+        allocation and a copy of the whole state at every ghost rebuild, and at a
+        migration where this rank sends no row."""
+        from .kernels import cuda as k
+
+        d = self.d
+        total = n_owned + n_ghost
+        stores = getattr(d, "storage", {})
+        found = {name: stores[name][1] if name in stores and stores[name][0] is a else a
+                 for name, a in d.arrays.items()}
+        if any(st.shape[0] < total for st in found.values()):
+            return False
+        for name, st in found.items():
+            view = st if st.shape[0] == total else st[:total]
+            rest = view[n_kept:]
+            if rest.size:
+                k.zero_flat[k.blocks(rest.size), k.THREADS](rest.size, rest.reshape(rest.size))
+            d.arrays[name] = view
+            found[name] = (view, st)
+        d.storage = found
+        d.n_owned, d.n_ghost = n_owned, n_ghost
+        self.p.n_owned, self.p.n_ghost = n_owned, n_ghost
+        d.device_dirty = True
+        d.host_dirty = False
+        return True
 
     def _reallocate(self, rows_dev, n_kept: int, n_owned: int, n_ghost: int) -> None:
         from .kernels import cuda as k

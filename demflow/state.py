@@ -59,6 +59,13 @@ def unpack_columns(buf: np.ndarray, like):
     return parts
 
 
+def is_prefix(rows: np.ndarray, n: int) -> bool:
+    """Whether ``rows`` is 0, 1, ..., len(rows) - 1 (at most n of them): rows kept in place."""
+    rows = np.asarray(rows)
+    return (rows.ndim == 1 and len(rows) <= n
+            and bool(np.array_equal(rows, np.arange(len(rows), dtype=rows.dtype))))
+
+
 class Particles:
     """Per-rank particle arrays (structure of arrays)."""
 
@@ -119,38 +126,43 @@ class Particles:
         """Reallocate every array for n_owned + n_ghost rows, keeping the first
         ``keep_owned`` owned rows (default: as many as fit)."""
         keep = min(self.n_owned, n_owned) if keep_owned is None else keep_owned
-        if keep == n_owned == self.n_owned and self._ghosts_in_place(n_ghost):
+        if keep == n_owned == self.n_owned and self._in_place(keep, n_owned, n_ghost):
             return
         self._reallocate(slice(0, keep), keep, n_owned, n_ghost)
-
-    def _ghosts_in_place(self, n_ghost: int) -> bool:
-        """A new ghost count with the owned rows unchanged (every ghost rebuild): where each
-        array's storage has room, it becomes the first n_owned + n_ghost rows of that storage
-        and only the ghost rows are zeroed -- the owned rows stay where they are, which saves
-        a copy of every array per rebuild (hundreds of bytes per particle). False where some
-        array has no room (then everything is reallocated, with headroom for the ghosts)."""
-        total = self.n_owned + n_ghost
-        arrays = self.per_particle_arrays()
-        stores = getattr(self, "_storage", {})
-
-        def room(k, a):
-            s = stores.get(k)
-            return a.shape[0] == total or (s is not None and s.shape[0] >= total
-                                           and (a is s or a.base is s))
-
-        if not all(room(k, a) for k, a in arrays.items()):
-            return False
-        for name, a in arrays.items():
-            view = a if a.shape[0] == total else stores[name][:total]
-            view[self.n_owned:] = 0
-            setattr(self, name, view)
-        self.n_ghost = n_ghost
-        return True
 
     def compact(self, keep: np.ndarray, n_owned: int) -> None:
         """Reallocate for ``n_owned`` owned rows (no ghosts) whose first ``len(keep)`` are the
         old rows ``keep``, in that order; the others are zero."""
+        if is_prefix(keep, self.n_owned) and self._in_place(len(keep), n_owned, 0):
+            return
         self._reallocate(keep, len(keep), n_owned, 0)
+
+    def _in_place(self, n_kept: int, n_owned: int, n_ghost: int) -> bool:
+        """Rows [0, n_kept) kept where they are and rows [n_kept, n_owned + n_ghost) zeroed,
+        in each array's own storage where it has room (every ghost rebuild: the owned rows
+        stay; a migration where this rank sends no row: it only takes rows in). This saves
+        a copy of every array (hundreds of bytes per particle) and the allocation. False
+        where some array has no room: then everything is reallocated, with headroom."""
+        total = n_owned + n_ghost
+        arrays = self.per_particle_arrays()
+        stores = getattr(self, "_storage", {})
+
+        def storage(k, a):
+            s = stores.get(k)
+            if s is not None and (a is s or a.base is s):
+                return s
+            return a if a.base is None else None      # an array of its own is its storage
+
+        found = {k: storage(k, a) for k, a in arrays.items()}
+        if any(s is None or s.shape[0] < total for s in found.values()):
+            return False
+        for name, s in found.items():
+            view = s if s.shape[0] == total else s[:total]
+            view[n_kept:] = 0
+            setattr(self, name, view)
+        self._storage = found
+        self.n_owned, self.n_ghost = n_owned, n_ghost
+        return True
 
     def _reallocate(self, rows, n_kept: int, n_owned: int, n_ghost: int) -> None:
         """New zeroed arrays of n_owned + n_ghost rows; the first n_kept are the old ``rows``."""

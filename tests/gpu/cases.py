@@ -412,6 +412,21 @@ def case_rows():
     for r in (host, dev):
         r.resize(r.n_owned, 5)
         r.unpack_into(ghosts, r.n_owned, Particles.GHOST_FULL)
+    # in place from here on, in the room the resize left: fewer ghosts; a migration where
+    # this rank sends nothing (its rows a prefix) and takes 4 rows in; ghosts again
+    x_store, d_store = host.x, d.storage["x"][1]
+    fewer = host.pack(rng.permutation(host.n_owned)[:3], Particles.GHOST_FULL)
+    arrivals = host.pack(rng.permutation(host.n_owned)[:4], Particles.MIGRATING)
+    prefix = np.arange(host.n_owned - 2)
+    for r in (host, dev):
+        r.resize(r.n_owned, 3)
+        r.unpack_into(fewer, r.n_owned, Particles.GHOST_FULL)
+        r.compact(prefix, len(prefix) + 4)
+        r.unpack_into(arrivals, len(prefix), Particles.MIGRATING)
+        r.resize(r.n_owned, 6)
+        r.unpack_into(ghosts[:5], r.n_owned, Particles.GHOST_FULL)
+    res["in_place"] = [bool(np.shares_memory(x_store, host.x)),
+                       d.storage["x"][1] is d_store]
     d.download(state)
     p = state.particles
     res["sizes"] = [p.n_owned, p.n_ghost, host.n_owned, host.n_ghost]

@@ -178,12 +178,15 @@ def test_checkpoint_and_resume_on_the_gpu_are_exact(tmp_path):
 
 def test_device_rows_match_the_host_rows():
     """Migration and the ghost rebuild work on a GPU rank's rows where they live; each
-    operation must leave exactly (bit for bit) what the host operation leaves."""
+    operation must leave exactly (bit for bit) what the host operation leaves, also where
+    a resize or a compaction (a migration sending no row) works in place, in the room a
+    reallocation left (which both backends did, as the storage they kept shows)."""
     res = case("rows")
     assert res["pack"]
     assert res["springs"] > 0 and res["springs_equal"]
     assert res["sizes"][:2] == res["sizes"][2:]
     assert all(res["arrays_equal"].values()), res["arrays_equal"]
+    assert res["in_place"] == [True, True], res["in_place"]
 
 
 def test_cuda_walls_agree_with_cpu(report):
