@@ -333,13 +333,14 @@ class DeviceRows:
         allocation and a copy of the whole state at every ghost rebuild, and at a
         migration where this rank sends no row."""
         from .kernels import cuda as k
+        from .state import fits_in_place
 
         d = self.d
         total = n_owned + n_ghost
         stores = getattr(d, "storage", {})
         found = {name: stores[name][1] if name in stores and stores[name][0] is a else a
                  for name, a in d.arrays.items()}
-        if any(st.shape[0] < total for st in found.values()):
+        if not all(fits_in_place(st.shape[0], total) for st in found.values()):
             return False
         for name, st in found.items():
             view = st if st.shape[0] == total else st[:total]

@@ -59,6 +59,13 @@ def unpack_columns(buf: np.ndarray, like):
     return parts
 
 
+def fits_in_place(room: int, rows: int) -> bool:
+    """Whether storage of ``room`` rows serves ``rows`` in place: enough of it, and not so
+    much more that a rank which gave most of its particles away would keep the memory of
+    them (beyond twice the rows and 4,096 rows, the arrays are made again at their size)."""
+    return rows <= room <= max(2 * rows, rows + 4096)
+
+
 def is_prefix(rows: np.ndarray, n: int) -> bool:
     """Whether ``rows`` is 0, 1, ..., len(rows) - 1 (at most n of them): rows kept in place."""
     rows = np.asarray(rows)
@@ -154,7 +161,7 @@ class Particles:
             return a if a.base is None else None      # an array of its own is its storage
 
         found = {k: storage(k, a) for k, a in arrays.items()}
-        if any(s is None or s.shape[0] < total for s in found.values()):
+        if any(s is None or not fits_in_place(s.shape[0], total) for s in found.values()):
             return False
         for name, s in found.items():
             view = s if s.shape[0] == total else s[:total]

@@ -170,3 +170,22 @@ def test_point_bounds_are_numpys_extremes():
     assert lo.tobytes() == x.min(axis=0).tobytes() and hi.tobytes() == x.max(axis=0).tobytes()
     lo, hi = point_bounds(np.zeros((0, 3)))
     assert np.all(lo == np.inf) and np.all(hi == -np.inf)
+
+
+def test_arrays_shrink_when_a_rank_gives_its_particles_away():
+    """A compaction that keeps a prefix works in the arrays' storage while it fits, and the
+    arrays are made again at their size where the storage would be far larger than the rows
+    (a rank left empty by a repartition does not keep the memory of what it held)."""
+    from demflow.state import Particles
+
+    p = Particles(10000)
+    p.x[:] = np.arange(30000, dtype=float).reshape(10000, 3)
+    p.resize(10000, 2000)                     # room for 2,516 ghosts
+    store = p.x
+    p.compact(np.arange(9000), 9100)          # a prefix, 9,100 rows: in place
+    assert np.shares_memory(store, p.x) and p.n_owned == 9100 and p.n_ghost == 0
+    assert np.array_equal(p.x[:9000], np.arange(27000, dtype=float).reshape(9000, 3))
+    assert not p.x[9000:].any()
+    p.compact(np.arange(0), 0)                # everything given away
+    assert p.n_owned == 0 and p.x.shape[0] == 0 and not np.shares_memory(store, p.x)
+    assert p.x.base is None or p.x.base.shape[0] == 0
