@@ -358,10 +358,10 @@ class DeviceRows:
 
     def _reallocate(self, rows_dev, n_kept: int, n_owned: int, n_ghost: int) -> None:
         from .kernels import cuda as k
+        from .state import rows_with_room
 
         total = n_owned + n_ghost
-        # room for a quarter more ghosts, so that the next rebuilds resize in place
-        room = total + n_ghost // 4 + 16 if n_ghost else total
+        room = rows_with_room(total, n_ghost)
         storage = {}
         for name, a in list(self.d.arrays.items()):
             if rows_dev is not None:

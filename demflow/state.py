@@ -59,6 +59,13 @@ def unpack_columns(buf: np.ndarray, like):
     return parts
 
 
+def rows_with_room(rows: int, growing: int) -> int:
+    """Rows to allocate for ``rows`` of which ``growing`` change in number from one rebuild
+    to the next (ghosts, a step's ghost rows): room for a quarter more of those (and 16), so
+    that the next rebuilds fit in place; none where nothing grows."""
+    return rows + growing // 4 + 16 if growing else rows
+
+
 def fits_in_place(room: int, rows: int) -> bool:
     """Whether storage of ``room`` rows serves ``rows`` in place: enough of it, and not so
     much more that a rank which gave most of its particles away would keep the memory of
@@ -174,8 +181,7 @@ class Particles:
     def _reallocate(self, rows, n_kept: int, n_owned: int, n_ghost: int) -> None:
         """New zeroed arrays of n_owned + n_ghost rows; the first n_kept are the old ``rows``."""
         total = n_owned + n_ghost
-        # room for a quarter more ghosts, so that the next rebuilds resize in place
-        room = total + n_ghost // 4 + 16 if n_ghost else total
+        room = rows_with_room(total, n_ghost)
         self._storage = {}
         for name, arr in self.per_particle_arrays().items():
             store = np.zeros((room,) + arr.shape[1:], dtype=arr.dtype)

@@ -485,8 +485,8 @@ class GhostExchange(Stage):
         ex.exchange_rows(self._send_host[:n_send], 9, self._recv_host)
         if n_recv:
             self._recv_dev[:n_recv].copy_to_device(self._recv_host[:n_recv])
-            k.unpack_ghost_rows[k.blocks(self._n_recv), k.THREADS](
-                self._n_recv, d.n_owned, self._recv_dev, a["x"], a["v"], a["omega"])
+            k.unpack_ghost_rows[k.blocks(n_recv), k.THREADS](
+                n_recv, d.n_owned, self._recv_dev, a["x"], a["v"], a["omega"])
         d.device_dirty = True
         d.synchronize()
 
@@ -498,14 +498,16 @@ class GhostExchange(Stage):
         with room for a quarter more, since the counts change at every rebuild."""
         from numba import cuda
 
+        from ..state import rows_with_room
+
         room = self._room
         if n_send > room[0]:
-            cap = n_send + n_send // 4 + 16
+            cap = max(rows_with_room(n_send, n_send), 16)     # 16 where none yet
             self._send_dev = cuda.device_array((cap, 9), dtype=np.float64)
             self._send_host = cuda.pinned_array((cap, 9), dtype=np.float64)
             room = (cap, room[1])
         if n_recv > room[1]:
-            cap = n_recv + n_recv // 4 + 16
+            cap = max(rows_with_room(n_recv, n_recv), 16)
             self._recv_dev = cuda.device_array((cap, 9), dtype=np.float64)
             self._recv_host = cuda.pinned_array((cap, 9), dtype=np.float64)
             room = (room[0], cap)
