@@ -186,17 +186,37 @@ class MeshSet:
         R + reach. Each mesh's grid is made once per pad in its reference pose
         (:mod:`demflow.kernels.mesh_search`): a moving mesh is searched by carrying the
         centres back along its motion, p0 = R^T (p - O - shift) + O."""
+        grids = self.search_grids(pad)
+        x = np.asarray(x[:n], dtype=np.float64)
+        centres = [x if m is None or self.time is None
+                   else np.ascontiguousarray(m.back(x, self.time)) for m in self.motions]
+        return mesh_search.candidates(grids, centres, n, x, np.asarray(radius, dtype=np.float64),
+                                      reach, self.tri_f)
+
+    def search_grids(self, pad: float) -> list:
+        """Each mesh's :class:`~demflow.kernels.mesh_search.MeshGrid` for the reach ``pad``
+        (m), in its reference pose: made once per pad."""
         grids = self._grids.get(pad)
         if grids is None:
             if len(self._grids) >= 4:          # a few pads are in use: the list's and checks'
                 self._grids.clear()
             grids = [mesh_search.MeshGrid(self.ref_tri_f, rows, pad) for rows in self._tri_rows]
             self._grids[pad] = grids
-        x = np.asarray(x[:n], dtype=np.float64)
-        centres = [x if m is None or self.time is None
-                   else np.ascontiguousarray(m.back(x, self.time)) for m in self.motions]
-        return mesh_search.candidates(grids, centres, n, x, np.asarray(radius, dtype=np.float64),
-                                      reach, self.tri_f)
+        return grids
+
+    def reference_frames(self) -> list:
+        """Per mesh, None where a centre's reference-frame position is the centre itself (a
+        mesh at rest, or no pose yet), else (R, O + shift, O) of the present pose: a centre p
+        goes back as (p - (O + shift)) R + O (:meth:`RigidMotion.back`)."""
+        frames = []
+        for m in self.motions:
+            if m is None or self.time is None:
+                frames.append(None)
+                continue
+            r, shift = m.transform(self.time)
+            frames.append((np.ascontiguousarray(r, dtype=np.float64), m.origin + shift,
+                           np.asarray(m.origin, dtype=np.float64)))
+        return frames
 
     def _frame(self) -> None:
         """The per-triangle arrays of the current vertices (at construction)."""

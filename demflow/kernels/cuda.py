@@ -76,6 +76,7 @@ _on_quantum = _DEV["on_quantum"]
 _leaving = _DEV["leaving"]
 _kinetic_terms = _DEV["kinetic_terms"]
 _overlapping_above = _DEV["overlapping_above"]
+_mesh_candidates_row = _DEV["mesh_candidates_row"]
 
 
 def blocks(n: int, threads: int = THREADS) -> int:
@@ -450,6 +451,30 @@ def gather_pass(n_rows, offsets, touching, pair_f, pair_t, force, torque):
 
 
 # --- walls, gravity, integration ------------------------------------------------------------
+
+@cuda.jit(cache=True)
+def mesh_candidates(n, x, xc, radius, reach, tri_f, lo, h, dims, start, members, fill, offsets,
+                    pos, out):
+    """Count or write each row's candidate triangles among one mesh's, at a list build: the
+    CPU's row (:func:`~demflow.kernels.wall_rows.mesh_candidates_row`), a thread per row."""
+    i = cuda.grid(1)
+    if i < n:
+        _mesh_candidates_row(i, x, xc, radius, reach, tri_f, lo, h, dims, start, members, fill,
+                             offsets, pos, out)
+
+
+@cuda.jit(cache=True)
+def to_reference_frame(n, x, r, moved_origin, origin, xc):
+    """xc[i] = (x[i] - (O + shift)) R + O: the first n centres carried back into a moving
+    mesh's reference pose (:meth:`demflow.geometry.motion.RigidMotion.back`), in float64."""
+    i = cuda.grid(1)
+    if i < n:
+        px = np.float64(x[i, 0]) - moved_origin[0]
+        py = np.float64(x[i, 1]) - moved_origin[1]
+        pz = np.float64(x[i, 2]) - moved_origin[2]
+        for c in range(3):
+            xc[i, c] = (px * r[0, c] + py * r[1, c] + pz * r[2, c]) + origin[c]
+
 
 @cuda.jit(cache=True)
 def wall_forces(n, x, v, w, radius, mass, mat, geo, e_wall, g_wall, prm, opt, wall_spring,

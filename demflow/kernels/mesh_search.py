@@ -81,32 +81,12 @@ def _by_cell(cells, tris, n_cells):
 @parallel_kernel
 def _candidates(n, x, xc, radius, reach, tri_f, lo, h, dims, start, members, fill, offsets,
                 pos, out):
-    """Count (``fill`` False: into pos[i]) or write (after pos[i] entries of row i) each
-    row's candidates among one mesh's triangles; ``xc`` are the centres in the mesh's
-    reference frame, ``x`` in the present one."""
+    """Count or write each row's candidates among one mesh's triangles
+    (:func:`~demflow.kernels.wall_rows.mesh_candidates_row`, which the GPU's kernel runs too);
+    ``xc`` are the centres in the mesh's reference frame, ``x`` in the present one."""
     for i in prange(n):
-        c = 0
-        stride = 1
-        inside = True
-        for d in range(3):
-            k = int(math.floor((xc[i, d] - lo[d]) / h[d]))
-            if k < 0 or k >= dims[d]:
-                inside = False
-            c += k * stride
-            stride *= dims[d]
-        if not inside:
-            continue
-        cut = radius[i] + reach
-        cut_sq = cut * cut
-        m = 0
-        base = offsets[i] + pos[i] if fill else 0
-        for s in range(start[c], start[c + 1]):
-            t = members[s]
-            if wall_rows.triangle_distance_sq(t, x[i, 0], x[i, 1], x[i, 2], tri_f) < cut_sq:
-                if fill:
-                    out[base + m] = t
-                m += 1
-        pos[i] += m
+        wall_rows.mesh_candidates_row(i, x, xc, radius, reach, tri_f, lo, h, dims, start,
+                                      members, fill, offsets, pos, out)
 
 
 @jit

@@ -497,6 +497,34 @@ def triangle_distance_sq(t, cx, cy, cz, tri_f):
     return dx * dx + dy * dy + dz * dz
 
 
+def mesh_candidates_row(i, x, xc, radius, reach, tri_f, lo, h, dims, start, members, fill,
+                        offsets, pos, out):
+    """Row i's candidate triangles among one mesh's: those of the grid cell holding xc[i], the
+    centre carried into the mesh's reference frame (:mod:`demflow.kernels.mesh_search`), that
+    lie closer than R + ``reach`` (m) to the centre x[i] in the present pose. Counted into
+    pos[i] (``fill`` False), or written after the pos[i] entries already at offsets[i]; a
+    centre outside the grid is farther than the grid's pad from every triangle."""
+    c = 0
+    stride = 1
+    for d in range(3):
+        k = int(math.floor((xc[i, d] - lo[d]) / h[d]))
+        if k < 0 or k >= dims[d]:
+            return
+        c += k * stride
+        stride *= dims[d]
+    cut = radius[i] + reach
+    cut_sq = cut * cut
+    m = 0
+    base = offsets[i] + pos[i] if fill else 0
+    for s in range(start[c], start[c + 1]):
+        t = members[s]
+        if triangle_distance_sq(t, x[i, 0], x[i, 1], x[i, 2], tri_f) < cut_sq:
+            if fill:
+                out[base + m] = t
+            m += 1
+    pos[i] += m
+
+
 WALL_ROW_FUNCTIONS = (slot_gap, dot_from, edge_side, triangle_contact, point_contact,
                       wall_velocity, wall_law, add_load, analytic_walls_row, mesh_slot_for, mesh_row,
-                      wall_row, triangle_distance_sq)
+                      wall_row, triangle_distance_sq, mesh_candidates_row)

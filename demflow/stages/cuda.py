@@ -112,6 +112,7 @@ class CudaContactSearch(_OnDevice, ContactSearch):
         ContactSearch.setup(self, state, ctx)
         self.two_pass = ctx.scene.neighbour.kernel == "two_pass"
         self._ident = None
+        self._mesh_search = None
 
     def _bin(self, n, x, lo, inv_h, dims, n_cells):
         cell = cuda.device_array(max(n, 1), dtype=np.int64)
@@ -208,16 +209,65 @@ class CudaContactSearch(_OnDevice, ContactSearch):
         state.n_builds += 1
 
     def _mesh_candidates(self, state, ctx, d, n):
-        """Each owned row's candidate triangles, built on the host from the positions (the
-        meshes' grid is small; the positions cross once per build)."""
+        """Each owned row's candidate triangles, found on the device in the present pose."""
         walls = ctx.walls
         walls.pose(state.time)
-        x = d.owned_column("x")
-        radius = d.owned_column("radius")
-        tri_off, tri_list = walls.mesh.candidates(n, x, radius, self.skin, ctx.r_max + self.skin)
-        d.set_candidates(tri_off, tri_list)
         d.upload_walls()
+        if self._mesh_search is None:
+            self._mesh_search = DeviceMeshSearch()
+        a = d.arrays
+        d.tri_off, d.tri_list = self._mesh_search.candidates(
+            walls.mesh, n, a["x"], a["radius"], self.skin, ctx.r_max + self.skin, d.tri_f)
         walls.mark_built()
+
+
+class DeviceMeshSearch:
+    """The meshes' candidate triangles of the first n rows, on the device: the CPU's grids
+    (:mod:`demflow.kernels.mesh_search`, uploaded once per pad) and row function, so that the
+    positions never cross to the host at a list build. The counts of every mesh are summed,
+    then each row's triangles written mesh by mesh, ascending, as on the CPU."""
+
+    def __init__(self):
+        self._pad = None
+        self._grids = []
+
+    def _device_grids(self, mesh, pad):
+        if pad != self._pad:
+            self._grids = [None if g.empty else
+                           tuple(cuda.to_device(np.ascontiguousarray(v))
+                                 for v in (g.lo, g.h, g.dims, g.start, g.members))
+                           for g in mesh.search_grids(pad)]
+            self._pad = pad
+        return self._grids
+
+    def candidates(self, mesh, n, x, radius, reach, pad, tri_f):
+        """(offsets (n + 1), triangle ids) on the device: the triangles within R + ``reach``
+        (m) of each centre; ``pad`` (m) bounds R + reach."""
+        grids = self._device_grids(mesh, pad)
+        searched = []
+        for grid, frame in zip(grids, mesh.reference_frames()):
+            if grid is None or n == 0:
+                continue
+            xc = x
+            if frame is not None:
+                xc = cuda.device_array((n, 3), dtype=np.float64)
+                r, moved_origin, origin = (cuda.to_device(v) for v in frame)
+                k.to_reference_frame[k.blocks(n), k.THREADS](n, x, r, moved_origin, origin, xc)
+            searched.append((grid, xc))
+        pos = k.zeros(max(n, 1), np.int64)
+        unused = cuda.device_array(1, dtype=np.int64)
+        for grid, xc in searched:
+            k.mesh_candidates[k.blocks(n), k.THREADS](n, x, xc, radius, reach, tri_f, *grid,
+                                                      False, unused, pos, unused)
+        offsets = k.exclusive_scan(pos, n)
+        total = int(offsets[n:n + 1].copy_to_host()[0])
+        out = cuda.device_array(max(total, 1), dtype=np.int64)
+        if total:
+            pos = k.zeros(n, np.int64)
+            for grid, xc in searched:
+                k.mesh_candidates[k.blocks(n), k.THREADS](n, x, xc, radius, reach, tri_f, *grid,
+                                                          True, offsets, pos, out)
+        return offsets, out
 
 
 class CudaHistoryRemap(_OnDevice, HistoryRemap):

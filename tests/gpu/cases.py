@@ -356,6 +356,56 @@ def case_shared():
     return res
 
 
+def case_mesh_candidates():
+    """The device's candidate triangles (``DeviceMeshSearch``) against the host's, for a mesh
+    at rest beside one that has turned and moved, at two poses of one grid, for float64 and
+    float32 centres; and the host's against brute force."""
+    from numba import cuda
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "kernels"))
+    from test_mesh_search import brute_force, tube
+
+    from demflow.geometry.mesh import MeshSet
+    from demflow.geometry.motion import RigidMotion
+    from demflow.stages.cuda import DeviceMeshSearch
+
+    plate = tube(0.05, 0.04, 24, 3)
+    drum = tube(0.03, 0.06, 32, 4) + [0.1, 0.0, 0.0]
+    axis = np.array([0.3, 0.4, 0.866]) / np.linalg.norm([0.3, 0.4, 0.866])
+    motion = RigidMotion(np.array([0.01, -0.02, 0.005]), 3.1, axis, np.array([0.1, 0.0, 0.03]))
+    mesh = MeshSet([(plate, None), (drum, motion)], ["plate", "drum"])
+    rng = np.random.default_rng(4)
+    n = 1500
+    x = rng.uniform([-0.09, -0.09, -0.05], [0.19, 0.09, 0.12], size=(n, 3))
+    radius = rng.uniform(0.001, 0.004, size=n)
+    reach = 0.002
+    pad = float(radius.max()) + reach
+    search = DeviceMeshSearch()
+    res = {"equal": {}, "entries": {}, "drum_entries": 0, "plate_entries": 0}
+    for t in (0.37, 0.87):
+        mesh.pose(t)
+        tri_f = cuda.to_device(mesh.tri_f)
+        for real in (np.float64, np.float32):
+            xs, rs = x.astype(real), radius.astype(real)
+            want_off, want = mesh.candidates(n, xs, rs, reach, pad)
+            off, got = search.candidates(mesh, n, cuda.to_device(xs), cuda.to_device(rs), reach,
+                                         pad, tri_f)
+            off = off.copy_to_host()
+            got = got.copy_to_host()[:off[-1]]
+            key = f"t={t} {real.__name__}"
+            res["equal"][key] = bool(np.array_equal(off, want_off) and np.array_equal(got, want))
+            res["entries"][key] = int(want_off[-1])
+        rows = [want[want_off[i]:want_off[i + 1]].tolist() for i in range(n)]
+        res["equal"][f"t={t} host, brute force"] = rows == brute_force(mesh, x, radius, reach)
+        res["drum_entries"] += int(np.count_nonzero(want >= mesh.counts[0]))
+        res["plate_entries"] += int(np.count_nonzero(want < mesh.counts[0]))
+    # no rows: empty offsets, no launch
+    off, _ = search.candidates(mesh, 0, cuda.to_device(x[:0]), cuda.to_device(radius[:0]),
+                               reach, pad, tri_f)
+    res["none"] = off.copy_to_host().tolist()
+    return res
+
+
 def case_neighbours():
     """The device neighbour list of a polydisperse packing against brute force."""
     from demflow.kernels.cells import brute_force_neighbours

@@ -189,6 +189,18 @@ def test_device_rows_match_the_host_rows():
     assert res["in_place"] == [True, True], res["in_place"]
 
 
+def test_device_mesh_candidates_equal_the_host_candidates():
+    """A list build's candidate triangles found on the device (the CPU's grid and row
+    function): the host's lists exactly (the same triangles, in ascending id), for a mesh at
+    rest and one that turned about a tilted axis and drifted, for float64 and float32
+    positions; a rounding difference could only flip a triangle at exactly R + skin, which
+    random centres do not meet."""
+    r = case("mesh_candidates")
+    assert all(r["equal"].values()), r["equal"]
+    assert r["drum_entries"] > 100 and r["plate_entries"] > 100, r
+    assert r["none"] == [0]
+
+
 def test_cuda_walls_agree_with_cpu(report):
     """Moving planes, a turning cylinder and a moving mesh: the CUDA wall kernel (the same
     wall row as the CPU's) gives the CPU's trajectory, wall loads and mesh history to
