@@ -517,6 +517,8 @@ def _report_balance(sim, comm, say):
     timers = comm.gather(dict(sim.ctx.timers.seconds), root=0)
     devices = comm.gather(sim.ctx.device, root=0)
     migrations = comm.gather(sim.ctx.migration_log, root=0)
+    ghosts = getattr(sim.ctx, "ghosts", None)
+    ghost_s = comm.gather(dict(ghosts.seconds) if ghosts is not None else None, root=0)
     say(f"ranks: owned particles {counts}; weights "
         f"{[round(float(w), 4) for w in sim.ctx.weights]}; last lambda {sim.ctx.lam:.4f}; "
         f"{len(sim.ctx.history_log)} repartitions")
@@ -524,6 +526,13 @@ def _report_balance(sim, comm, say):
         say(f"load since the last repartition (s): {[round(float(x), 4) for x in loads]}")
     if migrations is not None and migrations[0]:
         say(migration_summary(migrations))
+    if ghost_s is not None and all(g is not None for g in ghost_s):
+        def per_rank(key):
+            return [round(g[key], 3) for g in ghost_s]
+
+        say(f"ghost exchange (s, per rank): rebuilds {per_rank('rebuilds')}; step refreshes "
+            f"{per_rank('refreshes')}, of which their collective (waits included) "
+            f"{per_rank('refresh_collective')}")
     if comm.rank == 0:
         import json
 
@@ -536,6 +545,7 @@ def _report_balance(sim, comm, say):
             "fastest_alone": getattr(sim.ctx, "advice", None),
             "checks": [{"step": s, "lambda": lam} for s, lam in sim.ctx.lambda_log],
             "migrations": migrations,
+            "ghost_exchange_s": ghost_s,
             "repartitions": [{"step": s, "lambda": lam, "loads": ld, "weights": w}
                              for s, lam, ld, w in sim.ctx.history_log]}, indent=1))
 

@@ -14,6 +14,8 @@ particles may drift out of their RCB box.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from ..state import Particles
@@ -104,6 +106,9 @@ class GhostExchanger:
         self.version = 0          # changes whenever the send lists do
         self.idle = False         # no rank has a ghost to send until the next rebuild
         self._plan = None         # the step refresh's rows, buffers and layouts, per version
+        # where the stage's time goes (s, this rank): the rebuilds, the step refreshes, and
+        # the refreshes' collective, waits for the other ranks included
+        self.seconds = {"rebuilds": 0.0, "refreshes": 0.0, "refresh_collective": 0.0}
 
     def rebuild(self, p) -> None:
         """New ghost sets from the owned positions; full ghost rows exchanged. ``p``: a host
@@ -165,8 +170,10 @@ class GhostExchanger:
         _, rows, sendbuf, recvbuf, s_layout, r_layout = plan
         pack_motion(rows, p.x, p.v, p.omega, sendbuf)
         self.shift_positions(sendbuf, 0)
+        t0 = time.perf_counter()
         self.comm.Alltoallv([sendbuf.ravel(), s_layout, self.double],
                             [recvbuf.ravel(), r_layout, self.double])
+        self.seconds["refresh_collective"] += time.perf_counter() - t0
         unpack_motion(recvbuf, p.n_owned, p.x, p.v, p.omega)
 
     @staticmethod

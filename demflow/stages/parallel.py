@@ -437,6 +437,7 @@ class GhostExchange(Stage):
 
     def run(self, state, ctx):
         d = state.device
+        t0 = time.perf_counter()
         if d is None:
             if state.rebuild:
                 self.exchanger.rebuild(state.particles)
@@ -451,6 +452,9 @@ class GhostExchange(Stage):
             d.synchronize()
         else:
             self._refresh_on_device(state, d)
+        if not ctx.priming:        # the time loop's share, as the stage's timer books it
+            self.exchanger.seconds["rebuilds" if state.rebuild else "refreshes"] += (
+                time.perf_counter() - t0)
 
     def _refresh_on_device(self, state, d):
         """Pack the sent rows' x, v, omega on the device, exchange only those, unpack the
@@ -482,7 +486,9 @@ class GhostExchange(Stage):
                 n_send, self._rows, a["x"], a["v"], a["omega"], self._send_dev)
             self._send_dev[:n_send].copy_to_host(self._send_host[:n_send])
         ex.shift_positions(self._send_host[:n_send], 0)     # periodic images
+        t0 = time.perf_counter()
         ex.exchange_rows(self._send_host[:n_send], 9, self._recv_host)
+        ex.seconds["refresh_collective"] += time.perf_counter() - t0
         if n_recv:
             self._recv_dev[:n_recv].copy_to_device(self._recv_host[:n_recv])
             k.unpack_ghost_rows[k.blocks(n_recv), k.THREADS](

@@ -85,6 +85,19 @@ def test_each_migration_is_recorded_on_every_rank(slowed):
     assert sum(rank[0]["sent"] for rank in migrations) > 0
 
 
+def test_ghost_exchange_time_is_split_into_its_parts(slowed):
+    """balance.json's ghost_exchange_s splits each rank's ghost-exchange time: its rebuilds
+    and its step refreshes add up to the stage's timer (to the timer's own overhead, a few
+    microseconds a step: 2 % of the stage or 5 ms), and the refreshes' collective, waits
+    included, is part of the refreshes."""
+    data, _ = slowed
+    for stages, parts in zip(data["seconds_per_stage"], data["ghost_exchange_s"]):
+        total = stages["ghost_exchange"]
+        assert parts["rebuilds"] > 0 and parts["refreshes"] > 0, parts
+        assert abs(parts["rebuilds"] + parts["refreshes"] - total) <= max(0.02 * total, 5e-3)
+        assert 0 < parts["refresh_collective"] <= parts["refreshes"], parts
+
+
 def test_first_check_comes_early(slowed):
     """The initial partition knows nothing of the speeds: the first imbalance check comes
     first_check (default 5) steps after the start, not check_every (40) steps, and the
