@@ -436,8 +436,10 @@ class GhostExchange(Stage):
         self.exchanger.warm(state.particles)
 
     def run(self, state, ctx):
+        from .. import compile_clock
+
         d = state.device
-        t0 = time.perf_counter()
+        t0, k0 = time.perf_counter(), compile_clock.clock().seconds
         if d is None:
             if state.rebuild:
                 self.exchanger.rebuild(state.particles)
@@ -453,8 +455,9 @@ class GhostExchange(Stage):
         else:
             self._refresh_on_device(state, d)
         if not ctx.priming:        # the time loop's share, as the stage's timer books it
-            self.exchanger.seconds["rebuilds" if state.rebuild else "refreshes"] += (
-                time.perf_counter() - t0)
+            # (compilation inside the stage is booked apart, as the pipeline does)
+            spent = time.perf_counter() - t0 - (compile_clock.clock().seconds - k0)
+            self.exchanger.seconds["rebuilds" if state.rebuild else "refreshes"] += spent
 
     def _refresh_on_device(self, state, d):
         """Pack the sent rows' x, v, omega on the device, exchange only those, unpack the

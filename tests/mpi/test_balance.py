@@ -87,14 +87,18 @@ def test_each_migration_is_recorded_on_every_rank(slowed):
 
 def test_ghost_exchange_time_is_split_into_its_parts(slowed):
     """balance.json's ghost_exchange_s splits each rank's ghost-exchange time: its rebuilds
-    and its step refreshes add up to the stage's timer (to the timer's own overhead, a few
-    microseconds a step: 2 % of the stage or 5 ms), and the refreshes' collective, waits
-    included, is part of the refreshes."""
+    and its step refreshes, timed inside the stage, make up the stage's timer, which wraps
+    them: never more than it, and less by at most the wrapping's overhead, bounded here by
+    100 us a step (its own cost is a few us; 4 ranks on 2 cores may be descheduled between
+    the two clocks); and the refreshes' collective, waits included, is part of the
+    refreshes."""
     data, _ = slowed
+    steps = steady(True)["time"]["steps"]
     for stages, parts in zip(data["seconds_per_stage"], data["ghost_exchange_s"]):
         total = stages["ghost_exchange"]
+        inside = parts["rebuilds"] + parts["refreshes"]
         assert parts["rebuilds"] > 0 and parts["refreshes"] > 0, parts
-        assert abs(parts["rebuilds"] + parts["refreshes"] - total) <= max(0.02 * total, 5e-3)
+        assert inside <= total + 1e-9 and total - inside <= steps * 1e-4, (total, parts)
         assert 0 < parts["refresh_collective"] <= parts["refreshes"], parts
 
 
