@@ -161,7 +161,9 @@ def repartition_of(mode: str) -> dict:
     """parallel.repartition of a heterogeneous mode: every 1,000 steps or when lambda > 0.1
     (checked every 100); unweighted: equal shares; affine: the affine cost model; static:
     the first repartition only (no period, no later check); take: weighted, the fastest
-    rank alone when it would be faster. One trigger each, weighted, after the first
+    rank alone when it would be faster; try: weighted, the fastest rank tried alone for a
+    check interval where its estimate is within try_factor of the mix's step, kept alone
+    only if it measured faster. One trigger each, weighted, after the first
     repartition that every mode makes from the first checks: period: every 500 steps, no
     imbalance check; imbalance: lambda > 0.1 only; skin: whenever the neighbour skin is
     used up (``on_rebuild``), nothing else."""
@@ -171,8 +173,8 @@ def repartition_of(mode: str) -> dict:
         rep["cost_model"] = "affine"
     if mode == "static":
         rep.update(period=0, check_every=10 ** 9)
-    if mode == "take":
-        rep["fastest_alone"] = "take"
+    if mode in ("take", "try"):
+        rep["fastest_alone"] = mode
     if mode == "period":
         rep.update(period=500, check_every=10 ** 9)
     if mode == "imbalance":

@@ -28,6 +28,9 @@ Modes, each on the same ranks (rank 0 the GPU, 1 thread; the CPU ranks of ``thre
   last windows: a GPU rank's launch overhead is its a);
 * take: weighted, with ``fastest_alone: take`` (the fastest rank is given every particle
   when it alone would be faster than the mix);
+* try: weighted, with ``fastest_alone: try`` (the fastest rank is tried alone for a check
+  interval where its estimate is below try_factor times the mix's step, and keeps every
+  particle only if it measured faster alone);
 * period, imbalance, skin: weighted, with one trigger each after the first repartition
   (every 500 steps; lambda > 0.1 only; whenever the neighbour skin is used up).
 The ideal gain of weighting, from the rank speeds of the unweighted run (particles x steps
@@ -72,7 +75,8 @@ SKIN_D = 0.5            # the neighbour skin, in diameters
 THERMO_EVERY = 100
 # the stages of a repartition step that a step without one does not run
 REPARTITION_STAGES = ("rcb_migrate",)
-MODES = ("unweighted", "weighted", "affine", "static", "take", "period", "imbalance", "skin")
+MODES = ("unweighted", "weighted", "affine", "static", "take", "try", "period", "imbalance",
+         "skin")
 
 
 def diameter(cells: int) -> float:
@@ -159,7 +163,7 @@ def part_mix(work, args):
         res["repartitions"] = n_rep
         res["migrations"] = migration_costs(bal.get("migrations"))
         advice = bal.get("fastest_alone")
-        if advice and advice.get("taken"):
+        if advice and advice.get("taken") and advice.get("kept", True):
             res["rate_after_take"] = rate_after(run_dir / "log.txt",
                                                 advice["step"] + THERMO_EVERY)
         out[mode] = res
@@ -276,10 +280,17 @@ def report(res, args) -> str:
                                      f"{c['step']}: {100 * c['moved']:.2g} %; "
                                      f"{c['rank0_s']:.3f} s, {100 * c['rank0_s'] / loop:.2f} %"
                                      for c in costs))
-        after = m.get("take", {}).get("rate_after_take")
-        if after:
-            lines += ["", f"take, after the repartition that took every particle: "
-                      f"{after:.3e} particle-steps/s."]
+        for mode in ("take", "try"):
+            after = m.get(mode, {}).get("rate_after_take")
+            if after:
+                lines += ["", f"{mode}, after the repartition that took every particle: "
+                          f"{after:.3e} particle-steps/s."]
+            advice = m.get(mode, {}).get("balance", {}).get("fastest_alone") or {}
+            if "trial_step_s" in advice:
+                lines.append(f"{mode}: the trial alone from step {advice['step']} took "
+                             f"{1e3 * advice['trial_step_s']:.3g} ms a step against the mix's "
+                             f"{1e3 * advice['mix_step_s']:.3g} ms; "
+                             + ("kept." if advice["kept"] else "the mix restored."))
         if alone:
             best = max(r["rate"] for k, r in m.items() if isinstance(r, dict) and "rate" in r)
             fastest = max(alone.values())

@@ -603,13 +603,23 @@ class Repartition(Strict):
                     "fixed cost of a step's kernel calls, and shares chosen so that every "
                     "rank's a + b n is equal (falls back to proportional until the windows "
                     "differ enough in n to fit)")
-    fastest_alone: Literal["warn", "take", "off"] = Field(
+    fastest_alone: Literal["warn", "take", "try", "off"] = Field(
         default="warn",
         description="when the measured speeds say that one rank alone would run the whole "
                     "scene faster than the mix runs it (waits and exchanges included): warn "
                     "says so in the run's output and balance.json; take (weighted only) also "
                     "gives that rank every particle, the others none, from the next "
-                    "repartition on; off: neither")
+                    "repartition on; try (weighted only) gives it every particle for one "
+                    "check interval already where its estimate is below try_factor times the "
+                    "mix's step, measures its step alone, and keeps it alone only where that "
+                    "beats the mix's, else restores the mix (a GPU rank's speed grows with its "
+                    "share, which the estimate from a small share misses); off: none of these")
+    try_factor: Annotated[Real, Field(ge=1.0)] = Field(
+        default=8.0,
+        description="fastest_alone: try tries the fastest rank alone where its estimated step "
+                    "for every particle is below this many times the mix's measured step (a "
+                    "GPU rank's estimate from a seventh of a hopper's particles was 3.3-6 times "
+                    "its step alone on an H200, benchmarks/balance_flows.md)")
     cost_aware: Bool = Field(
         default=True, description="a repartition for lambda only where the time lost to "
                                   "imbalance since the last one, L_max - L_avg (s), scaled "

@@ -202,6 +202,10 @@ class DecideRepartition(Stage):
         self.wall_mark = None
         self.advised = False
         self.solo = None            # the rank given every particle (fastest_alone: take)
+        # fastest_alone: try: the rank tried alone, the mix's step before and the weights
+        # the mix would have had then (restored if the rank alone is slower)
+        self.trial = None
+        self.restore = self.restore_later = None
         ctx.advice = None
         state.repartition = False
 
@@ -277,6 +281,8 @@ class DecideRepartition(Stage):
             self.balanced = False
         if self.solo is not None:
             ctx.weights = np.where(np.arange(ctx.size) == self.solo, 1.0, 0.0)
+        elif self.restore is not None:       # a trial alone lost: the mix it interrupted
+            ctx.weights, self.restore = self.restore, None
         elif cfg.weighted:
             ctx.weights = self._weights(ctx, loads, gathered[:, 2] if affine else None,
                                         run_so_far)
@@ -284,7 +290,9 @@ class DecideRepartition(Stage):
         ctx.load_base = kernel_seconds(ctx.timers, self.clock, ctx.work, ctx.spin)
         ctx.load = 0.0
         self.since = step
-        self.wall_mark = (time.perf_counter(), step)
+        # the next window's wall clock starts at the next step: this step's migration, ghost
+        # rebuild and list build are the repartition's cost, no step of the new partition
+        self.wall_mark = None
         self.cost_mark = self._cost_clock(ctx)
         state.repartition = True
         state.rebuild = True
@@ -296,32 +304,75 @@ class DecideRepartition(Stage):
         every particle now. True where a repartition for it is due."""
         cfg = self.cfg
         steps = state.step - self.wall_mark[1]
-        if (cfg.fastest_alone == "off" or self.advised or self.clock == "work" or steps < 1
+        if (cfg.fastest_alone == "off" or self.clock == "work" or steps < 1
                 or state.step - self.since < cfg.check_every):
             return False
-        mix_step = float(gathered[:, 3].max()) / steps
+        step_s = float(gathered[:, 3].max()) / steps     # the present partition's wall step
+        if self.trial is not None:
+            return self._end_trial(state, ctx, step_s)
+        if self.advised:
+            return False
+        trying = cfg.fastest_alone == "try"
         found = fastest_alone(gathered[:, 2], gathered[:, 0], state.step - self.since,
-                              mix_step)
+                              step_s * (cfg.try_factor if trying else 1.0))
         if found is None:
             return False
         rank, alone = found
         self.advised = True
-        take = cfg.fastest_alone == "take" and cfg.weighted and state.step < ctx.last_step
+        # a trial needs the steps to measure the rank alone and to gain from it after
+        serves = (ctx.last_step - state.step > 2 * cfg.check_every if trying
+                  else state.step < ctx.last_step)
+        take = cfg.fastest_alone in ("take", "try") and cfg.weighted and serves
         n_total = int(gathered[:, 2].sum())
         ctx.advice = {"step": state.step, "rank": rank, "alone_step_s": alone,
-                      "mix_step_s": mix_step, "taken": take}
+                      "mix_step_s": step_s, "taken": take}
+        if take and trying:
+            ctx.advice["trial"] = True
+            # the weights this check would have given the mix, kept for its return
+            affine = cfg.cost_model == "affine"
+            self.restore_later = self._weights(ctx, gathered[:, 0],
+                                               gathered[:, 2] if affine else None,
+                                               state.step - self.since)
+            self.trial = {"rank": rank, "mix_step_s": step_s}
         if ctx.rank == 0 and ctx.echo is not None:
-            ctx.echo(f"parallel: at step {state.step:,} rank {rank} alone would take about "
-                     f"{alone * 1e3:.3g} ms a step for all {n_total:,} particles at its "
-                     f"measured speed; this mix of {ctx.size} ranks takes "
-                     f"{mix_step * 1e3:.3g} ms (waits and exchanges included). "
-                     + (f"Rank {rank} now holds every particle (parallel.repartition."
-                        "fastest_alone: take)." if take else
-                        f"Run the scene on rank {rank}'s device alone, or set "
-                        "parallel.repartition.fastest_alone: take."))
+            head = (f"parallel: at step {state.step:,} rank {rank} alone would take about "
+                    f"{alone * 1e3:.3g} ms a step for all {n_total:,} particles at its "
+                    f"measured speed; this mix of {ctx.size} ranks takes "
+                    f"{step_s * 1e3:.3g} ms (waits and exchanges included). ")
+            if take and trying:
+                tail = (f"Rank {rank} now holds every particle for {cfg.check_every} steps, "
+                        "to measure it alone (parallel.repartition.fastest_alone: try).")
+            elif take:
+                tail = (f"Rank {rank} now holds every particle (parallel.repartition."
+                        "fastest_alone: take).")
+            else:
+                tail = (f"Run the scene on rank {rank}'s device alone, or set "
+                        "parallel.repartition.fastest_alone: take.")
+            ctx.echo(head + tail)
         if take:
             self.solo = rank
         return take
+
+    def _end_trial(self, state, ctx, alone_step: float) -> bool:
+        """The trial of ``fastest_alone: try`` has run a check interval: the rank alone keeps
+        every particle where its measured wall step is at most the mix's before the trial
+        (the same gathered numbers on every rank, so the same answer); else the mix's
+        weights of the trial's start are restored. True where a repartition is due."""
+        trial, self.trial = self.trial, None
+        kept = alone_step <= trial["mix_step_s"]
+        ctx.advice.update({"trial_step_s": alone_step, "trial_end": state.step,
+                           "kept": kept})
+        if ctx.rank == 0 and ctx.echo is not None:
+            ctx.echo(f"parallel: at step {state.step:,} rank {trial['rank']} alone took "
+                     f"{alone_step * 1e3:.3g} ms a step against the mix's "
+                     f"{trial['mix_step_s'] * 1e3:.3g} ms: "
+                     + ("it keeps every particle." if kept else
+                        "the mix is restored, with the weights of the trial's start."))
+        if kept:
+            return False
+        self.solo = None
+        self.restore = self.restore_later
+        return True
 
     def _weights(self, ctx, loads, owned, steps):
         """The next weights: the affine cost model's where it can fit (the same samples on

@@ -240,6 +240,50 @@ def test_fastest_alone_take_moves_everything_to_the_fast_rank(tmp_path):
         assert a[k].tobytes() == b[k].tobytes(), k
 
 
+@pytest.mark.parametrize("slow, kept", [({2: 20.0}, True), ({0: 20.0, 1: 20.0}, False)],
+                         ids=["faster-alone", "slower-alone"])
+def test_fastest_alone_try_measures_the_rank_alone(tmp_path, slow, kept):
+    """``fastest_alone: try`` on real ranks. Three ranks, the third slowed 20x: the first
+    check (step 20) tries a fast rank alone, which then runs far faster than the mix's slow
+    step and keeps every particle. Two ranks both slowed 20x (sleeping, so their kernel time
+    dominates a step): either rank's estimate alone is twice the mix's step, within
+    try_factor (8), so one is tried; alone it takes about twice the mix's step, and at step 40 the mix is
+    restored (both ranks own particles again). Either way every rank decides alike, and the
+    run ends bit for bit where one rank's run ends (two migrations of nearly every particle
+    in the second case)."""
+    from mpirun import last_snapshot
+    from test_decomposition import SCENE
+
+    d = json.loads(json.dumps(SCENE))
+    d["parallel"] = {"repartition": {"period": 0, "check_every": 20, "first_check": 0,
+                                     "fastest_alone": "try"},
+                     "slow": slow}
+    scene = write_scene(tmp_path / "s.yaml", d)
+    n = 3 if kept else 2
+    res = mpiexec(n, "run", scene, "--out", tmp_path / "o", timeout=400)
+    assert res.returncode == 0, res.stderr[-3000:]
+    data = json.loads((tmp_path / "o" / "balance.json").read_text())
+    a = data["fastest_alone"]
+    assert a is not None and a["trial"] and a["step"] == 20 and a["trial_end"] == 40, a
+    assert a["kept"] == kept, a
+    owned, steps = data["owned"], [r["step"] for r in data["repartitions"]]
+    if kept:
+        assert owned[a["rank"]] == sum(owned) == 16 * 16 * 10, owned
+        assert a["trial_step_s"] < a["mix_step_s"] and steps == [20], (a, steps)
+    else:
+        assert min(owned) > 0 and sum(owned) == 16 * 16 * 10, owned
+        assert a["trial_step_s"] > a["mix_step_s"] and steps[:2] == [20, 40], (a, steps)
+        assert data["repartitions"][0]["weights"][a["rank"]] == 1.0
+        assert min(data["repartitions"][1]["weights"]) > 0.3
+    assert "to measure it alone" in res.stdout + res.stderr
+    one = write_scene(tmp_path / "one.yaml", {**d, "parallel": {}})
+    res1 = mpiexec(1, "run", one, "--out", tmp_path / "o1", "--quiet")
+    assert res1.returncode == 0, res1.stderr[-3000:]
+    x, y = last_snapshot(tmp_path / "o")[0], last_snapshot(tmp_path / "o1")[0]
+    for k in ("x", "v", "omega"):
+        assert x[k].tobytes() == y[k].tobytes(), k
+
+
 def test_pinned_ranks_hold_disjoint_cores(tmp_path):
     """``parallel.pin`` on two ranks of one thread each: the layout line names a core for
     each, the two different, and the run ends where the unpinned one does. Asking for one

@@ -225,11 +225,12 @@ def test_fastest_alone_extrapolates_each_ranks_measured_speed():
     assert fastest_alone(owned, loads, 0, 1.0) is None
 
 
-def _fastest(mode, per_step=(0.001, 0.04, 0.04, 0.04), steps=80):
+def _fastest(mode, per_step=(0.001, 0.04, 0.04, 0.04), steps=80, after=None):
     """DecideRepartition with ranks whose loads stay (per_step) whatever their shares, as
     ranks whose time is mostly fixed: the mix waits 0.04 s a step for the slow ranks, while
     rank 0 alone would take 4 x 0.001 = 0.004 s (ScriptedRanks: 1,000 particles each)."""
-    return _run_decisions({"first_check": 0, "fastest_alone": mode}, per_step, 0.0, steps)
+    return _run_decisions({"first_check": 0, "fastest_alone": mode}, per_step, 0.0, steps,
+                          after)
 
 
 def test_fastest_alone_take_gives_that_rank_everything_and_keeps_it():
@@ -256,3 +257,45 @@ def test_fastest_alone_warn_says_so_once_and_changes_nothing():
     assert ctx.advice["rank"] == 0 and not ctx.advice["taken"]
     assert len(said) == 1 and "fastest_alone: take" in said[0]
     assert ctx_off.advice is None and said_off == []
+
+
+def test_fastest_alone_try_keeps_a_rank_that_is_faster_alone():
+    """try: rank 0's estimate (4 ms) is below the mix's step (42 ms), so at the first check
+    (step 20) it is given every particle for a check interval; alone it takes 2 ms a step
+    (the scripted loads after: the wall clock runs as rank 0's 2 ms), below the mix's, so at
+    step 40 it keeps them and no repartition follows."""
+    ctx, repartitions, said = _fastest("try", steps=120, after=(0.002, 0.0, 0.0, 0.0))
+    assert repartitions == [(20, [1.0, 0.0, 0.0, 0.0])]
+    a = ctx.advice
+    assert a["trial"] and a["kept"] and a["trial_end"] == 40
+    # the trial's window starts at the step after the repartition: 19 steps, 20 of them
+    # on the scripted wall clock (which counts the repartition step)
+    assert a["trial_step_s"] == 20 * 0.002 / 19
+    assert len(said) == 2 and "for 20 steps" in said[0] and "keeps every particle" in said[1]
+
+
+def test_fastest_alone_try_restores_the_mix_where_the_rank_alone_is_slower():
+    """try on equal ranks (10 ms a step each): rank 0's estimate alone, 40 ms, is below
+    try_factor (8) times the mix's 10.5 ms, so it is tried at step 20; alone it takes 50 ms
+    a step, slower than the mix, so at step 40 the weights of the trial's start (equal, from
+    equal loads) come back, by a repartition there."""
+    ctx, repartitions, said = _fastest("try", per_step=(0.01,) * 4, steps=120,
+                                       after=(0.05, 0.0, 0.0, 0.0))
+    assert repartitions[:2] == [(20, [1.0, 0.0, 0.0, 0.0]), (40, [0.25] * 4)]
+    a = ctx.advice
+    assert a["trial"] and not a["kept"] and a["trial_step_s"] == 20 * 0.05 / 19
+    assert "the mix is restored" in said[1]
+
+
+def test_fastest_alone_try_needs_steps_to_measure_and_gain():
+    """A trial needs more than two check intervals left (to measure the rank alone and to
+    gain from it): with 50 steps, at step 20 only 30 are left, and the finding is only
+    said, the weights following the lambda rule as with warn; with try_factor 1 the equal
+    ranks are not tried at all (40 ms against 10.5 ms)."""
+    ctx, repartitions, said = _fastest("try", steps=50)
+    _, warned, _ = _fastest("warn", steps=50)
+    assert not ctx.advice["taken"] and repartitions == warned and len(said) == 1
+    assert repartitions[0][1] != [1.0, 0.0, 0.0, 0.0]
+    ctx, repartitions, said = _run_decisions(
+        {"first_check": 0, "fastest_alone": "try", "try_factor": 1.0}, (0.01,) * 4, 0.0, 120)
+    assert ctx.advice is None and said == []
