@@ -301,7 +301,9 @@ class DecideRepartition(Stage):
         """Whether the mix is slower than its fastest rank alone would be (on the gathered
         loads, particles and wall seconds, the same on every rank, so the same answer):
         said once, on rank 0; with ``fastest_alone: take`` (weighted) that rank is given
-        every particle now. True where a repartition for it is due."""
+        every particle now; with ``try`` it is given them for a check interval already where
+        its estimate is within ``try_factor`` of the mix's step, and the check after that
+        ends the trial (:meth:`_end_trial`). True where a repartition for it is due."""
         cfg = self.cfg
         steps = state.step - self.wall_mark[1]
         if (cfg.fastest_alone == "off" or self.clock == "work" or steps < 1
