@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from .. import compile_clock
 from ..parallel.balance import (affine_weights, fastest_alone, imbalance, imbalance_due,
                                 new_weights)
 from ..pipeline import Stage, Trigger
@@ -216,7 +217,7 @@ class DecideRepartition(Stage):
     def run(self, state, ctx):
         cfg, step = self.cfg, state.step
         if self.wall_mark is None:
-            self.wall_mark = (time.perf_counter(), step)
+            self.wall_mark = (time.perf_counter(), step, compile_clock.clock().seconds)
         if self.local_cost is None:
             prime = ctx.prime_cpu_seconds if self.clock == "cpu" else ctx.prime_seconds
             self.local_cost = sum(prime.get(k, 0.0) for k in REPARTITION_KEYS)
@@ -237,8 +238,11 @@ class DecideRepartition(Stage):
         if not (due_period or due_rebuild or step % cfg.check_every == 0 or early):
             return
         affine = cfg.weighted and cfg.cost_model == "affine"
+        # the wall seconds of the window, and this rank's compilation inside it (a rank
+        # that has just taken every particle may compile kernels of its new sizes)
         own = (ctx.load, self.local_cost, float(state.particles.n_owned),
-               time.perf_counter() - self.wall_mark[0])
+               time.perf_counter() - self.wall_mark[0],
+               compile_clock.clock().seconds - self.wall_mark[2])
         gathered = np.array(ctx.comm.allgather(own))
         loads = gathered[:, 0]
         solo_now = self._fastest_alone(state, ctx, gathered)
@@ -309,7 +313,9 @@ class DecideRepartition(Stage):
         if (cfg.fastest_alone == "off" or self.clock == "work" or steps < 1
                 or state.step - self.since < cfg.check_every):
             return False
-        step_s = float(gathered[:, 3].max()) / steps     # the present partition's wall step
+        # the present partition's wall step; the ranks move in step, so one rank's
+        # compilation is every rank's wait: the longest is no step's work
+        step_s = max(float(gathered[:, 3].max() - gathered[:, 4].max()), 0.0) / steps
         if self.trial is not None:
             return self._end_trial(state, ctx, step_s)
         if self.advised:
@@ -489,8 +495,6 @@ class GhostExchange(Stage):
         self.exchanger.warm(state.particles)
 
     def run(self, state, ctx):
-        from .. import compile_clock
-
         d = state.device
         t0, k0 = time.perf_counter(), compile_clock.clock().seconds
         if d is None:

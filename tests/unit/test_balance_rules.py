@@ -2,6 +2,7 @@
 (exact arithmetic on chosen numbers, so every comparison is exact)."""
 
 import numpy as np
+import pytest
 
 from demflow.parallel.balance import (affine_fit, affine_shares, affine_weights,
                                       fastest_alone, imbalance, imbalance_due, new_weights)
@@ -99,26 +100,29 @@ def test_imbalance_trigger_waits_for_steps_that_repay_it():
 
 
 class ScriptedRanks:
-    """Four ranks' gathered (load, cost, particles, wall seconds) as a function of the step:
-    since the last repartition (``since``) rank i's load has grown by ``per_step[i]`` s a
-    step, every rank reports ``cost`` s as its repartition cost and holds 1,000 particles,
-    and the wall clock has run as the slowest rank's load (the others wait for it). Only the
-    decision is under test here; the collective itself is tested under mpiexec."""
+    """Four ranks' gathered (load, cost, particles, wall seconds, compilation seconds) as a
+    function of the step: since the last repartition (``since``) rank i's load has grown by
+    ``per_step[i]`` s a step, every rank reports ``cost`` s as its repartition cost and holds
+    1,000 particles, and the wall clock has run as the slowest rank's load (the others wait
+    for it) plus ``compiled`` s of compilation. Only the decision is under test here; the
+    collective itself is tested under mpiexec."""
 
     def __init__(self, state, per_step, cost):
         self.state, self.per_step, self.cost, self.since = state, per_step, cost, 0
+        self.compiled = 0.0       # each rank's compilation in the window (s), on the wall too
 
     def allgather(self, _own):
         steps = self.state.step - self.since
-        return [(steps * p, self.cost, 1000.0, steps * max(self.per_step))
-                for p in self.per_step]
+        wall = steps * max(self.per_step) + self.compiled
+        return [(steps * p, self.cost, 1000.0, wall, self.compiled) for p in self.per_step]
 
 
-def _run_decisions(repartition, per_step, cost, steps, after=None):
+def _run_decisions(repartition, per_step, cost, steps, after=None, compiled_after=0.0):
     """Run DecideRepartition alone for ``steps`` steps on ScriptedRanks (check_every 20, no
     period, unless ``repartition`` says otherwise), the loads growing by ``per_step`` a step
-    until the first repartition and by ``after`` (if given) from there; return the context,
-    the (step, weights) of each repartition and what the run said."""
+    until the first repartition and by ``after`` (if given) from there, with
+    ``compiled_after`` s of compilation in each window after one; return the context, the
+    (step, weights) of each repartition and what the run said."""
     from types import SimpleNamespace
 
     from demflow.config.schema import Parallel
@@ -145,6 +149,7 @@ def _run_decisions(repartition, per_step, cost, steps, after=None):
             repartitions.append((step, ctx.weights.tolist()))
             if after is not None:
                 ctx.comm.per_step = list(after)
+            ctx.comm.compiled = compiled_after
             ctx.comm.since = step
     return ctx, repartitions, said
 
@@ -225,12 +230,13 @@ def test_fastest_alone_extrapolates_each_ranks_measured_speed():
     assert fastest_alone(owned, loads, 0, 1.0) is None
 
 
-def _fastest(mode, per_step=(0.001, 0.04, 0.04, 0.04), steps=80, after=None):
+def _fastest(mode, per_step=(0.001, 0.04, 0.04, 0.04), steps=80, after=None,
+             compiled_after=0.0):
     """DecideRepartition with ranks whose loads stay (per_step) whatever their shares, as
     ranks whose time is mostly fixed: the mix waits 0.04 s a step for the slow ranks, while
     rank 0 alone would take 4 x 0.001 = 0.004 s (ScriptedRanks: 1,000 particles each)."""
     return _run_decisions({"first_check": 0, "fastest_alone": mode}, per_step, 0.0, steps,
-                          after)
+                          after, compiled_after)
 
 
 def test_fastest_alone_take_gives_that_rank_everything_and_keeps_it():
@@ -299,3 +305,16 @@ def test_fastest_alone_try_needs_steps_to_measure_and_gain():
     ctx, repartitions, said = _run_decisions(
         {"first_check": 0, "fastest_alone": "try", "try_factor": 1.0}, (0.01,) * 4, 0.0, 120)
     assert ctx.advice is None and said == []
+
+
+def test_fastest_alone_try_leaves_compilation_out_of_the_trial():
+    """A rank that has just taken every particle may compile kernels for its new sizes (a
+    GPU rank compiled 0.2-0.3 s of them in the hopper's take): 1 s of compilation in the
+    trial's window would make its 2 ms steps look like (0.04 + 1) / 19 = 55 ms, above the
+    mix's 42 ms; without it the trial keeps the rank alone, at 20 x 0.002 / 19 s a step."""
+    ctx, repartitions, said = _fastest("try", steps=120, after=(0.002, 0.0, 0.0, 0.0),
+                                       compiled_after=1.0)
+    assert repartitions == [(20, [1.0, 0.0, 0.0, 0.0])]
+    # (0.04 + 1.0) - 1.0 rounds: equal to 1e-12
+    assert ctx.advice["kept"]
+    assert ctx.advice["trial_step_s"] == pytest.approx(20 * 0.002 / 19, rel=1e-12)
