@@ -247,10 +247,10 @@ def test_fastest_alone_try_measures_the_rank_alone(tmp_path, slow, kept):
     check (step 20) tries a fast rank alone, which then runs far faster than the mix's slow
     step and keeps every particle. Two ranks both slowed 20x (sleeping, so their kernel time
     dominates a step): either rank's estimate alone is twice the mix's step, within
-    try_factor (8), so one is tried; alone it takes about twice the mix's step, and at step 40 the mix is
-    restored (both ranks own particles again). Either way every rank decides alike, and the
-    run ends bit for bit where one rank's run ends (two migrations of nearly every particle
-    in the second case)."""
+    try_factor (8), so one is tried; alone it takes about twice the mix's step, and at step
+    40 the mix is restored (both ranks own particles again). Either way every rank decides
+    alike, and the run ends bit for bit where one rank's run ends (two migrations of nearly
+    every particle in the second case)."""
     from mpirun import last_snapshot
     from test_decomposition import SCENE
 
