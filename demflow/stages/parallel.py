@@ -204,9 +204,9 @@ class DecideRepartition(Stage):
         self.advised = False
         self.solo = None            # the rank given every particle (fastest_alone: take)
         # fastest_alone: try: the rank tried alone, the mix's step before and the weights
-        # the mix would have had then (restored if the rank alone is slower)
+        # the mix would have had then; those weights, to restore, where the trial lost
         self.trial = None
-        self.restore = self.restore_later = None
+        self.restore = None
         ctx.advice = None
         state.repartition = False
 
@@ -338,10 +338,9 @@ class DecideRepartition(Stage):
             ctx.advice["trial"] = True
             # the weights this check would have given the mix, kept for its return
             affine = cfg.cost_model == "affine"
-            self.restore_later = self._weights(ctx, gathered[:, 0],
-                                               gathered[:, 2] if affine else None,
-                                               state.step - self.since)
-            self.trial = {"rank": rank, "mix_step_s": step_s}
+            weights = self._weights(ctx, gathered[:, 0], gathered[:, 2] if affine else None,
+                                    state.step - self.since)
+            self.trial = {"rank": rank, "mix_step_s": step_s, "weights": weights}
         if ctx.rank == 0 and ctx.echo is not None:
             head = (f"parallel: at step {state.step:,} rank {rank} alone would take about "
                     f"{alone * 1e3:.3g} ms a step for all {n_total:,} particles at its "
@@ -379,7 +378,7 @@ class DecideRepartition(Stage):
         if kept:
             return False
         self.solo = None
-        self.restore = self.restore_later
+        self.restore = trial["weights"]
         return True
 
     def _weights(self, ctx, loads, owned, steps):

@@ -363,21 +363,13 @@ def case_mesh_candidates():
     from numba import cuda
 
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "kernels"))
-    from test_mesh_search import brute_force, tube
+    from test_mesh_search import brute_force, centres_around, resting_and_moving_meshes
 
-    from demflow.geometry.mesh import MeshSet
-    from demflow.geometry.motion import RigidMotion
     from demflow.stages.cuda import DeviceMeshSearch
 
-    plate = tube(0.05, 0.04, 24, 3)
-    drum = tube(0.03, 0.06, 32, 4) + [0.1, 0.0, 0.0]
-    axis = np.array([0.3, 0.4, 0.866]) / np.linalg.norm([0.3, 0.4, 0.866])
-    motion = RigidMotion(np.array([0.01, -0.02, 0.005]), 3.1, axis, np.array([0.1, 0.0, 0.03]))
-    mesh = MeshSet([(plate, None), (drum, motion)], ["plate", "drum"])
-    rng = np.random.default_rng(4)
+    mesh = resting_and_moving_meshes()
     n = 1500
-    x = rng.uniform([-0.09, -0.09, -0.05], [0.19, 0.09, 0.12], size=(n, 3))
-    radius = rng.uniform(0.001, 0.004, size=n)
+    x, radius = centres_around(n)
     reach = 0.002
     pad = float(radius.max()) + reach
     search = DeviceMeshSearch()

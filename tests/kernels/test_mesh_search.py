@@ -35,20 +35,29 @@ def brute_force(mesh, x, radius, reach):
     return rows
 
 
-@pytest.mark.parametrize("t", [0.0, 0.37, 2.9])
-def test_candidates_equal_brute_force_for_resting_and_moving_meshes(t):
+def resting_and_moving_meshes() -> MeshSet:
+    """A tube at rest beside a tube turning about a tilted axis and drifting."""
     plate = tube(0.05, 0.04, 24, 3)                    # at rest
     drum = tube(0.03, 0.06, 32, 4) + [0.1, 0.0, 0.0]   # turning about a tilted axis, drifting
     motion = RigidMotion(np.array([0.01, -0.02, 0.005]), 3.1,
                          np.array([0.3, 0.4, 0.866]) / np.linalg.norm([0.3, 0.4, 0.866]),
                          np.array([0.1, 0.0, 0.03]))
-    mesh = MeshSet([(plate, None), (drum, motion)], ["plate", "drum"])
-    mesh.pose(t)
+    return MeshSet([(plate, None), (drum, motion)], ["plate", "drum"])
+
+
+def centres_around(n: int):
+    """(x (n, 3), radius (n,)) m: centres around both meshes and well outside them."""
     rng = np.random.default_rng(4)
-    n = 3000
-    # centres around both meshes and well outside them
     x = rng.uniform([-0.09, -0.09, -0.05], [0.19, 0.09, 0.12], size=(n, 3))
-    radius = rng.uniform(0.001, 0.004, size=n)
+    return x, rng.uniform(0.001, 0.004, size=n)
+
+
+@pytest.mark.parametrize("t", [0.0, 0.37, 2.9])
+def test_candidates_equal_brute_force_for_resting_and_moving_meshes(t):
+    mesh = resting_and_moving_meshes()
+    mesh.pose(t)
+    n = 3000
+    x, radius = centres_around(n)
     reach = 0.002
     pad = float(radius.max()) + reach
     offsets, tris = mesh.candidates(n, x, radius, reach, pad)

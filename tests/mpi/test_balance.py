@@ -206,6 +206,19 @@ def test_more_ranks_than_occupied_regions(tmp_path):
         assert snaps[1][0][k].tobytes() == snaps[4][0][k].tobytes()
 
 
+def assert_ends_as_one_rank(tmp_path, d, out):
+    """The scene ``d`` run on one rank (no parallel settings) ends bit for bit where the
+    run in ``out`` ended."""
+    from mpirun import last_snapshot
+
+    one = write_scene(tmp_path / "one.yaml", {**d, "parallel": {}})
+    res1 = mpiexec(1, "run", one, "--out", tmp_path / "o1", "--quiet")
+    assert res1.returncode == 0, res1.stderr[-3000:]
+    a, b = last_snapshot(out)[0], last_snapshot(tmp_path / "o1")[0]
+    for k in ("x", "v", "omega"):
+        assert a[k].tobytes() == b[k].tobytes(), k
+
+
 def test_fastest_alone_take_moves_everything_to_the_fast_rank(tmp_path):
     """Three real ranks, the third slowed 20x (sleeping): the mix's step lasts the slow
     rank's, several times what either fast rank would take alone for every particle. With
@@ -213,7 +226,6 @@ def test_fastest_alone_take_moves_everything_to_the_fast_rank(tmp_path):
     one fast rank owns every particle, the others none; the run ends bit for bit where one
     rank's run ends (decomposition invariance with empty ranks). The period's repartitions
     after it, which could move nothing, are not made."""
-    from mpirun import last_snapshot
     from test_decomposition import SCENE
 
     d = json.loads(json.dumps(SCENE))
@@ -232,12 +244,7 @@ def test_fastest_alone_take_moves_everything_to_the_fast_rank(tmp_path):
     # the period's repartitions (steps 100, 200, 300) would move nothing: none is made
     assert [r["step"] for r in data["repartitions"]] == [20], data["repartitions"]
     assert f"rank {advice['rank']} alone would take" in res.stdout + res.stderr
-    one = write_scene(tmp_path / "one.yaml", {**d, "parallel": {}})
-    res1 = mpiexec(1, "run", one, "--out", tmp_path / "o1", "--quiet")
-    assert res1.returncode == 0, res1.stderr[-3000:]
-    a, b = last_snapshot(tmp_path / "o3")[0], last_snapshot(tmp_path / "o1")[0]
-    for k in ("x", "v", "omega"):
-        assert a[k].tobytes() == b[k].tobytes(), k
+    assert_ends_as_one_rank(tmp_path, d, tmp_path / "o3")
 
 
 @pytest.mark.parametrize("slow, kept", [({2: 20.0}, True), ({0: 20.0, 1: 20.0}, False)],
@@ -251,7 +258,6 @@ def test_fastest_alone_try_measures_the_rank_alone(tmp_path, slow, kept):
     40 the mix is restored (both ranks own particles again). Either way every rank decides
     alike, and the run ends bit for bit where one rank's run ends (two migrations of nearly
     every particle in the second case)."""
-    from mpirun import last_snapshot
     from test_decomposition import SCENE
 
     d = json.loads(json.dumps(SCENE))
@@ -276,12 +282,7 @@ def test_fastest_alone_try_measures_the_rank_alone(tmp_path, slow, kept):
         assert data["repartitions"][0]["weights"][a["rank"]] == 1.0
         assert min(data["repartitions"][1]["weights"]) > 0.3
     assert "to measure it alone" in res.stdout + res.stderr
-    one = write_scene(tmp_path / "one.yaml", {**d, "parallel": {}})
-    res1 = mpiexec(1, "run", one, "--out", tmp_path / "o1", "--quiet")
-    assert res1.returncode == 0, res1.stderr[-3000:]
-    x, y = last_snapshot(tmp_path / "o")[0], last_snapshot(tmp_path / "o1")[0]
-    for k in ("x", "v", "omega"):
-        assert x[k].tobytes() == y[k].tobytes(), k
+    assert_ends_as_one_rank(tmp_path, d, tmp_path / "o")
 
 
 def test_pinned_ranks_hold_disjoint_cores(tmp_path):
