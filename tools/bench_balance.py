@@ -213,8 +213,8 @@ def main():
     print(text)
 
 
-def _wait_note(ranks, wait):
-    cores = os.cpu_count() or 1
+def _wait_note(ranks, wait, cores=None):
+    cores = cores or os.cpu_count() or 1
     where = (f"{ranks} single-threaded ranks share {cores} cores here" if ranks > cores else
              "one core per rank")
     how = ("slowed ranks spin (`slow_wait: spin`): they hold their core as a slower rank "

@@ -45,6 +45,7 @@ from benchinfo import ROOT, command_line, header, loop_rate  # noqa: E402
 
 WORK = ROOT / "out" / "balance_flows"
 SPEEDS = bench_balance.SPEEDS
+MODES = ("weighted", "affine", "unweighted", "static")
 
 
 def settle(ratio: float) -> Path:
@@ -126,52 +127,78 @@ def main():
     ap.add_argument("--time", type=float, default=0.4, help="discharge time (s)")
     ap.add_argument("--ratio", type=float, default=8.5, help="orifice / mean diameter")
     ap.add_argument("--out", default=str(ROOT / "benchmarks"))
+    ap.add_argument("--from-json", metavar="RUNS",
+                    help="write the report and plot of an earlier run's balance_flows_runs.json "
+                         "(measured on another machine, say) instead of running")
     args = ap.parse_args()
     dest = Path(args.out)
     dest.mkdir(parents=True, exist_ok=True)
+    if args.from_json:
+        runs = json.loads(Path(args.from_json).read_text())
+    else:
+        runs = measure(args)
+        (dest / "balance_flows_runs.json").write_text(json.dumps(runs, indent=1))
+    report(runs, dest)
+
+
+def measure(args) -> dict:
+    """Every mode's runs, ``--pairs`` times in turn, and one rank alone after each round."""
     bed = settle(args.ratio)
     with h5py.File(bed) as f:
         n = int(f["radius"].shape[0])
     slow = {i: 1.0 / s for i, s in enumerate(SPEEDS) if s < 1.0}
     wait = bench_balance.slow_wait_for(len(SPEEDS), "auto")
-    modes = ("weighted", "affine", "unweighted", "static")
-    times = {m: [] for m in modes}
+    times = {m: [] for m in MODES}
     logs = {}
     t_alone = []
     for _ in range(args.pairs):
-        for m in modes:
+        for m in MODES:
             d = discharge(args.ratio, bed, args.time, m, slow, wait)
             t, _, logs[m] = bench_balance.run(len(SPEEDS), d, f"flows_{m}")
             times[m].append(t)
             print(f"{m}: {t:.2f} s", flush=True)
         t_alone.append(alone(discharge(args.ratio, bed, args.time)))
         print(f"one rank alone: {t_alone[-1]:.2f} s", flush=True)
+    return {"header": header(command_line()), "cores": os.cpu_count(), "ratio": args.ratio,
+            "time_s": args.time, "times": times, "alone": t_alone, "logs": logs,
+            "particles": n, "steps": int(round(args.time / bench_beverloo.DT)),
+            "slow_wait": wait, "measured_speeds": measured_speeds(logs["weighted"], n)}
+
+
+def report(runs: dict, dest: Path) -> None:
+    """balance_flows.md (and the plot, where matplotlib is installed) from the runs."""
+    times, logs, n = runs["times"], runs["logs"], runs["particles"]
+    wait = runs["slow_wait"]
+    # the runs' own machine (files written before these keys: this script's defaults)
+    runs.setdefault("ratio", 8.5)
+    runs.setdefault("time_s", runs["steps"] * bench_beverloo.DT)
+    runs.setdefault("cores", os.cpu_count())
+    runs.setdefault("header", "- machine: not recorded")
     med = {m: statistics.median(v) for m, v in times.items()}
     ideal = bench_balance.ideal_gain(SPEEDS)
     achieved = 1.0 - med["weighted"] / med["unweighted"]
     affine = 1.0 - med["affine"] / med["unweighted"]
-    steps = int(round(args.time / bench_beverloo.DT))
-    speeds = measured_speeds(logs["weighted"], n)
-    runs = {"times": times, "alone": t_alone, "logs": logs, "ideal_gain": ideal,
-            "achieved_gain": achieved, "affine_gain": affine, "measured_speeds": speeds,
-            "particles": n,
-            "steps": steps, "slow_wait": wait}
-    (dest / "balance_flows_runs.json").write_text(json.dumps(runs, indent=1))
-    bench_balance.plot({m: logs[m] for m in ("weighted", "affine", "unweighted")},
-                       dest / "balance_flows.png",
-                       title=f"silo discharge (D = {args.ratio:g} d, {n:,} spheres), 4 emulated "
-                             "ranks of speeds (1, 1, 0.5, 0.25)")
+    runs.update(ideal_gain=ideal, achieved_gain=achieved, affine_gain=affine)
+    try:
+        bench_balance.plot({m: logs[m] for m in ("weighted", "affine", "unweighted")},
+                           dest / "balance_flows.png",
+                           title=f"silo discharge (D = {runs['ratio']:g} d, {n:,} spheres), 4 "
+                                 "emulated ranks of speeds (1, 1, 0.5, 0.25)")
+        figure = ["![lambda, weights and loads](balance_flows.png)"]
+    except ImportError:      # a machine without matplotlib: plot with --from-json elsewhere
+        print("matplotlib is not installed: no balance_flows.png", file=sys.stderr)
+        figure = []
     lines = ["# The balancer where the load moves: silo discharge on unequal ranks", "",
-             header(command_line()), "",
+             runs["header"], "",
              " ".join(" ".join(__doc__.split("\n\n")[2:5]).split()), "",
-             f"{n:,} spheres, {steps:,} steps ({args.time:g} s of discharge), 4 ranks of 1 "
-             f"thread on {os.cpu_count()} cores, slowed ranks {wait}.", "",
+             f"{n:,} spheres, {runs['steps']:,} steps ({runs['time_s']:g} s of discharge), 4 "
+             f"ranks of 1 thread on {runs['cores']} cores, slowed ranks {wait}.", "",
              "| mode | loop time (median) | runs |", "|---|---|---|"]
-    for m in modes:
+    for m in MODES:
         lines.append(f"| {m} | {med[m]:.2f} s | "
                      + ", ".join(f"{t:.2f}" for t in times[m]) + " |")
-    lines.append(f"| one rank alone (speed 1, own core) | {statistics.median(t_alone):.2f} s | "
-                 + ", ".join(f"{t:.2f}" for t in t_alone) + " |")
+    lines.append(f"| one rank alone (speed 1, own core) | {statistics.median(runs['alone']):.2f}"
+                 " s | " + ", ".join(f"{t:.2f}" for t in runs["alone"]) + " |")
     lines += ["", f"Time saved by weighting: {100 * achieved:.1f} %; ideal from the speeds "
               f"{100 * ideal:.1f} %; achieved / ideal = {achieved / ideal:.2f} (target 0.9); "
               f"with the affine cost model {100 * affine:.1f} %, achieved / ideal = "
@@ -179,15 +206,15 @@ def main():
               f"Static partition against weighted: {med['static'] / med['weighted']:.2f}x the "
               "time.", "",
               "Rank speeds measured at the first repartition (relative to the fastest): "
-              + ", ".join(f"{s:.2f}" for s in speeds) + f" (nominal {SPEEDS}).", "",
+              + ", ".join(f"{s:.2f}" for s in runs["measured_speeds"])
+              + f" (nominal {SPEEDS}).", "",
               "Repartitions of the weighted run (step: lambda):"
               + "".join(f" {r['step']}: {r['lambda']:.3f};" for r in
                         logs["weighted"]["repartitions"]), "",
               "Repartitions of the affine run (step: lambda, slowest rank's weight):"
               + "".join(f" {r['step']}: {r['lambda']:.3f}, {r['weights'][-1]:.3f};" for r in
                         logs["affine"]["repartitions"]), "",
-              bench_balance._wait_note(len(SPEEDS), wait), "",
-              "![lambda, weights and loads](balance_flows.png)", ""]
+              bench_balance._wait_note(len(SPEEDS), wait, runs["cores"]), ""] + figure + [""]
     (dest / "balance_flows.md").write_text("\n".join(lines))
     print("\n".join(lines))
 
