@@ -1,11 +1,14 @@
 """Migration of particles and their contact history at repartitioning.
 
 One ``Alltoallv`` carries, for each destination, the packed rows of the leaving particles
-followed by their history entries (owner id, partner id, tangential spring); the particles
-that stay are only compacted where they live (host or device). Afterwards the received
-history is laid out as the "previous" neighbour list of the new owned set, so that the
-rebuild that follows remaps it by partner id exactly as on a single rank. The global
-count and the id checksum are verified; a mismatch stops the run.
+followed by their history entries (the owner's place among the rows sent there, partner
+id, tangential spring); the particles that stay are only compacted where they live (host or
+device). Afterwards the history is laid out as the "previous" neighbour list of the new
+owned set, so that the rebuild that follows remaps it by partner id exactly as on a single
+rank. Each entry's new row follows from where its owner lands (a staying row keeps its
+order, an arrival follows its source's block), with no search by id: a GPU rank that takes
+most particles holds millions of entries. The global count and the id checksum are
+verified; a mismatch stops the run.
 """
 
 from __future__ import annotations
@@ -17,7 +20,9 @@ from ..state import NeighbourList, Particles
 from .comm import id_checksum, verify_checksum
 from .ghosts import _displ
 
-HISTORY_WIDTH = 5   # owner gid, partner gid, spring (3)
+# history rows: owner (its id in a checkpoint; in a migration its place among the rows sent),
+# partner id, spring (3)
+HISTORY_WIDTH = 5
 
 
 def stored_springs(nl: NeighbourList | None):
@@ -49,18 +54,20 @@ def migrate(comm, rows, springs, dest: np.ndarray, history: bool, step: int,
     order = leave[np.argsort(dest[leave], kind="stable")]
     counts = np.bincount(dest[leave], minlength=size)
     owner, partner, spring = springs if history else (np.zeros(0, np.int64),) * 3
-    hist = np.zeros((len(owner), HISTORY_WIDTH))
-    if len(owner):
-        hist[:, 0] = gid[owner]
-        hist[:, 1] = partner
-        hist[:, 2:] = spring
     h_dest = dest[owner]
-    h_leave = np.nonzero(h_dest != rank)[0]
+    h_stays = h_dest == rank
+    h_leave = np.nonzero(~h_stays)[0]
     h_order = h_leave[np.argsort(h_dest[h_leave], kind="stable")]
     h_counts = np.bincount(h_dest[h_leave], minlength=size)
-    hist_stay = hist[h_dest == rank]
+    # each leaving row's place in its destination's block, which the receiver adds to the
+    # block's first row (blocks in dest order, rows in row order within each)
+    slot = np.zeros(len(dest), dtype=np.int64)
+    slot[order] = np.arange(len(order)) - np.repeat(_displ(counts), counts)
+    hist = np.empty((len(h_order), HISTORY_WIDTH))
+    hist[:, 0] = slot[owner[h_order]]
+    hist[:, 1] = partner[h_order]
+    hist[:, 2:] = spring[h_order]
     packed = rows.pack(order, names)
-    hist = hist[h_order]
     # one buffer: per destination its rows, then its history entries
     send_sizes = counts * width + h_counts * HISTORY_WIDTH
     chunks = []
@@ -78,23 +85,39 @@ def migrate(comm, rows, springs, dest: np.ndarray, history: bool, step: int,
     recvbuf = np.empty(int(recv_sizes.sum()))
     comm.Alltoallv([sendbuf, (send_sizes, _displ(send_sizes)), MPI.DOUBLE],
                    [recvbuf, (recv_sizes, _displ(recv_sizes)), MPI.DOUBLE])
-    new_rows, new_hist = [], [hist_stay]
-    pos = 0
+    keep = np.nonzero(stays)[0]
+    # the staying rows keep their order: old row -> new row
+    if len(keep) == len(dest):
+        h_row, h_partner, h_spring = [owner], [partner], [spring]
+    else:
+        new_row = np.cumsum(stays) - 1
+        h_row, h_partner, h_spring = [new_row[owner[h_stays]]], [partner[h_stays]], \
+            [spring[h_stays]]
+    n_new = len(keep) + int(recv_meta[:, 0].sum())
+    rows.compact(keep, n_new)
+    # each source's rows go into place from the receive buffer (no joined copy of them)
+    pos, first = 0, len(keep)
     for q in range(size):
         k, h = recv_meta[q]
-        new_rows.append(recvbuf[pos:pos + k * width].reshape(k, width))
+        rows.unpack_into(recvbuf[pos:pos + k * width].reshape(k, width), first, names)
         pos += k * width
-        new_hist.append(recvbuf[pos:pos + h * HISTORY_WIDTH].reshape(h, HISTORY_WIDTH))
+        block = recvbuf[pos:pos + h * HISTORY_WIDTH].reshape(h, HISTORY_WIDTH)
+        h_row.append(first + block[:, 0].astype(np.int64))
+        h_partner.append(block[:, 1].astype(np.int64))
+        h_spring.append(block[:, 2:])
         pos += h * HISTORY_WIDTH
-    rows_in = np.concatenate(new_rows) if new_rows else np.zeros((0, width))
-    hist_in = np.concatenate(new_hist)
-    keep = np.nonzero(stays)[0]
-    n_new = len(keep) + rows_in.shape[0]
-    rows.compact(keep, n_new)
-    rows.unpack_into(rows_in, len(keep), names)
+        first += k
     gid = rows.owned("gid")
     verify_checksum(comm, gid, before, "migration", step)
-    return history_as_list(gid, rows.real, hist_in, history, skin)
+    if not history:
+        return NeighbourList.empty(n_new, rows.real, history, skin)
+    return history_of_rows(n_new, rows.real, _joined(h_row), _joined(h_partner),
+                           _joined(h_spring), history, skin)
+
+
+def _joined(parts: list) -> np.ndarray:
+    """One array of the parts (the only part itself, uncopied)."""
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
 def migration_costs(migrations) -> list:
@@ -115,16 +138,22 @@ def migration_costs(migrations) -> list:
 
 def history_as_list(gid: np.ndarray, real, hist: np.ndarray, history: bool,
                     skin: float) -> NeighbourList:
-    """History rows (owner id, partner id, spring) as the list of the owned rows whose ids
-    are ``gid``: each row's entries sorted by partner id, as a rebuild's remap expects."""
-    n = len(gid)
+    """History rows (owner id, partner id, spring), as a checkpoint stores them, as the list
+    of the owned rows whose ids are ``gid``."""
     if not history or hist.shape[0] == 0:
-        return NeighbourList.empty(n, real, history, skin)
-    owner_gid = hist[:, 0].astype(np.int64)
-    partner = hist[:, 1].astype(np.int64)
+        return NeighbourList.empty(len(gid), real, history, skin)
     by_gid = np.argsort(gid)
-    row = by_gid[np.searchsorted(gid, owner_gid, sorter=by_gid)]
-    spring = hist[:, 2:]
+    row = by_gid[np.searchsorted(gid, hist[:, 0].astype(np.int64), sorter=by_gid)]
+    return history_of_rows(len(gid), real, row, hist[:, 1].astype(np.int64), hist[:, 2:],
+                           history, skin)
+
+
+def history_of_rows(n: int, real, row: np.ndarray, partner: np.ndarray, spring: np.ndarray,
+                    history: bool, skin: float) -> NeighbourList:
+    """History entries (owner row, partner id, spring) as the list of ``n`` owned rows:
+    each row's entries sorted by partner id, as a rebuild's remap expects."""
+    if not history or len(row) == 0:
+        return NeighbourList.empty(n, real, history, skin)
     # the staying rows keep their order and their history comes first, then each source's
     # arrivals in its row order: the entries are usually in (row, partner) order already,
     # which one pass checks; the sort is the fallback
@@ -135,4 +164,5 @@ def history_as_list(gid: np.ndarray, real, hist: np.ndarray, history: bool,
     np.cumsum(np.bincount(row, minlength=n), out=offsets[1:])
     m = len(row)
     return NeighbourList(offsets, np.zeros(m, np.int64), partner, np.zeros(m, np.int64),
-                         np.zeros(m, np.int8), spring.astype(real), n, skin)
+                         np.zeros(m, np.int8), np.ascontiguousarray(spring, dtype=real), n,
+                         skin)

@@ -64,21 +64,21 @@ def replace_rows(state, ctx, keep: np.ndarray, new: dict | None = None) -> None:
     """Keep the owned rows ``keep`` (in order), append the particles of ``new`` (arrays gid,
     x, v, radius, material, fixed), drop the ghosts (the rebuild chooses them again), and
     lay out the kept rows' contact history for the rebuild's remap."""
-    from ..parallel.migrate import history_as_list, stored_springs
+    from ..parallel.migrate import history_of_rows, stored_springs
 
     p = state.particles
     owner, partner, spring = stored_springs(state.neighbours) if ctx.history else \
         (np.zeros(0, np.int64),) * 3
-    stays = np.zeros(p.n_owned, dtype=bool)
-    stays[keep] = True
-    hist = np.zeros((0, 5))
-    if ctx.history and len(owner):
-        mine = stays[owner]
-        hist = np.column_stack([p.gid[owner[mine]].astype(np.float64),
-                                partner[mine].astype(np.float64), spring[mine]])
+    keep = np.asarray(keep, dtype=np.int64)
+    # old row -> its place among the kept rows (-1: removed)
+    new_row = np.full(p.n_owned, -1, dtype=np.int64)
+    new_row[keep] = np.arange(len(keep))
+    h_row = new_row[owner]
+    mine = h_row >= 0
+    h_row, partner, spring = h_row[mine], partner[mine], spring[mine]
     m = 0 if new is None else len(new["gid"])
     n_keep = len(keep)
-    p.compact(np.asarray(keep, dtype=np.int64), n_keep + m)
+    p.compact(keep, n_keep + m)
     if m:
         rows = slice(n_keep, n_keep + m)
         p.gid[rows] = new["gid"]
@@ -88,7 +88,7 @@ def replace_rows(state, ctx, keep: np.ndarray, new: dict | None = None) -> None:
         p.material[rows] = new["material"]
         p.x_ref[rows] = p.x[rows]
         p.set_mass_properties(ctx.tables.density, new["fixed"], rows)
-    state.neighbours = history_as_list(p.gid[:p.n_owned], p.real, hist, ctx.history,
+    state.neighbours = history_of_rows(p.n_owned, p.real, h_row, partner, spring, ctx.history,
                                        state.neighbours.skin)
     state.rebuild_due = True
 
