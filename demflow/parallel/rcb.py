@@ -143,13 +143,19 @@ def _cut(comm, pts, c, g, lo, hi, fraction, tol, keep=None):
     # the local cost below a coordinate from one sort: a binary search per bisection step
     # instead of a pass over the group's particles (a GPU rank holding most particles makes
     # the 50 or so steps of each cut otherwise, while the other ranks wait for it)
-    order = np.argsort(coord)
-    sorted_coord = coord[order]
-    cost_below = np.concatenate(([0.0], np.cumsum(c[order])))
+    if np.all(c == 1.0):
+        # unit costs (a repartition's): the cost below is the count below, from a sort of
+        # the coordinates alone (a third of an argsort's time, and no gather of the costs)
+        sorted_coord, cost_below = np.sort(coord), None
+    else:
+        order = np.argsort(coord)
+        sorted_coord = coord[order]
+        cost_below = np.concatenate(([0.0], np.cumsum(c[order])))
 
     def below_coord(t):
         k = int(np.searchsorted(sorted_coord, t, side="left"))      # coord < t
-        return comm.allreduce(float(cost_below[k]), op=MPI.SUM)
+        return comm.allreduce(float(k) if cost_below is None else float(cost_below[k]),
+                              op=MPI.SUM)
 
     cut = _bisect(float(p_lo[axis]), float(np.nextafter(p_hi[axis], np.inf)),
                   below_coord, target, tol_cost)
