@@ -599,12 +599,19 @@ class GhostExchange(Stage):
         d.device_dirty = True
 
     def warm_device(self, state, ctx):
-        if self.exchanger.comm.size == 1:       # compiles the images' kernel
-            from numba import cuda
+        """Compile the step refresh's kernels: the priming evaluation rebuilds the ghosts,
+        so the first step of the loop would otherwise compile them (with every rank waiting
+        for it)."""
+        from numba import cuda
 
-            from ..kernels import cuda as k
+        from ..kernels import cuda as k
 
-            a = state.device.arrays
-            none = cuda.to_device(np.zeros(1, dtype=np.int64))
+        a = state.device.arrays
+        none = cuda.to_device(np.zeros(1, dtype=np.int64))
+        if self.exchanger.comm.size == 1:       # the images' kernel
             k.copy_images[1, k.THREADS](0, none, cuda.to_device(np.zeros((1, 3))), 0, a["x"],
                                         a["v"], a["omega"])
+            return
+        self._staging(0, 0)
+        k.pack_ghost_rows[1, k.THREADS](0, none, a["x"], a["v"], a["omega"], self._send_dev)
+        k.unpack_ghost_rows[1, k.THREADS](0, 0, self._recv_dev, a["x"], a["v"], a["omega"])
