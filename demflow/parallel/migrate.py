@@ -101,10 +101,11 @@ def migrate(comm, rows, springs, dest: np.ndarray, history: bool, step: int,
         k, h = recv_meta[q]
         rows.unpack_into(recvbuf[pos:pos + k * width].reshape(k, width), first, names)
         pos += k * width
-        block = recvbuf[pos:pos + h * HISTORY_WIDTH].reshape(h, HISTORY_WIDTH)
-        h_row.append(first + block[:, 0].astype(np.int64))
-        h_partner.append(block[:, 1].astype(np.int64))
-        h_spring.append(block[:, 2:])
+        if h:       # (a rank that receives no history keeps its own entries uncopied)
+            block = recvbuf[pos:pos + h * HISTORY_WIDTH].reshape(h, HISTORY_WIDTH)
+            h_row.append(first + block[:, 0].astype(np.int64))
+            h_partner.append(block[:, 1].astype(np.int64))
+            h_spring.append(block[:, 2:])
         pos += h * HISTORY_WIDTH
         first += k
     gid = rows.owned("gid")
