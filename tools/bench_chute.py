@@ -148,7 +148,15 @@ def run_lammps(folder: Path) -> dict:
     seconds, steps, atoms = float(m.group(1)), int(m.group(2)), int(m.group(3))
     rows = re.findall(r"^\s+(\d+)\s+(\d+)\s+([-\d.e+]+)\s+([-\d.e+]+)\s*$", log, re.M)
     table = np.array([[float(a), float(c), float(d)] for a, _, c, d in rows])
-    return {"seconds": seconds, "rate": atoms * steps / seconds, "table": table}
+    # the loop's sections (their avg time column, s): Pair, Neigh, Comm, Output, Modify, Other
+    breakdown = log.split("MPI task timing breakdown:")[-1].split("Nlocal")[0]
+    sections = {}
+    for line in breakdown.splitlines():
+        cells = [c.strip() for c in line.split("|")]
+        if len(cells) > 2 and cells[0] != "Section" and re.fullmatch(r"[\d.e+-]+", cells[2]):
+            sections[cells[0]] = float(cells[2])
+    return {"seconds": seconds, "rate": atoms * steps / seconds, "table": table,
+            "stages": sections}
 
 
 def run_demflow(folder: Path, threads: int) -> dict:
@@ -163,7 +171,9 @@ def run_demflow(folder: Path, threads: int) -> dict:
     rows = re.findall(r"^thermo:\s+([\d,]+)\s+[\d.e+-]+\s+([-\d.e+]+)\s+([-\d.e+]+)", log,
                       re.M)
     table = np.array([[float(a.replace(",", "")), float(b), float(c)] for a, b, c in rows])
-    return {"seconds": seconds, "rate": rate, "table": table}
+    stages = {k: float(t) for k, t in re.findall(r"^  (\w+)\s+([\d.]+) s\s", log.split(
+        "time per stage in the time loop:")[-1], re.M)}
+    return {"seconds": seconds, "rate": rate, "table": table, "stages": stages}
 
 
 def plot(lmp, dem, n_bed, out: Path) -> None:
@@ -182,6 +192,30 @@ def plot(lmp, dem, n_bed, out: Path) -> None:
     fig.suptitle("LAMMPS' chute benchmark: both codes from one initial state")
     fig.tight_layout()
     fig.savefig(out, dpi=110)
+
+
+STAGE_NOTE = ("LAMMPS' Pair is demflow's contact_forces; its Modify holds the fixes "
+              "(nve/sphere, gravity, freeze), which demflow's integrate stages do (gravity "
+              "folded into the final half-kick); its Comm the periodic images (demflow's "
+              "ghost_exchange); demflow's guards have no counterpart.")
+
+
+def stage_table(dem_runs, lmp_runs) -> list[str]:
+    """Where each code's time loop went, side by side: demflow's stages and LAMMPS' timing
+    sections (s, medians over the runs), each code's longest first."""
+    def medians(runs):
+        keys = {k for r in runs for k in r["stages"]}
+        m = {k: statistics.median(r["stages"].get(k, 0.0) for r in runs) for k in keys}
+        return sorted(m.items(), key=lambda kv: -kv[1])
+
+    dem, lmp = medians(dem_runs), medians(lmp_runs)
+    lines = [f"Where the time loop went (s, medians of {len(dem_runs)} runs of each code):", "",
+             "| demflow stage | s | LAMMPS section | s |", "|---|---|---|---|"]
+    for k in range(max(len(dem), len(lmp))):
+        a = f"{dem[k][0]} | {dem[k][1]:.3f}" if k < len(dem) else " | "
+        b = f"{lmp[k][0]} | {lmp[k][1]:.3f}" if k < len(lmp) else " | "
+        lines.append(f"| {a} | {b} |")
+    return lines + ["", STAGE_NOTE, ""]
 
 
 def main():
@@ -223,7 +257,9 @@ def main():
               "ke_rel_difference_max": float(rel.max()),
               "ke_rel_difference_end": float(rel[-1]),
               "rate_demflow": [d["rate"] for d in dem_runs],
-              "rate_lammps": [l["rate"] for l in lmp_runs], "ratio": ratios}
+              "rate_lammps": [l["rate"] for l in lmp_runs], "ratio": ratios,
+              "stages_demflow": [d["stages"] for d in dem_runs],
+              "stages_lammps": [l["stages"] for l in lmp_runs]}
     (out / "flows_chute.json").write_text(json.dumps(result, indent=1))
     lines = ["# Flows: LAMMPS' chute benchmark, side by side", "", header(command_line()),
              "- LAMMPS: Debian's lammps 20220106, one process, OMP_NUM_THREADS=1; demflow: "
@@ -241,6 +277,7 @@ def main():
              f"LAMMPS' over the run ({rel[-1]:.2e} at the end). Speed demflow / LAMMPS: "
              f"median {statistics.median(ratios):.3f} (min {min(ratios):.3f}, max "
              f"{max(ratios):.3f}; {len(ratios)} alternating pair(s); target >= 1).", "",
+             *stage_table(dem_runs, lmp_runs),
              "![chute](flows_chute.png)", ""]
     text = "\n".join(lines) + "\n"
     (out / "flows_chute.md").write_text(text)
