@@ -40,7 +40,7 @@ import numpy as np
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from benchinfo import ROOT, command_line, header, loop_rate  # noqa: E402
+from benchinfo import ROOT, command_line, header, loop_rate, stage_seconds  # noqa: E402
 
 WORK = ROOT / "out" / "bench_chute"
 TILT = 26.0          # degrees
@@ -171,9 +171,7 @@ def run_demflow(folder: Path, threads: int) -> dict:
     rows = re.findall(r"^thermo:\s+([\d,]+)\s+[\d.e+-]+\s+([-\d.e+]+)\s+([-\d.e+]+)", log,
                       re.M)
     table = np.array([[float(a.replace(",", "")), float(b), float(c)] for a, b, c in rows])
-    stages = {k: float(t) for k, t in re.findall(r"^  (\w+)\s+([\d.]+) s\s", log.split(
-        "time per stage in the time loop:")[-1], re.M)}
-    return {"seconds": seconds, "rate": rate, "table": table, "stages": stages}
+    return {"seconds": seconds, "rate": rate, "table": table, "stages": stage_seconds(log)}
 
 
 def plot(lmp, dem, n_bed, out: Path) -> None:

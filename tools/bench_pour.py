@@ -24,7 +24,7 @@ from pathlib import Path
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from benchinfo import ROOT, command_line, header, loop_rate  # noqa: E402
+from benchinfo import ROOT, command_line, header, loop_rate, stage_seconds  # noqa: E402
 
 WORK = ROOT / "out" / "bench_pour"
 DT = 5.0e-6
@@ -70,13 +70,7 @@ def run(folder: Path, name: str, threads: int, again: bool = True) -> dict:
             raise RuntimeError(res.stderr[-3000:])
     log = (folder / name / "log.txt").read_text()
     seconds, rate = loop_rate(log)
-    table = log[log.index("time per stage"):].split("\n")[1:]
-    stages = {}
-    for line in table:
-        m = re.match(r"^\s+(\w[\w ]*?)\s+([\d.]+) s", line)
-        if not m:
-            break
-        stages[m.group(1)] = float(m.group(2))
+    stages = stage_seconds(log)
     builds = int(re.search(r"([\d,]+) neighbour-list builds", log).group(1).replace(",", ""))
     return {"seconds": seconds, "rate": rate, "insert_s": stages.get("insert", 0.0),
             "builds": builds, "stages": stages}

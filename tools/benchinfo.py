@@ -63,3 +63,17 @@ def loop_rate(log: str) -> tuple[float, float]:
     if m is None:
         raise RuntimeError("no 'done:' line in the run's log:\n" + log[-2000:])
     return float(m.group(1)), float(m.group(2))
+
+
+def stage_seconds(log: str) -> dict:
+    """{stage: seconds} of the first ``time per stage in the time loop:`` table of a run's
+    log (rank 0's where several ranks ran), longest first as the log lists them."""
+    table = log[log.index("time per stage in the time loop:"):].split("\n")[1:]
+    stages = {}
+    for line in table:
+        m = re.match(r"^\s+(\w[\w ]*?)\s+([\d.]+) s", line)
+        if not m:
+            break
+        stages[m.group(1)] = float(m.group(2))
+    return stages
+
