@@ -43,11 +43,8 @@ def _history_by_id(rng, n=50, per_row=4):
     """(gid of the owned rows, history rows (owner id, partner id, spring) as a checkpoint
     stores them) in row order, partners ascending within a row, distinct partners per row."""
     gid = rng.permutation(1000)[:n].astype(np.int64)
-    rows = []
-    for i in range(n):
-        for partner in np.sort(rng.choice(1000, per_row, replace=False)):
-            rows.append([gid[i], partner, *rng.standard_normal(3)])
-    return gid, np.array(rows)
+    row, partner, spring = _history(rng, n, per_row)
+    return gid, np.column_stack([gid[row], partner, spring]).astype(np.float64)
 
 
 @pytest.mark.parametrize("shuffled", [False, True])
