@@ -3,7 +3,7 @@
 one rank alone. Writes benchmarks/balance_flows.md, balance_flows.png and
 balance_flows_runs.json.
 
-    python tools/bench_balance_flows.py [--pairs 2] [--time 0.4] [--ratio 8.5]
+    python tools/bench_balance_flows.py [--pairs 2] [--time 0.4] [--ratio 8.5] [--pin]
 
 The scene is tools/bench_beverloo.py's flat-bottomed silo (about 7,800 spheres of 2.4-3.0 mm,
 an orifice of ``ratio`` mean diameters). It settles once on one rank with the shutter closed;
@@ -12,7 +12,8 @@ shutter opens at t = 0 and the silo discharges for ``time`` seconds: the particl
 the silo down through the orifice onto the floor, and a partition made at the start is soon
 wrong. The modes, each on the same 4 ranks (the ``parallel.slow`` test aid makes rank r
 (1, 1, 2, 4) times slower; where ranks outnumber the cores a slowed rank spins as
-tools/bench_balance.py explains):
+tools/bench_balance.py explains; with ``--pin``, ``parallel.pin`` gives each rank a core of
+its own, where the machine has a core per rank):
 
 * weighted: repartition by the measured loads, every 1,000 steps or when the imbalance
   lambda = (L_max - L_avg) / L_max exceeds 0.1 (checked every 100 steps);
@@ -77,7 +78,7 @@ def settle(ratio: float) -> Path:
     return bed
 
 
-def discharge(ratio, bed, seconds, mode=None, slow=None, wait="sleep") -> dict:
+def discharge(ratio, bed, seconds, mode=None, slow=None, wait="sleep", pin=False) -> dict:
     d = bench_beverloo.scene(ratio, str(WORK / "plate.stl"))
     d["name"] = "silo-discharge"
     d["walls"]["planes"][0]["motion"].update(start=0.0, stop=0.09)
@@ -94,7 +95,7 @@ def discharge(ratio, bed, seconds, mode=None, slow=None, wait="sleep") -> dict:
         if mode == "affine":      # weighted, each rank's time fitted as a + b n
             rep["cost_model"] = "affine"
         d["parallel"] = {"repartition": rep, "slow": slow or {}, "slow_wait": wait,
-                         "load_clock": "cpu"}
+                         "load_clock": "cpu", "pin": pin}
     return d
 
 
@@ -127,6 +128,8 @@ def main():
     ap.add_argument("--time", type=float, default=0.4, help="discharge time (s)")
     ap.add_argument("--ratio", type=float, default=8.5, help="orifice / mean diameter")
     ap.add_argument("--out", default=str(ROOT / "benchmarks"))
+    ap.add_argument("--pin", action="store_true",
+                    help="parallel.pin: each rank a core of its own")
     ap.add_argument("--from-json", metavar="RUNS",
                     help="write the report and plot of an earlier run's balance_flows_runs.json "
                          "(measured on another machine, say) instead of running")
@@ -153,7 +156,7 @@ def measure(args) -> dict:
     t_alone = []
     for _ in range(args.pairs):
         for m in MODES:
-            d = discharge(args.ratio, bed, args.time, m, slow, wait)
+            d = discharge(args.ratio, bed, args.time, m, slow, wait, args.pin)
             t, _, logs[m] = bench_balance.run(len(SPEEDS), d, f"flows_{m}")
             times[m].append(t)
             print(f"{m}: {t:.2f} s", flush=True)
@@ -162,7 +165,8 @@ def measure(args) -> dict:
     return {"header": header(command_line()), "cores": os.cpu_count(), "ratio": args.ratio,
             "time_s": args.time, "times": times, "alone": t_alone, "logs": logs,
             "particles": n, "steps": int(round(args.time / bench_beverloo.DT)),
-            "slow_wait": wait, "measured_speeds": measured_speeds(logs["weighted"], n)}
+            "slow_wait": wait, "pin": args.pin,
+            "measured_speeds": measured_speeds(logs["weighted"], n)}
 
 
 def report(runs: dict, dest: Path) -> None:
@@ -192,7 +196,9 @@ def report(runs: dict, dest: Path) -> None:
              runs["header"], "",
              " ".join(" ".join(__doc__.split("\n\n")[2:5]).split()), "",
              f"{n:,} spheres, {runs['steps']:,} steps ({runs['time_s']:g} s of discharge), 4 "
-             f"ranks of 1 thread on {runs['cores']} cores, slowed ranks {wait}.", "",
+             f"ranks of 1 thread on {runs['cores']} cores"
+             + (", each pinned to a core of its own" if runs.get("pin") else "")
+             + f", slowed ranks {wait}.", "",
              "| mode | loop time (median) | runs |", "|---|---|---|"]
     for m in MODES:
         lines.append(f"| {m} | {med[m]:.2f} s | "
