@@ -23,6 +23,7 @@ import re
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import yaml
@@ -74,11 +75,13 @@ def demflow(args, env=None, ranks=None):
                or shutil.which("mpiexec", path=str(Path(sys.executable).parent))
                or shutil.which("mpiexec"))
         cmd = [mpi, *os.environ.get("DEMFLOW_MPIEXEC_ARGS", "").split(), "-n", str(ranks)] + cmd
+    t0 = time.perf_counter()
     res = subprocess.run(cmd, env=dict(os.environ, **(env or {})), capture_output=True,
                          text=True, cwd=ROOT)
     if res.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{res.stderr[-4000:]}")
-    print(res.stderr[-1500:], flush=True)
+    # the process's whole time (start, set-up, loop, output and exit), beside the run's own
+    print(res.stderr[-1500:] + f"process wall time: {time.perf_counter() - t0:.1f} s", flush=True)
     return res.stderr
 
 

@@ -127,14 +127,14 @@ def scene(work: Path, name: str, cells: int, parallel: dict | None) -> Path:
 def part_gpu(work, args):
     path = scene(work, "hopper-gpu", args.cells, None)
     return parse(demflow(["run", path, "--device", args.first_device, "--steps", args.steps,
-                          "--quiet", "--out", work / "hopper-gpu"]))
+                          "--quiet", "--overwrite", "--out", work / "hopper-gpu"]))
 
 
 def part_cpu(work, args):
     path = scene(work, "hopper-cpu", args.cells, None)
     env = {"NUMBA_NUM_THREADS": str(args.cpu_threads)}
-    return parse(demflow(["run", path, "--steps", args.cpu_steps, "--quiet", "--threads",
-                          args.cpu_threads, "--out", work / "hopper-cpu"], env))
+    return parse(demflow(["run", path, "--steps", args.cpu_steps, "--quiet", "--overwrite",
+                          "--threads", args.cpu_threads, "--out", work / "hopper-cpu"], env))
 
 
 def part_mix(work, args):
@@ -153,8 +153,8 @@ def part_mix(work, args):
                                               "repartition": repartition_of(mode),
                                               "pin": args.pin})
         run_dir = work / name
-        res = parse(demflow(["run", path, "--steps", args.steps, "--quiet", "--out", run_dir],
-                            env, ranks=len(threads)))
+        res = parse(demflow(["run", path, "--steps", args.steps, "--quiet", "--overwrite",
+                             "--out", run_dir], env, ranks=len(threads)))
         bal = json.loads((run_dir / "balance.json").read_text())
         res["balance"] = bal
         gpu = bal["seconds_per_stage"][0]
