@@ -76,16 +76,23 @@ def _walls(state, ctx) -> tuple[float, int]:
 
 
 def _mesh(state, ctx):
-    """The mesh arrays and each owned row's candidate triangles (every triangle where no
-    list build has listed them)."""
+    """The mesh arrays and each owned row's candidate triangles: the list's, or where the
+    host list holds none for these rows (before a list build, or on a GPU rank, whose
+    candidates live on the device) the triangles within R of each centre, found by the
+    meshes' search grids (testing every triangle against every row instead took 34 s for
+    170,000 spheres in the hopper's 1,920 triangles, 0.04 s so)."""
     from .stages.walls import mesh_arrays
 
     m = mesh_arrays(ctx, state.neighbours)
-    n = state.particles.n_owned
+    p = state.particles
+    n = p.n_owned
     if m[6].shape[0] != n + 1:
-        t_count = ctx.walls.mesh.n_triangles
-        m = m[:6] + (np.arange(n + 1, dtype=np.int64) * t_count,
-                     np.tile(np.arange(t_count, dtype=np.int64), n))
+        # a reach of a millionth of a radius: a contact (distance < R, as the wall row
+        # rounds it) is then a candidate whatever the search's own rounding
+        reach = 1e-6 * ctx.r_max
+        tri_off, tri_list = ctx.walls.mesh.candidates(n, p.x, p.radius, reach,
+                                                      ctx.r_max + reach)
+        m = m[:6] + (tri_off, tri_list)
     return m[:5] + m[6:]
 
 
