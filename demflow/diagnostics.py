@@ -79,8 +79,8 @@ def _mesh(state, ctx):
     """The mesh arrays and each owned row's candidate triangles: the list's, or where the
     host list holds none for these rows (before a list build, or on a GPU rank, whose
     candidates live on the device) the triangles within R of each centre, found by the
-    meshes' search grids (testing every triangle against every row instead took 34 s for
-    170,000 spheres in the hopper's 1,920 triangles, 0.04 s so)."""
+    meshes' search grids (testing every triangle against every row instead took 24 s for
+    169,680 spheres in the hopper's 1,920 triangles, against 0.07 s: tools/bench_totals.py)."""
     from .stages.walls import mesh_arrays
 
     m = mesh_arrays(ctx, state.neighbours)
