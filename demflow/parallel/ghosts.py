@@ -118,7 +118,7 @@ class GhostExchanger:
         if self.shifts is None and sum(c > 0 for c in comm.allgather(n)) <= 1:
             self._none_to_send(p)
             return
-        x = p.owned("x").astype(np.float64)
+        x = np.asarray(p.owned("x"), dtype=np.float64)     # (a copy only in float32)
         bounds = np.array(comm.allgather(_bounds_of(x)))
         self.send, shift = select_ghosts(x, bounds, comm.rank, self.halo, self.shifts)
         # C order, as the warm-up compiled copy_images for (a one-rank concatenation may
