@@ -139,13 +139,15 @@ def main():
     if args.from_json:
         runs = json.loads(Path(args.from_json).read_text())
     else:
-        runs = measure(args)
+        runs = measure(args, dest / "balance_flows_runs.json")
         (dest / "balance_flows_runs.json").write_text(json.dumps(runs, indent=1))
     report(runs, dest)
 
 
-def measure(args) -> dict:
-    """Every mode's runs, ``--pairs`` times in turn, and one rank alone after each round."""
+def measure(args, keep: Path) -> dict:
+    """Every mode's runs, ``--pairs`` times in turn, and one rank alone after each round;
+    after each run, the runs so far into ``keep`` (marked partial), so that a call cut short
+    by its time limit keeps them (``--from-json`` reports what they hold)."""
     bed = settle(args.ratio)
     with h5py.File(bed) as f:
         n = int(f["radius"].shape[0])
@@ -154,24 +156,43 @@ def measure(args) -> dict:
     times = {m: [] for m in MODES}
     logs = {}
     t_alone = []
+
+    def runs(partial: bool) -> dict:
+        return {"header": header(command_line()), "cores": os.cpu_count(),
+                "ratio": args.ratio, "time_s": args.time, "times": times, "alone": t_alone,
+                "logs": logs, "particles": n, "steps": int(round(args.time / bench_beverloo.DT)),
+                "slow_wait": wait, "pin": args.pin, "partial": partial,
+                "measured_speeds": measured_speeds(logs["weighted"], n)
+                if "weighted" in logs else []}
+
     for _ in range(args.pairs):
         for m in MODES:
             d = discharge(args.ratio, bed, args.time, m, slow, wait, args.pin)
             t, _, logs[m] = bench_balance.run(len(SPEEDS), d, f"flows_{m}")
             times[m].append(t)
             print(f"{m}: {t:.2f} s", flush=True)
+            keep.write_text(json.dumps(runs(True), indent=1))
         t_alone.append(alone(discharge(args.ratio, bed, args.time)))
         print(f"one rank alone: {t_alone[-1]:.2f} s", flush=True)
-    return {"header": header(command_line()), "cores": os.cpu_count(), "ratio": args.ratio,
-            "time_s": args.time, "times": times, "alone": t_alone, "logs": logs,
-            "particles": n, "steps": int(round(args.time / bench_beverloo.DT)),
-            "slow_wait": wait, "pin": args.pin,
-            "measured_speeds": measured_speeds(logs["weighted"], n)}
+        keep.write_text(json.dumps(runs(True), indent=1))
+    return runs(False)
 
 
 def report(runs: dict, dest: Path) -> None:
-    """balance_flows.md (and the plot, where matplotlib is installed) from the runs."""
+    """balance_flows.md (and the plot, where matplotlib is installed) from the runs; of runs
+    cut short before every mode and one rank alone had run, the times they hold."""
     times, logs, n = runs["times"], runs["logs"], runs["particles"]
+    if any(not times.get(m) for m in MODES) or not runs.get("alone"):
+        lines = ["# The balancer where the load moves: silo discharge on unequal ranks "
+                 "(cut short)", "", runs["header"], "",
+                 "The runs ended before every mode and one rank alone had run; the times "
+                 "(s) of those that finished:", ""]
+        lines += [f"- {m}: " + ", ".join(f"{t:.2f}" for t in v) for m, v in times.items() if v]
+        if runs.get("alone"):
+            lines.append("- one rank alone: " + ", ".join(f"{t:.2f}" for t in runs["alone"]))
+        (dest / "balance_flows.md").write_text("\n".join(lines + [""]))
+        print("\n".join(lines))
+        return
     wait = runs["slow_wait"]
     # the runs' own machine (files written before these keys: this script's defaults)
     runs.setdefault("ratio", 8.5)

@@ -43,8 +43,10 @@ the same ranks), so that the modes can be run in several calls.
 
 Writes DIR/hetero_hopper.json, DIR/hetero_hopper.md and DIR/hetero_hopper.png (lambda over
 the steps in each mode, the GPU rank's weight, the per-rank loads at each weighted
-repartition); ``--report-only`` writes the report and the plot again from the json.
-``--from-logs DIR`` reads runs cut short instead (DIR/<mode>_log.txt, and
+repartition), and each run's log and balance.json as DIR/logs/<mode>_log.txt and
+<mode>_balance.json; the json and the logs are written as each mode ends, so a call cut short
+keeps the modes that finished. ``--report-only`` writes the report and the plot again from
+the json. ``--from-logs DIR`` reads runs cut short instead (DIR/<mode>_log.txt, and
 DIR/unweighted_balance.json for the rank speeds): each mode's rate over the thermo intervals
 after the first, its time saved against unweighted, and the ideal gain.
 """
@@ -54,6 +56,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 import sys
 from pathlib import Path
 
@@ -126,15 +129,21 @@ def scene(work: Path, name: str, cells: int, parallel: dict | None) -> Path:
 
 def part_gpu(work, args):
     path = scene(work, "hopper-gpu", args.cells, None)
-    return parse(demflow(["run", path, "--device", args.first_device, "--steps", args.steps,
-                          "--quiet", "--overwrite", "--out", work / "hopper-gpu"]))
+    log = demflow(["run", path, "--device", args.first_device, "--steps", args.steps,
+                   "--quiet", "--overwrite", "--out", work / "hopper-gpu"])
+    (work.parent / "logs").mkdir(exist_ok=True)
+    shutil.copyfile(work / "hopper-gpu" / "log.txt", work.parent / "logs" / "gpu_log.txt")
+    return parse(log)
 
 
 def part_cpu(work, args):
     path = scene(work, "hopper-cpu", args.cells, None)
     env = {"NUMBA_NUM_THREADS": str(args.cpu_threads)}
-    return parse(demflow(["run", path, "--steps", args.cpu_steps, "--quiet", "--overwrite",
-                          "--threads", args.cpu_threads, "--out", work / "hopper-cpu"], env))
+    log = demflow(["run", path, "--steps", args.cpu_steps, "--quiet", "--overwrite",
+                   "--threads", args.cpu_threads, "--out", work / "hopper-cpu"], env)
+    (work.parent / "logs").mkdir(exist_ok=True)
+    shutil.copyfile(work / "hopper-cpu" / "log.txt", work.parent / "logs" / "cpu16_log.txt")
+    return parse(log)
 
 
 def part_mix(work, args):
@@ -167,6 +176,7 @@ def part_mix(work, args):
             res["rate_after_take"] = rate_after(run_dir / "log.txt",
                                                 advice["step"] + THERMO_EVERY)
         out[mode] = res
+        keep_mode(work.parent, mode, run_dir, out)
     if "unweighted" in out:
         un = out["unweighted"]
         out["rank_speeds"], out["ideal_gain"] = ideal_gain(un["balance"], un["steps"])
@@ -174,6 +184,20 @@ def part_mix(work, args):
             if mode in out:
                 out[f"gain_{mode}"] = 1.0 - out[mode]["seconds"] / un["seconds"]
     return out
+
+
+def keep_mode(out: Path, mode: str, run_dir: Path, mix: dict) -> None:
+    """As soon as a mode has run: its log and balance.json into OUT/logs (as ``--from-logs``
+    reads them), and the modes so far into OUT/hetero_hopper.json, so that a call cut short
+    by its time limit keeps every mode that finished."""
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+    shutil.copyfile(run_dir / "log.txt", logs / f"{mode}_log.txt")
+    shutil.copyfile(run_dir / "balance.json", logs / f"{mode}_balance.json")
+    path = out / "hetero_hopper.json"
+    res = json.loads(path.read_text()) if path.exists() else {}
+    res["mix"] = mix
+    path.write_text(json.dumps(res, indent=1))
 
 
 def plot(mix: dict, path: Path) -> None:
