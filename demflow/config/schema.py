@@ -619,7 +619,8 @@ class Repartition(Strict):
         description="fastest_alone: try tries the fastest rank alone where its estimated step "
                     "for every particle is below this many times the mix's measured step (a "
                     "GPU rank's estimate from a seventh of a hopper's particles was 3.3-6 times "
-                    "its step alone on an H200, benchmarks/balance_flows.md)")
+                    "its step alone on an H200, 8.5 times on an H100, "
+                    "benchmarks/balance_flows.md)")
     cost_aware: Bool = Field(
         default=True, description="a repartition for lambda only where the time lost to "
                                   "imbalance since the last one, L_max - L_avg (s), scaled "
