@@ -156,9 +156,10 @@ def measure(args, keep: Path) -> dict:
     times = {m: [] for m in MODES}
     logs = {}
     t_alone = []
+    head = header(command_line())
 
     def runs(partial: bool) -> dict:
-        return {"header": header(command_line()), "cores": os.cpu_count(),
+        return {"header": head, "cores": os.cpu_count(),
                 "ratio": args.ratio, "time_s": args.time, "times": times, "alone": t_alone,
                 "logs": logs, "particles": n, "steps": int(round(args.time / bench_beverloo.DT)),
                 "slow_wait": wait, "pin": args.pin, "partial": partial,

@@ -131,8 +131,7 @@ def part_gpu(work, args):
     path = scene(work, "hopper-gpu", args.cells, None)
     log = demflow(["run", path, "--device", args.first_device, "--steps", args.steps,
                    "--quiet", "--overwrite", "--out", work / "hopper-gpu"])
-    (work.parent / "logs").mkdir(exist_ok=True)
-    shutil.copyfile(work / "hopper-gpu" / "log.txt", work.parent / "logs" / "gpu_log.txt")
+    keep_log(work.parent, work / "hopper-gpu", "gpu")
     return parse(log)
 
 
@@ -141,8 +140,7 @@ def part_cpu(work, args):
     env = {"NUMBA_NUM_THREADS": str(args.cpu_threads)}
     log = demflow(["run", path, "--steps", args.cpu_steps, "--quiet", "--overwrite",
                    "--threads", args.cpu_threads, "--out", work / "hopper-cpu"], env)
-    (work.parent / "logs").mkdir(exist_ok=True)
-    shutil.copyfile(work / "hopper-cpu" / "log.txt", work.parent / "logs" / "cpu16_log.txt")
+    keep_log(work.parent, work / "hopper-cpu", "cpu16")
     return parse(log)
 
 
@@ -186,14 +184,19 @@ def part_mix(work, args):
     return out
 
 
+def keep_log(out: Path, run_dir: Path, name: str, *more: str) -> None:
+    """A run's log.txt (and the files ``more`` of its folder) as OUT/logs/<name>_<file>."""
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+    for f in ("log.txt", *more):
+        shutil.copyfile(run_dir / f, logs / f"{name}_{f}")
+
+
 def keep_mode(out: Path, mode: str, run_dir: Path, mix: dict) -> None:
     """As soon as a mode has run: its log and balance.json into OUT/logs (as ``--from-logs``
     reads them), and the modes so far into OUT/hetero_hopper.json, so that a call cut short
     by its time limit keeps every mode that finished."""
-    logs = out / "logs"
-    logs.mkdir(exist_ok=True)
-    shutil.copyfile(run_dir / "log.txt", logs / f"{mode}_log.txt")
-    shutil.copyfile(run_dir / "balance.json", logs / f"{mode}_balance.json")
+    keep_log(out, run_dir, mode, "balance.json")
     path = out / "hetero_hopper.json"
     res = json.loads(path.read_text()) if path.exists() else {}
     res["mix"] = mix

@@ -31,18 +31,21 @@ import bench_hetero_hopper  # noqa: E402
 from benchinfo import ROOT, command_line, header  # noqa: E402
 
 
-def every_triangle(state, ctx) -> tuple[float, int]:
-    """(mesh elastic energy (J), mesh contacts) with every triangle a candidate of every row."""
+def mesh_part(state, ctx, tri_off, tri_list) -> tuple[float, int]:
+    """(mesh elastic energy (J), mesh contacts) with each row's candidates
+    tri_list[tri_off[i]:tri_off[i + 1]]."""
     from demflow.kernels import cpu
 
     p, m = state.particles, ctx.walls.mesh
-    n, t = p.n_owned, m.n_triangles
-    offsets = np.arange(n + 1, dtype=np.int64) * t
-    tris = np.tile(np.arange(t, dtype=np.int64), n)
-    return cpu.mesh_energy(n, p.x, p.radius, p.material, ctx.tables.e_wall,
+    return cpu.mesh_energy(p.n_owned, p.x, p.radius, p.material, ctx.tables.e_wall,
                            ctx.scene.contact.law == "linear", float(ctx.tables.prm[cpu.P_KN]),
-                           m.tri_f, m.tri_i, m.verts, m.vert_off, m.vert_adj, offsets, tris,
+                           m.tri_f, m.tri_i, m.verts, m.vert_off, m.vert_adj, tri_off, tri_list,
                            np.zeros(0, dtype=np.int64))
+
+
+def every_triangle(n: int, t: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every one of t triangles a candidate of each of n rows."""
+    return np.arange(n + 1, dtype=np.int64) * t, np.tile(np.arange(t, dtype=np.int64), n)
 
 
 def fastest(fn, repeat: int):
@@ -82,15 +85,10 @@ def main():
     t_list, with_list = fastest(lambda: totals(state, ctx), args.repeat)
     nl.tri_off, nl.tri_list = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     t_grid, searched = fastest(lambda: totals(state, ctx), args.repeat)
-    e_every, c_every = every_triangle(state, ctx)                  # compile at this size
-    t_every, (e_every, c_every) = fastest(lambda: every_triangle(state, ctx), args.repeat)
-    from demflow.kernels import cpu
-
-    e_grid, c_grid = cpu.mesh_energy(n, state.particles.x, state.particles.radius,
-                                     state.particles.material, ctx.tables.e_wall,
-                                     ctx.scene.contact.law == "linear",
-                                     float(ctx.tables.prm[cpu.P_KN]), *_mesh(state, ctx),
-                                     np.zeros(0, dtype=np.int64))
+    # (totals has compiled the mesh kernel for these argument types)
+    every = every_triangle(n, ctx.walls.mesh.n_triangles)
+    t_every, (e_every, c_every) = fastest(lambda: mesh_part(state, ctx, *every), args.repeat)
+    e_grid, c_grid = mesh_part(state, ctx, *_mesh(state, ctx)[5:])
     same = with_list == searched and (e_grid, c_grid) == (e_every, c_every)
     if not same:
         raise SystemExit(f"the totals differ: {with_list} / {searched}; mesh "
