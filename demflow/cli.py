@@ -530,7 +530,9 @@ def _report_balance(sim, comm, say):
         def per_rank(key):
             return [round(g[key], 3) for g in ghost_s]
 
-        say(f"ghost exchange (s, per rank): rebuilds {per_rank('rebuilds')}; step refreshes "
+        say(f"ghost exchange (s, per rank): rebuilds {per_rank('rebuilds')}, of which the "
+            f"selection (the boxes' gather and its waits included) "
+            f"{per_rank('rebuild_selection')}; step refreshes "
             f"{per_rank('refreshes')}, of which their collective (waits included) "
             f"{per_rank('refresh_collective')}")
     if comm.rank == 0:

@@ -5,8 +5,9 @@ The device copy is the authoritative one while device stages run. The pipeline a
 behind it:
 
 * a device stage finds the device current: anything a host stage changed is uploaded first;
-* a host stage that reads particle data (snapshots, checkpoints, migration, the ghost lists of
-  a rebuild) finds the host current: the device is downloaded first, only then.
+* a host stage that reads particle data (snapshots, checkpoints) finds the host current: the
+  device is downloaded first, only then. Migration and the ghost rebuild work on the rows
+  where they live (:class:`DeviceRows`).
 
 So a one-GPU run crosses to the host only for output; the per-step ghost refresh of a GPU rank
 packs its rows on the device and moves just those (see ``stages.parallel.GhostExchange``).
@@ -253,7 +254,8 @@ class DeviceRows:
     ``pack``, ``unpack_into``, ``resize``, ``compact``, ``row_width``) on the device copy.
 
     Only the rows that travel cross to the host -- the leaving particles, the ghosts sent and
-    received -- and the owned positions and ids that the cuts and the checksum need; the
+    received -- and the owned positions and ids that the cuts and the checksum need (the
+    ghosts are chosen on the device: their indices cross, not the positions); the
     host arrays stay stale (the device is marked the current copy) until something reads
     them. Packed rows are byte for byte those of ``Particles.pack``, so a GPU rank and a CPU
     rank exchange the same buffers.
@@ -273,6 +275,53 @@ class DeviceRows:
     def owned(self, name: str) -> np.ndarray:
         """Host copy of the owned rows of one field."""
         return self.d.owned_column(name)
+
+    def owned_bounds(self) -> np.ndarray:
+        """(2, 3): the smallest and largest owned position on each axis (m; +inf and -inf
+        for no row), reduced on the device: only six numbers cross (``point_bounds``)."""
+        from .kernels import cuda as k
+
+        n = self.d.n_owned
+        box = self.d.cuda.to_device(np.array([np.inf] * 3 + [-np.inf] * 3))
+        if n:
+            k.bounds[k.blocks(n), k.THREADS](n, self.d.arrays["x"], box)
+        return box.copy_to_host().reshape(2, 3)
+
+    def select_ghosts(self, bounds: np.ndarray, rank: int, halo: float, shifts=None):
+        """:func:`demflow.parallel.ghosts.select_ghosts` on the device copy: each box's
+        flags, prefix sum and compaction there, so that only the chosen rows' indices
+        cross, where the host selection needs every owned position (17 MB for 718,000
+        rows in float64) and a pass over them per box (22-33 ms for 7 boxes)."""
+        from .kernels import cuda as k
+        from .parallel.ghosts import joined_selection
+
+        cuda = self.d.cuda
+        n = self.d.n_owned
+        bounds = np.ascontiguousarray(bounds, dtype=np.float64)
+        shifts = np.zeros((1, 3)) if shifts is None else np.asarray(shifts, dtype=np.float64)
+        picked = [[] for _ in range(bounds.shape[0])]
+        if n:
+            x = self.d.arrays["x"]
+            flags = cuda.device_array(n, dtype=np.int64)
+            offsets = cuda.device_array(n + 1, dtype=np.int64)
+            chosen = cuda.device_array(n, dtype=np.int64)
+            for t, s in enumerate(shifts):
+                shift = cuda.to_device(np.ascontiguousarray(s))
+                for q in range(bounds.shape[0]):
+                    # the zero shift skips this rank's box (its own particles); an image may not
+                    if (t == 0 and q == rank) or not np.all(np.isfinite(bounds[q])):
+                        continue
+                    lo, hi = cuda.to_device(bounds[q, 0]), cuda.to_device(bounds[q, 1])
+                    k.halo_flags[k.blocks(n), k.THREADS](n, x, lo, hi, float(halo), shift,
+                                                         flags)
+                    k.exclusive_scan(flags, n, offsets)
+                    # launched even where none is flagged: the priming rebuild compiles it
+                    k.compact_flagged[k.blocks(n), k.THREADS](n, flags, offsets, chosen)
+                    count = int(offsets[n:n + 1].copy_to_host()[0])
+                    if count:
+                        picked[q].append((chosen[:count].copy_to_host(),
+                                          np.broadcast_to(s, (count, 3))))
+        return joined_selection(picked)
 
     def _gather(self, a, rows_dev, k_rows: int):
         """Device array of rows ``rows_dev`` of ``a``, in that order."""

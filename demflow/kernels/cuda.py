@@ -369,6 +369,32 @@ def copy_images(n, rows, shift, start, x, v, w):
 
 
 @cuda.jit(cache=True)
+def halo_flags(n, x, lo, hi, halo, shift, flags):
+    """flags[i] = 1 where the image x[i] + shift (m, float64) lies within ``halo`` (m) of the
+    box [lo, hi], else 0: the Euclidean distance from the point to the box, max(lo - x,
+    x - hi, 0) per axis, as cells.halo_mask computes it on the host. A point within rounding
+    of the halo may be chosen differently there (this device contracts a*b + c); such a
+    point is a whole cutoff from the box's particles, so it enters no pair either way."""
+    i = cuda.grid(1)
+    if i < n:
+        d2 = 0.0
+        for a in range(3):
+            xa = float(x[i, a]) + shift[a]
+            d = max(max(lo[a] - xa, xa - hi[a]), 0.0)
+            d2 += d * d
+        flags[i] = 1 if d2 <= halo * halo else 0
+
+
+@cuda.jit(cache=True)
+def compact_flagged(n, flags, offsets, out):
+    """out[offsets[i]] = i for every flagged i (offsets: the flags' exclusive prefix sum):
+    the flagged indices in ascending order."""
+    i = cuda.grid(1)
+    if i < n and flags[i]:
+        out[offsets[i]] = i
+
+
+@cuda.jit(cache=True)
 def unpack_ghost_rows(n, start, buf, x, v, w):
     r = cuda.grid(1)
     if r < n:

@@ -54,8 +54,14 @@ def select_ghosts(x: np.ndarray, bounds: np.ndarray, rank: int, halo: float, shi
             rows = np.flatnonzero(mask[:, q]).astype(np.int64, copy=False)
             if len(rows):
                 picked[q].append((rows, np.broadcast_to(s, (len(rows), 3))))
+    return joined_selection(picked)
+
+
+def joined_selection(picked):
+    """Each rank's send list and its rows' shifts from its (rows, shifts) pieces, in the
+    order picked."""
     send, shift = [], []
-    for q in range(bounds.shape[0]):
+    for q in range(len(picked)):
         send.append(np.concatenate([r for r, _ in picked[q]]) if picked[q]
                     else np.zeros(0, dtype=np.int64))
         shift.append(np.concatenate([s for _, s in picked[q]]) if picked[q]
@@ -106,9 +112,12 @@ class GhostExchanger:
         self.version = 0          # changes whenever the send lists do
         self.idle = False         # no rank has a ghost to send until the next rebuild
         self._plan = None         # the step refresh's rows, buffers and layouts, per version
-        # where the stage's time goes (s, this rank): the rebuilds, the step refreshes, and
-        # the refreshes' collective, waits for the other ranks included
-        self.seconds = {"rebuilds": 0.0, "refreshes": 0.0, "refresh_collective": 0.0}
+        self.last_selection = 0.0  # s: the last rebuild's selection (the stage books it)
+        # where the stage's time goes (s, this rank): the rebuilds, the step refreshes, the
+        # refreshes' collective (waits for the other ranks included), and the rebuilds'
+        # selection of the ghosts (the boxes' gather and its wait included)
+        self.seconds = {"rebuilds": 0.0, "refreshes": 0.0, "refresh_collective": 0.0,
+                        "rebuild_selection": 0.0}
 
     def rebuild(self, p) -> None:
         """New ghost sets from the owned positions; full ghost rows exchanged. ``p``: a host
@@ -118,9 +127,15 @@ class GhostExchanger:
         if self.shifts is None and sum(c > 0 for c in comm.allgather(n)) <= 1:
             self._none_to_send(p)
             return
-        x = np.asarray(p.owned("x"), dtype=np.float64)     # (a copy only in float32)
-        bounds = np.array(comm.allgather(_bounds_of(x)))
-        self.send, shift = select_ghosts(x, bounds, comm.rank, self.halo, self.shifts)
+        t0 = time.perf_counter()
+        if hasattr(p, "select_ghosts"):     # a GPU rank's rows, chosen where they live
+            bounds = np.array(comm.allgather(p.owned_bounds()))
+            self.send, shift = p.select_ghosts(bounds, comm.rank, self.halo, self.shifts)
+        else:
+            x = np.asarray(p.owned("x"), dtype=np.float64)     # (a copy only in float32)
+            bounds = np.array(comm.allgather(_bounds_of(x)))
+            self.send, shift = select_ghosts(x, bounds, comm.rank, self.halo, self.shifts)
+        self.last_selection = time.perf_counter() - t0
         # C order, as the warm-up compiled copy_images for (a one-rank concatenation may
         # hand back an F-ordered array, which numba compiles anew inside the time loop)
         self.send_shift = (np.ascontiguousarray(np.concatenate(shift))

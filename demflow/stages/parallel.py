@@ -513,7 +513,10 @@ class GhostExchange(Stage):
         if not ctx.priming:        # the time loop's share, as the stage's timer books it
             # (compilation inside the stage is booked apart, as the pipeline does)
             spent = time.perf_counter() - t0 - (compile_clock.clock().seconds - k0)
-            self.exchanger.seconds["rebuilds" if state.rebuild else "refreshes"] += spent
+            ex = self.exchanger
+            ex.seconds["rebuilds" if state.rebuild else "refreshes"] += spent
+            if state.rebuild:
+                ex.seconds["rebuild_selection"] += ex.last_selection
 
     def _refresh_on_device(self, state, d):
         """Pack the sent rows' x, v, omega on the device, exchange only those, unpack the

@@ -2,7 +2,7 @@
 simulator, ``NUMBA_ENABLE_CUDASIM=1``, which numba reads at import) is chosen before numba
 loads. Each case prints one JSON object; ``test_cuda_backend.py`` asserts on it.
 
-    python tests/gpu/cases.py compare|scan|neighbours|rows|walls|periodic|flows|stage_times|shared
+    python tests/gpu/cases.py compare|scan|neighbours|rows|ghost_selection|walls|periodic|flows|stage_times|shared
 """
 
 from __future__ import annotations
@@ -474,6 +474,51 @@ def case_rows():
     res["sizes"] = [p.n_owned, p.n_ghost, host.n_owned, host.n_ghost]
     res["arrays_equal"] = {k: bool(np.array_equal(getattr(p, k), getattr(host, k)))
                            for k in host.per_particle_arrays()}
+    return res
+
+
+def case_ghost_selection():
+    """A GPU rank's ghost selection on the device (``DeviceRows.select_ghosts`` and
+    ``owned_bounds``) against the host's (``select_ghosts`` on the same positions): the same
+    rows for every box in the same order, with the same shifts, for float64 and float32
+    positions, with and without periodic shifts; boxes that overlap the rank's particles,
+    one beside them, one far off and one with no particle (infinite bounds). The rows live
+    in device arrays as a GPU rank's mirror holds them (its ``arrays``, ``n_owned``) and 8
+    ghost rows follow the owned ones, which the selection must not read."""
+    from types import SimpleNamespace
+
+    from numba import cuda
+
+    from demflow.device import DeviceRows
+    from demflow.parallel.ghosts import _bounds_of, select_ghosts
+
+    res = {"equal": {}, "chosen": {}}
+    n = 120
+    for precision in ("float64", "float32"):
+        rng = np.random.default_rng(11)
+        x_all = (rng.random((n + 8, 3)) * 0.04).astype(precision)
+        x_all[n:] = 1.0                         # ghosts, inside every box: never chosen
+        mirror = SimpleNamespace(cuda=cuda, n_owned=n, arrays={"x": cuda.to_device(x_all)})
+        rows = DeviceRows(mirror, SimpleNamespace(real=np.dtype(precision)))
+        x = x_all[:n].astype(np.float64)
+        own = _bounds_of(x)
+        res["equal"][precision + " bounds"] = bool(np.array_equal(rows.owned_bounds(), own))
+        boxes = np.array([own,                                    # this rank's (skipped)
+                          [[0, 0, 0], [0.02, 0.04, 0.015]],       # over a quarter of them
+                          [[0.0402, 0, 0], [1.1, 1.1, 1.1]],      # beside them, and the ghosts
+                          [[0.5, 0.5, 0.5], [0.6, 0.6, 0.6]],     # far off
+                          [[np.inf] * 3, [-np.inf] * 3],          # a rank with no particle
+                          [[0.01, 0.01, 0.01], [0.03, 0.03, 0.02]]])
+        period = np.diag([0.04, 0.04, 0.0])
+        shifts = np.array([[0, 0, 0], period[0], period[0] + period[1]])
+        for name, sh in (("open", None), ("periodic", shifts)):
+            want = select_ghosts(x, boxes, 0, 0.004, sh)
+            got = rows.select_ghosts(boxes, 0, 0.004, sh)
+            key = f"{precision} {name}"
+            res["equal"][key] = all(
+                a.dtype == b.dtype and np.array_equal(a, b)
+                for part in (0, 1) for a, b in zip(want[part], got[part]))
+            res["chosen"][key] = [len(s) for s in want[0]]
     return res
 
 

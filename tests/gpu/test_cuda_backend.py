@@ -189,6 +189,25 @@ def test_device_rows_match_the_host_rows():
     assert res["in_place"] == [True, True], res["in_place"]
 
 
+def test_device_ghost_selection_equals_the_host_selection():
+    """A GPU rank chooses its ghosts on the device, so that only the chosen rows' indices
+    cross: the same rows, order and image shifts as the host's selection, box by box, for
+    float64 and float32 positions, open and periodic; the owned bounds to the bit. Random
+    positions do not lie within rounding of the 4 mm halo, where a contracted multiply-add
+    could flip a point (and where it would enter no pair)."""
+    r = case("ghost_selection")
+    assert all(r["equal"].values()), r["equal"]
+    for key, counts in r["chosen"].items():
+        # boxes 3 and 4 far off or empty: none; the others take part of the 120 points;
+        # box 0 is the rank's own: its images only; periodic images add rows to box 2
+        assert counts[3] == counts[4] == 0, (key, counts)
+        assert 0 < counts[1] < 120 and 0 < counts[5] < 120, (key, counts)
+    for precision in ("float64", "float32"):
+        open_, periodic = r["chosen"][precision + " open"], r["chosen"][precision + " periodic"]
+        assert open_[0] == 0 < periodic[0], (open_, periodic)
+        assert 0 < open_[2] < periodic[2], (open_, periodic)
+
+
 def test_device_mesh_candidates_equal_the_host_candidates():
     """A list build's candidate triangles found on the device (the CPU's grid and row
     function): the host's lists exactly (the same triangles, in ascending id), for a mesh at
