@@ -497,18 +497,24 @@ def _report_compilation(sim, comm, say):
 
 def migration_summary(migrations) -> str:
     """One line on the repartitions' migrations from every rank's ``migration_log``: the
-    share of the particles that changed rank, and the time of the slowest rank (its cuts,
-    then its exchange, waits included)."""
+    share of the particles that changed rank, the time of the slowest rank (its cuts, then
+    its exchange, waits included), and each phase's longest time on any rank."""
     from .parallel.migrate import migration_costs
 
     costs = migration_costs(migrations)
     moved = [c["moved"] for c in costs]
     took = [c["slowest_s"] for c in costs]
     cuts = max(m["cuts_s"] for rank in migrations for m in rank)
+    phases = {}
+    for rank in migrations:
+        for m in rank:
+            for name, sec in m.get("phases", {}).items():
+                phases[name] = max(phases.get(name, 0.0), sec)
     return (f"migrations: {len(moved)}; particles that changed rank "
             f"{100 * min(moved):.3g}-{100 * max(moved):.3g} % "
             f"(mean {100 * sum(moved) / len(moved):.3g} %); slowest rank "
-            f"{min(took):.3g}-{max(took):.3g} s a migration (cuts at most {cuts:.3g} s)")
+            f"{min(took):.3g}-{max(took):.3g} s a migration (cuts at most {cuts:.3g} s"
+            + "".join(f"; {name} at most {sec:.3g} s" for name, sec in phases.items()) + ")")
 
 
 def _report_balance(sim, comm, say):

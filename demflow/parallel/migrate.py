@@ -13,6 +13,8 @@ verified; a mismatch stops the run.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from mpi4py import MPI
 
@@ -36,13 +38,18 @@ def stored_springs(nl: NeighbourList | None):
 
 
 def migrate(comm, rows, springs, dest: np.ndarray, history: bool, step: int,
-            skin: float) -> NeighbourList:
+            skin: float, phases: dict | None = None) -> NeighbourList:
     """Send every owned particle i with ``dest[i]`` != this rank there; the others stay where
     they are. ``rows`` holds the particle rows (a host :class:`Particles`, or a GPU rank's
     :class:`demflow.device.DeviceRows`); ``springs`` is the stored history as
     (owner row, partner id, spring). Return the history of the new owned rows (the staying
     rows, in their order, then the arrivals by source rank) as a NeighbourList whose nbr and
-    mirror are not used."""
+    mirror are not used. ``phases``, where given, takes each phase's seconds on this rank:
+    ``pack`` (the ids' checksum before, the leaving rows and history), ``exchange`` (the
+    two collectives, waits included), ``place`` (the compaction and the arrivals' rows put
+    in place), ``check`` (the id checksum after) and ``history`` (the new rows' history
+    laid out)."""
+    clock = _PhaseClock(phases)
     size, rank = comm.size, comm.rank
     dest = np.asarray(dest, dtype=np.int64)
     gid = rows.owned("gid")
@@ -78,6 +85,7 @@ def migrate(comm, rows, springs, dest: np.ndarray, history: bool, step: int,
         r0 += counts[q]
         h0 += h_counts[q]
     sendbuf = np.concatenate(chunks) if chunks else np.zeros(0)
+    clock("pack")
     meta = np.stack([counts, h_counts], axis=1).astype(np.int64)
     recv_meta = np.empty_like(meta)
     comm.Alltoall(meta, recv_meta)
@@ -85,6 +93,7 @@ def migrate(comm, rows, springs, dest: np.ndarray, history: bool, step: int,
     recvbuf = np.empty(int(recv_sizes.sum()))
     comm.Alltoallv([sendbuf, (send_sizes, _displ(send_sizes)), MPI.DOUBLE],
                    [recvbuf, (recv_sizes, _displ(recv_sizes)), MPI.DOUBLE])
+    clock("exchange")
     keep = np.nonzero(stays)[0]
     # the staying rows keep their order: old row -> new row
     if len(keep) == len(dest):
@@ -108,12 +117,30 @@ def migrate(comm, rows, springs, dest: np.ndarray, history: bool, step: int,
             h_spring.append(block[:, 2:])
         pos += h * HISTORY_WIDTH
         first += k
+    clock("place")
     gid = rows.owned("gid")
     verify_checksum(comm, gid, before, "migration", step)
+    clock("check")
     if not history:
         return NeighbourList.empty(n_new, rows.real, history, skin)
-    return history_of_rows(n_new, rows.real, _joined(h_row), _joined(h_partner),
-                           _joined(h_spring), history, skin)
+    nl = history_of_rows(n_new, rows.real, _joined(h_row), _joined(h_partner),
+                         _joined(h_spring), history, skin)
+    clock("history")
+    return nl
+
+
+class _PhaseClock:
+    """Books the seconds since its last call under a phase's name (nothing without a dict)."""
+
+    def __init__(self, phases: dict | None):
+        self.phases = phases
+        self.t = time.perf_counter()
+
+    def __call__(self, name: str) -> None:
+        if self.phases is not None:
+            now = time.perf_counter()
+            self.phases[name] = self.phases.get(name, 0.0) + now - self.t
+            self.t = now
 
 
 def _joined(parts: list) -> np.ndarray:

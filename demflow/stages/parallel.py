@@ -453,15 +453,19 @@ class RcbMigrate(Stage):
         ctx.boxes, ctx.rcb_axes = part.boxes, part.axes
         t1 = time.perf_counter()
         sent = int(np.count_nonzero(part.dest != ctx.rank))
+        phases = {}
         state.neighbours = migrate(ctx.comm, rows, springs, part.dest, ctx.history, state.step,
-                                   skin)
+                                   skin, phases)
+        t2 = time.perf_counter()
         if d is not None:
             d.set_neighbours(state.neighbours)
+            phases["history_upload"] = time.perf_counter() - t2
         # this rank's share of the repartition's cost (balance.json): the cuts, then the
-        # exchange with its waits; the ghost rebuild and list build after it are timed apart
+        # exchange with its waits (and its phases); the ghost rebuild and list build after
+        # it are timed apart
         ctx.migration_log.append({"step": state.step, "cuts_s": t1 - t0,
                                   "migrate_s": time.perf_counter() - t1, "sent": sent,
-                                  "owned": rows.n_owned})
+                                  "owned": rows.n_owned, "phases": phases})
 
 
 class GhostExchange(Stage):
