@@ -540,7 +540,10 @@ def _report_balance(sim, comm, say):
             f"selection (the boxes' gather and its waits included) "
             f"{per_rank('rebuild_selection')}; step refreshes "
             f"{per_rank('refreshes')}, of which their collective (waits included) "
-            f"{per_rank('refresh_collective')}")
+            f"{per_rank('refresh_collective')}"
+            + ("" if not any(g["refresh_download"] for g in ghost_s) else
+               f", a GPU rank's download (after its queued kernels) "
+               f"{per_rank('refresh_download')} and upload {per_rank('refresh_upload')}"))
     if comm.rank == 0:
         import json
 

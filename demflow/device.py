@@ -329,30 +329,50 @@ class DeviceRows:
         return gather_rows(a, rows_dev, k_rows, out)
 
     def pack(self, rows: np.ndarray, names) -> np.ndarray:
-        from .state import pack_columns
+        """Rows ``rows`` of the fields ``names`` packed as ``Particles.pack`` packs them, on
+        the device: one kernel per field into one float64 buffer, then one copy to the host
+        (where each field crossed on its own, a copy waited for per field)."""
+        from .kernels import cuda as k
 
         rows = np.ascontiguousarray(rows, dtype=np.int64)
         n_rows = len(rows)
+        width = self.row_width(names)
         if n_rows == 0:
-            return np.zeros((0, self.row_width(names)))
-        rows_dev = self.d.cuda.to_device(rows)
-        columns = []
+            return np.zeros((0, width))
+        cuda = self.d.cuda
+        rows_dev = cuda.to_device(rows)
+        out = cuda.device_array((n_rows, width), dtype=np.float64)
+        out_int = out.view(np.int64)
+        col = 0
         for name in names:
-            a = self.d.arrays[name]
-            g = self._gather(a, rows_dev, n_rows)
-            columns.append(g.copy_to_host() if g.size else np.zeros(g.shape, dtype=g.dtype))
-        return pack_columns(columns, n_rows)
+            a = _flat2(self.d.arrays[name])
+            if a.shape[1]:
+                k.pack_column[k.blocks(n_rows), k.THREADS](
+                    n_rows, rows_dev, a, col, out_int if a.dtype.kind in "iu" else out)
+            col += a.shape[1]
+        return out.copy_to_host()
 
     def unpack_into(self, buf: np.ndarray, start: int, names) -> None:
-        from .state import unpack_columns
+        """Packed rows into rows ``start``... of the fields ``names``, as
+        ``Particles.unpack_into``: the buffer crosses in one copy and a kernel per field puts
+        its columns in place, where the host split it into columns first (a strided copy
+        per field: a migration's arrivals on a GPU rank that takes a third of a
+        million-particle bed are hundreds of MB)."""
+        from .kernels import cuda as k
 
         n_rows = buf.shape[0]
         if n_rows == 0:
             return
-        arrays = [self.d.arrays[k] for k in names]
-        for a, part in zip(arrays, unpack_columns(buf, arrays)):
-            if part.size:
-                a[start:start + n_rows].copy_to_device(np.ascontiguousarray(part))
+        cuda = self.d.cuda
+        src = cuda.to_device(np.ascontiguousarray(buf, dtype=np.float64))
+        src_int = src.view(np.int64)
+        col = 0
+        for name in names:
+            a = _flat2(self.d.arrays[name])
+            if a.shape[1]:
+                k.unpack_column[k.blocks(n_rows), k.THREADS](
+                    n_rows, src_int if a.dtype.kind in "iu" else src, col, start, a)
+            col += a.shape[1]
         self.d.device_dirty = True
 
     def resize(self, n_owned: int, n_ghost: int) -> None:

@@ -301,6 +301,28 @@ def gather_rows_2d(n, perm, src, dst):
 
 
 @cuda.jit(cache=True)
+def pack_column(n, rows, src, col, dst):
+    """dst[r, col + c] = src[rows[r], c]: one field's columns of packed rows (``src`` (rows,
+    width); ``dst`` the float64 rows, or their int64 view for an integer field, so that its
+    bits are those of ``state.pack_columns``)."""
+    r = cuda.grid(1)
+    if r < n:
+        i = rows[r]
+        for c in range(src.shape[1]):
+            dst[r, col + c] = src[i, c]
+
+
+@cuda.jit(cache=True)
+def unpack_column(n, src, col, start, dst):
+    """dst[start + r, c] = src[r, col + c], cast to dst's type as ``state.unpack_columns``
+    casts (``src`` the float64 rows, or their int64 view for an integer field)."""
+    r = cuda.grid(1)
+    if r < n:
+        for c in range(dst.shape[1]):
+            dst[start + r, c] = src[r, col + c]
+
+
+@cuda.jit(cache=True)
 def zero_flat(n, a):
     i = cuda.grid(1)
     if i < n:

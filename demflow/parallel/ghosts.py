@@ -114,10 +114,13 @@ class GhostExchanger:
         self._plan = None         # the step refresh's rows, buffers and layouts, per version
         self.last_selection = 0.0  # s: the last rebuild's selection (the stage books it)
         # where the stage's time goes (s, this rank): the rebuilds, the step refreshes, the
-        # refreshes' collective (waits for the other ranks included), and the rebuilds'
-        # selection of the ghosts (the boxes' gather and its wait included)
+        # refreshes' collective (waits for the other ranks included), the rebuilds'
+        # selection of the ghosts (the boxes' gather and its wait included), and a GPU
+        # rank's refresh copies: its sent rows down (after the kernels queued before), the
+        # received rows up and in place
         self.seconds = {"rebuilds": 0.0, "refreshes": 0.0, "refresh_collective": 0.0,
-                        "rebuild_selection": 0.0}
+                        "rebuild_selection": 0.0, "refresh_download": 0.0,
+                        "refresh_upload": 0.0}
 
     def rebuild(self, p) -> None:
         """New ghost sets from the owned positions; full ghost rows exchanged. ``p``: a host

@@ -547,20 +547,25 @@ class GhostExchange(Stage):
             self._rows_version = ex.version
         a = d.arrays
         n_send, n_recv = self._n_send, self._n_recv
+        t0 = time.perf_counter()
         if n_send:
             k.pack_ghost_rows[k.blocks(n_send), k.THREADS](
                 n_send, self._rows, a["x"], a["v"], a["omega"], self._send_dev)
             self._send_dev[:n_send].copy_to_host(self._send_host[:n_send])
         ex.shift_positions(self._send_host[:n_send], 0)     # periodic images
-        t0 = time.perf_counter()
+        t1 = time.perf_counter()
         ex.exchange_rows(self._send_host[:n_send], 9, self._recv_host)
-        ex.seconds["refresh_collective"] += time.perf_counter() - t0
+        t2 = time.perf_counter()
         if n_recv:
             self._recv_dev[:n_recv].copy_to_device(self._recv_host[:n_recv])
             k.unpack_ghost_rows[k.blocks(n_recv), k.THREADS](
                 n_recv, d.n_owned, self._recv_dev, a["x"], a["v"], a["omega"])
         d.device_dirty = True
         d.synchronize()
+        # the download waits for the kernels queued before it (the first half-step's)
+        ex.seconds["refresh_download"] += t1 - t0
+        ex.seconds["refresh_collective"] += t2 - t1
+        ex.seconds["refresh_upload"] += time.perf_counter() - t2
 
     def _staging(self, n_send: int, n_recv: int) -> None:
         """The step refresh's buffers for n_send rows out and n_recv in (9 float64 each):
