@@ -127,6 +127,7 @@ class GhostExchanger:
         :class:`Particles` or a GPU rank's :class:`demflow.device.DeviceRows`."""
         comm = self.comm
         n = p.n_owned
+        self.last_selection = 0.0
         if self.shifts is None and sum(c > 0 for c in comm.allgather(n)) <= 1:
             self._none_to_send(p)
             return
