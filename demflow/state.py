@@ -59,6 +59,11 @@ def unpack_columns(buf: np.ndarray, like):
     return parts
 
 
+def _rows_2d(a: np.ndarray) -> np.ndarray:
+    """A (rows, width) view of a C-contiguous per-particle array of any rank."""
+    return a.reshape(a.shape[0], int(np.prod(a.shape[1:], dtype=np.int64)))
+
+
 def rows_with_room(rows: int, growing: int) -> int:
     """Rows to allocate for ``rows`` of which ``growing`` change in number from one rebuild
     to the next (ghosts, a step's ghost rows): room for a quarter more of those (and 16), so
@@ -127,14 +132,40 @@ class Particles:
 
     def pack(self, rows: np.ndarray, names) -> np.ndarray:
         """Rows of the named fields as one float64 matrix, bit-exact: floats are widened,
-        integers travel as their 64 bits (a view, not a conversion)."""
-        return pack_columns([getattr(self, k)[rows] for k in names], len(rows))
+        integers travel as their 64 bits (``pack_columns``' layout), a field at a time
+        straight into the matrix (a migration's 82 columns for 150,000 rows: 98 MB, which
+        gathering, converting and joining the columns copied three times)."""
+        from .kernels.cells import pack_field
+
+        rows = np.ascontiguousarray(rows, dtype=np.int64)
+        out = np.empty((len(rows), self.row_width(names)))
+        out_int = out.view(np.int64)
+        col = 0
+        for k in names:
+            a = _rows_2d(getattr(self, k))
+            if a.shape[1] and len(rows):
+                pack_field(rows, a, col, out_int if a.dtype.kind in "iu" else out)
+            col += a.shape[1]
+        return out
 
     def unpack_into(self, buf: np.ndarray, start: int, names) -> None:
-        """Write packed rows into rows [start, start + len(buf))."""
-        arrays = [getattr(self, k) for k in names]
-        for arr, part in zip(arrays, unpack_columns(buf, arrays)):
-            arr[start:start + buf.shape[0]] = part
+        """Write packed rows into rows [start, start + len(buf)), a field at a time straight
+        from the matrix (``unpack_columns``' casts)."""
+        from .kernels.cells import unpack_field
+
+        buf = np.ascontiguousarray(buf, dtype=np.float64)
+        buf_int = buf.view(np.int64)
+        col = 0
+        for k in names:
+            arr = getattr(self, k)
+            a = _rows_2d(arr)
+            if a.shape[1] and buf.shape[0]:
+                if arr.flags.c_contiguous:      # a is a view: written in place
+                    unpack_field(buf_int if a.dtype.kind in "iu" else buf, col, start, a)
+                else:                           # (a would be a copy)
+                    part = unpack_columns(buf[:, col:col + a.shape[1]], [arr])[0]
+                    arr[start:start + buf.shape[0]] = part
+            col += a.shape[1]
 
     def resize(self, n_owned: int, n_ghost: int, keep_owned: int | None = None) -> None:
         """Reallocate every array for n_owned + n_ghost rows, keeping the first

@@ -347,6 +347,26 @@ def brute_force_neighbours(x, radius, skin, gid, n_rows=None):
 
 
 @jit
+def pack_field(rows, src, col, out):
+    """out[t, col + c] = src[rows[t], c]: one field's columns of packed rows, in one pass
+    (``src`` (rows, width); ``out`` the float64 rows, or their int64 view for an integer
+    field: floats widened, integers as their 64 bits, as ``state.pack_columns``)."""
+    for t in range(rows.shape[0]):
+        i = rows[t]
+        for c in range(src.shape[1]):
+            out[t, col + c] = src[i, c]
+
+
+@jit
+def unpack_field(buf, col, start, dst):
+    """dst[start + t, c] = buf[t, col + c], cast to dst's type as ``state.unpack_columns``
+    casts (``buf`` the float64 rows, or their int64 view for an integer field)."""
+    for t in range(buf.shape[0]):
+        for c in range(dst.shape[1]):
+            dst[start + t, c] = buf[t, col + c]
+
+
+@jit
 def pack_motion(rows, x, v, w, out):
     """out[t] = (x, v, omega) of row rows[t], widened to float64 (exact)."""
     for t in range(rows.shape[0]):
