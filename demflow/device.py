@@ -412,7 +412,7 @@ class DeviceRows:
         if not all(fits_in_place(st.shape[0], total) for st in found.values()):
             return False
         for name, st in found.items():
-            view = st if st.shape[0] == total else st[:total]
+            view = _first_rows(st, total)
             rest = view[n_kept:]
             if rest.size:
                 k.zero_flat[k.blocks(rest.size), k.THREADS](rest.size, rest.reshape(rest.size))
@@ -439,7 +439,7 @@ class DeviceRows:
             if store.size:
                 k.zero_flat[k.blocks(store.size), k.THREADS](store.size,
                                                               store.reshape(store.size))
-            new = store[:total] if room > total else store
+            new = _first_rows(store, total)
             if n_kept and new.size:
                 new[:n_kept].copy_to_device(head if rows_dev is not None else a[:n_kept])
             self.d.arrays[name] = new
@@ -450,6 +450,20 @@ class DeviceRows:
         self.p.n_owned, self.p.n_ghost = n_owned, n_ghost
         self.d.device_dirty = True
         self.d.host_dirty = False
+
+
+def _first_rows(store, rows: int):
+    """The first ``rows`` rows of a device array. A slice of an array with no element (a
+    field of width zero, the mesh history of a scene without a mesh) comes back from
+    numba-cuda with one row whatever the slice asks, so such a view is made at its shape
+    instead (an allocation of no bytes)."""
+    if store.shape[0] == rows:
+        return store
+    if store.size == 0:
+        from numba import cuda
+
+        return cuda.device_array((rows,) + store.shape[1:], dtype=store.dtype)
+    return store[:rows]
 
 
 def _flat2(a):
