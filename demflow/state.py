@@ -133,8 +133,8 @@ class Particles:
     def pack(self, rows: np.ndarray, names) -> np.ndarray:
         """Rows of the named fields as one float64 matrix, bit-exact: floats are widened,
         integers travel as their 64 bits (``pack_columns``' layout), a field at a time
-        straight into the matrix (a migration's 82 columns for 150,000 rows: 98 MB, which
-        gathering, converting and joining the columns copied three times)."""
+        straight into the matrix, where gathering, converting and joining the columns
+        copied each three times (tools/bench_pack.py)."""
         from .kernels.cells import pack_field
 
         rows = np.ascontiguousarray(rows, dtype=np.int64)
@@ -149,23 +149,19 @@ class Particles:
         return out
 
     def unpack_into(self, buf: np.ndarray, start: int, names) -> None:
-        """Write packed rows into rows [start, start + len(buf)), a field at a time straight
-        from the matrix (``unpack_columns``' casts)."""
-        from .kernels.cells import unpack_field
-
+        """Write packed rows into rows [start, start + len(buf)): each field assigned
+        straight from its columns of the matrix (``unpack_columns``' casts, without its
+        copies of each column first)."""
         buf = np.ascontiguousarray(buf, dtype=np.float64)
-        buf_int = buf.view(np.int64)
-        col = 0
+        as_int = buf.view(np.int64)
+        n, col = buf.shape[0], 0
         for k in names:
             arr = getattr(self, k)
-            a = _rows_2d(arr)
-            if a.shape[1] and buf.shape[0]:
-                if arr.flags.c_contiguous:      # a is a view: written in place
-                    unpack_field(buf_int if a.dtype.kind in "iu" else buf, col, start, a)
-                else:                           # (a would be a copy)
-                    part = unpack_columns(buf[:, col:col + a.shape[1]], [arr])[0]
-                    arr[start:start + buf.shape[0]] = part
-            col += a.shape[1]
+            w = int(np.prod(arr.shape[1:], dtype=np.int64))
+            if w and n:
+                src = (as_int if arr.dtype.kind in "iu" else buf)[:, col:col + w]
+                arr[start:start + n] = src.reshape((n,) + arr.shape[1:])
+            col += w
 
     def resize(self, n_owned: int, n_ghost: int, keep_owned: int | None = None) -> None:
         """Reallocate every array for n_owned + n_ghost rows, keeping the first

@@ -358,15 +358,6 @@ def pack_field(rows, src, col, out):
 
 
 @jit
-def unpack_field(buf, col, start, dst):
-    """dst[start + t, c] = buf[t, col + c], cast to dst's type as ``state.unpack_columns``
-    casts (``buf`` the float64 rows, or their int64 view for an integer field)."""
-    for t in range(buf.shape[0]):
-        for c in range(dst.shape[1]):
-            dst[start + t, c] = buf[t, col + c]
-
-
-@jit
 def pack_motion(rows, x, v, w, out):
     """out[t] = (x, v, omega) of row rows[t], widened to float64 (exact)."""
     for t in range(rows.shape[0]):
