@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .state import NeighbourList
+from .state import NeighbourList, packed_fields, rows_2d
 
 # the state fields whose data live on the device while device stages run
 DEVICE_FIELDS = frozenset({"gid", "x", "v", "omega", "force", "torque", "radius", "mass",
@@ -305,13 +305,15 @@ class DeviceRows:
             flags = cuda.device_array(n, dtype=np.int64)
             offsets = cuda.device_array(n + 1, dtype=np.int64)
             chosen = cuda.device_array(n, dtype=np.int64)
+            boxes = {q: (cuda.to_device(bounds[q, 0]), cuda.to_device(bounds[q, 1]))
+                     for q in range(bounds.shape[0]) if np.all(np.isfinite(bounds[q]))}
             for t, s in enumerate(shifts):
                 shift = cuda.to_device(np.ascontiguousarray(s))
                 for q in range(bounds.shape[0]):
                     # the zero shift skips this rank's box (its own particles); an image may not
-                    if (t == 0 and q == rank) or not np.all(np.isfinite(bounds[q])):
+                    if (t == 0 and q == rank) or q not in boxes:
                         continue
-                    lo, hi = cuda.to_device(bounds[q, 0]), cuda.to_device(bounds[q, 1])
+                    lo, hi = boxes[q]
                     k.halo_flags[k.blocks(n), k.THREADS](n, x, lo, hi, float(halo), shift,
                                                          flags)
                     k.exclusive_scan(flags, n, offsets)
@@ -343,13 +345,9 @@ class DeviceRows:
         rows_dev = cuda.to_device(rows)
         out = cuda.device_array((n_rows, width), dtype=np.float64)
         out_int = out.view(np.int64)
-        col = 0
-        for name in names:
-            a = _flat2(self.d.arrays[name])
-            if a.shape[1]:
-                k.pack_column[k.blocks(n_rows), k.THREADS](
-                    n_rows, rows_dev, a, col, out_int if a.dtype.kind in "iu" else out)
-            col += a.shape[1]
+        for _, a, col in packed_fields(self.d.arrays, names):
+            k.pack_column[k.blocks(n_rows), k.THREADS](
+                n_rows, rows_dev, a, col, out_int if a.dtype.kind in "iu" else out)
         return out.copy_to_host()
 
     def unpack_into(self, buf: np.ndarray, start: int, names) -> None:
@@ -366,13 +364,9 @@ class DeviceRows:
         cuda = self.d.cuda
         src = cuda.to_device(np.ascontiguousarray(buf, dtype=np.float64))
         src_int = src.view(np.int64)
-        col = 0
-        for name in names:
-            a = _flat2(self.d.arrays[name])
-            if a.shape[1]:
-                k.unpack_column[k.blocks(n_rows), k.THREADS](
-                    n_rows, src_int if a.dtype.kind in "iu" else src, col, start, a)
-            col += a.shape[1]
+        for _, a, col in packed_fields(self.d.arrays, names):
+            k.unpack_column[k.blocks(n_rows), k.THREADS](
+                n_rows, src_int if a.dtype.kind in "iu" else src, col, start, a)
         self.d.device_dirty = True
 
     def resize(self, n_owned: int, n_ghost: int) -> None:
@@ -466,12 +460,6 @@ def _first_rows(store, rows: int):
     return store[:rows]
 
 
-def _flat2(a):
-    """A (rows, width) view of a contiguous device array of any rank."""
-    width = int(np.prod(a.shape[1:], dtype=np.int64))
-    return a.reshape(a.shape[0], width) if a.ndim != 2 else a
-
-
 def gather_rows(a, rows_dev, n_rows: int, out):
     """out[:n_rows] = a[rows_dev[:n_rows]] on the device, for contiguous arrays of any rank;
     returns out."""
@@ -482,7 +470,7 @@ def gather_rows(a, rows_dev, n_rows: int, out):
     if a.ndim == 1:
         k.gather_rows_1d[k.blocks(n_rows), k.THREADS](n_rows, rows_dev, a, out)
     else:
-        k.gather_rows_2d[k.blocks(n_rows), k.THREADS](n_rows, rows_dev, _flat2(a), _flat2(out))
+        k.gather_rows_2d[k.blocks(n_rows), k.THREADS](n_rows, rows_dev, rows_2d(a), rows_2d(out))
     return out
 
 

@@ -59,9 +59,23 @@ def unpack_columns(buf: np.ndarray, like):
     return parts
 
 
-def _rows_2d(a: np.ndarray) -> np.ndarray:
-    """A (rows, width) view of a C-contiguous per-particle array of any rank."""
-    return a.reshape(a.shape[0], int(np.prod(a.shape[1:], dtype=np.int64)))
+def rows_2d(a):
+    """A (rows, width) view of a C-contiguous per-particle array of any rank (a host or a
+    device array)."""
+    width = int(np.prod(a.shape[1:], dtype=np.int64))
+    return a.reshape(a.shape[0], width) if a.ndim != 2 else a
+
+
+def packed_fields(arrays, names):
+    """(name, the field as a (rows, width) view, its first column in a packed row) of each
+    named field with a column, ``arrays`` giving the fields by name (host or device): the
+    layout of ``pack_columns``."""
+    col = 0
+    for k in names:
+        a = rows_2d(arrays[k])
+        if a.shape[1]:
+            yield k, a, col
+        col += a.shape[1]
 
 
 def rows_with_room(rows: int, growing: int) -> int:
@@ -140,12 +154,9 @@ class Particles:
         rows = np.ascontiguousarray(rows, dtype=np.int64)
         out = np.empty((len(rows), self.row_width(names)))
         out_int = out.view(np.int64)
-        col = 0
-        for k in names:
-            a = _rows_2d(getattr(self, k))
-            if a.shape[1] and len(rows):
+        if len(rows):
+            for _, a, col in packed_fields(self._fields(names), names):
                 pack_field(rows, a, col, out_int if a.dtype.kind in "iu" else out)
-            col += a.shape[1]
         return out
 
     def unpack_into(self, buf: np.ndarray, start: int, names) -> None:
@@ -154,14 +165,16 @@ class Particles:
         copies of each column first)."""
         buf = np.ascontiguousarray(buf, dtype=np.float64)
         as_int = buf.view(np.int64)
-        n, col = buf.shape[0], 0
-        for k in names:
-            arr = getattr(self, k)
-            w = int(np.prod(arr.shape[1:], dtype=np.int64))
-            if w and n:
-                src = (as_int if arr.dtype.kind in "iu" else buf)[:, col:col + w]
-                arr[start:start + n] = src.reshape((n,) + arr.shape[1:])
-            col += w
+        n = buf.shape[0]
+        if n == 0:
+            return
+        for k, a, col in packed_fields(self._fields(names), names):
+            arr = getattr(self, k)      # (assigned as it is shaped: a view or not)
+            src = (as_int if arr.dtype.kind in "iu" else buf)[:, col:col + a.shape[1]]
+            arr[start:start + n] = src.reshape((n,) + arr.shape[1:])
+
+    def _fields(self, names) -> dict:
+        return {k: getattr(self, k) for k in names}
 
     def resize(self, n_owned: int, n_ghost: int, keep_owned: int | None = None) -> None:
         """Reallocate every array for n_owned + n_ghost rows, keeping the first

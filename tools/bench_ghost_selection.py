@@ -19,14 +19,13 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from benchinfo import ROOT, command_line, header  # noqa: E402
+from benchinfo import ROOT, command_line, fastest, header  # noqa: E402
 
 SHARES = "0.6872,0.0435,0.0435,0.0434,0.0444,0.0437,0.0943"
 HALO = 0.72e-3      # m: 2 r_max + skin of the hopper (r = 0.24 mm, skin 0.24 mm)
@@ -45,16 +44,6 @@ def slabs(x: np.ndarray, shares) -> list[np.ndarray]:
     order = np.argsort(x[:, 2], kind="stable")
     ends = np.round(np.cumsum(shares) / np.sum(shares) * len(x)).astype(int)
     return [x[np.sort(order[a:b])] for a, b in zip(np.r_[0, ends[:-1]], ends)]
-
-
-def fastest(fn, repeat: int):
-    fn()                                # compile
-    best, out = np.inf, None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
 
 
 def main():

@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
@@ -24,7 +23,7 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from benchinfo import ROOT, command_line, header  # noqa: E402
+from benchinfo import ROOT, command_line, fastest, header  # noqa: E402
 
 LAYOUTS = {"plain": {}, "hopper": {"wall_history": True, "n_walls": 6, "mesh_slots": 6}}
 
@@ -38,16 +37,6 @@ def filled(n: int, real, layout: dict, rng):
         a[...] = (rng.random(a.shape) if a.dtype.kind == "f"
                   else rng.integers(-2 ** 40, 2 ** 40, a.shape))
     return p
-
-
-def fastest(fn, repeat: int):
-    fn()
-    best, out = np.inf, None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
 
 
 def main():
@@ -93,8 +82,8 @@ def main():
                             f"{t_ucols:.4f} |")
     lines = ["# A migration's rows packed and unpacked on a host rank", "",
              header(command_line()), "", " ".join(__doc__.split("\n\n")[2].split()), "",
-             f"| layout | precision | columns | rows | pack (s) | pack by columns (s) | "
-             f"unpack (s) | unpack by columns (s) |", "|---|---|---|---|---|---|---|---|",
+             "| layout | precision | columns | rows | pack (s) | pack by columns (s) | "
+             "unpack (s) | unpack by columns (s) |", "|---|---|---|---|---|---|---|---|",
              *rows_out, "", f"The same bits both ways: {'yes' if same else 'NO'}.", ""]
     Path(args.out).write_text("\n".join(lines))
     print("\n".join(lines))

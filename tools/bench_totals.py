@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
@@ -28,7 +27,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_hetero_hopper  # noqa: E402
-from benchinfo import ROOT, command_line, header  # noqa: E402
+from benchinfo import ROOT, command_line, fastest, header  # noqa: E402
 
 
 def mesh_part(state, ctx, tri_off, tri_list) -> tuple[float, int]:
@@ -46,16 +45,6 @@ def mesh_part(state, ctx, tri_off, tri_list) -> tuple[float, int]:
 def every_triangle(n: int, t: int) -> tuple[np.ndarray, np.ndarray]:
     """Every one of t triangles a candidate of each of n rows."""
     return np.arange(n + 1, dtype=np.int64) * t, np.tile(np.arange(t, dtype=np.int64), n)
-
-
-def fastest(fn, repeat: int):
-    best, out = None, None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        dt = time.perf_counter() - t0
-        best = dt if best is None else min(best, dt)
-    return best, out
 
 
 def main():
@@ -82,12 +71,13 @@ def main():
     nl = state.neighbours
     n = state.particles.n_owned
     totals(state, ctx)                      # compile
-    t_list, with_list = fastest(lambda: totals(state, ctx), args.repeat)
+    t_list, with_list = fastest(lambda: totals(state, ctx), args.repeat, warm=False)
     nl.tri_off, nl.tri_list = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    t_grid, searched = fastest(lambda: totals(state, ctx), args.repeat)
+    t_grid, searched = fastest(lambda: totals(state, ctx), args.repeat, warm=False)
     # (totals has compiled the mesh kernel for these argument types)
     every = every_triangle(n, ctx.walls.mesh.n_triangles)
-    t_every, (e_every, c_every) = fastest(lambda: mesh_part(state, ctx, *every), args.repeat)
+    t_every, (e_every, c_every) = fastest(lambda: mesh_part(state, ctx, *every), args.repeat,
+                                          warm=False)
     e_grid, c_grid = mesh_part(state, ctx, *_mesh(state, ctx)[5:])
     same = with_list == searched and (e_grid, c_grid) == (e_every, c_every)
     if not same:

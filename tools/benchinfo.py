@@ -7,6 +7,7 @@ import platform
 import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -77,3 +78,16 @@ def stage_seconds(log: str) -> dict:
         stages[m.group(1)] = float(m.group(2))
     return stages
 
+
+
+def fastest(fn, repeat: int, warm: bool = True):
+    """(the shortest of ``repeat`` timed calls of fn (s), the last call's result); with
+    ``warm`` a first untimed call compiles."""
+    if warm:
+        fn()
+    best, out = float("inf"), None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
