@@ -73,6 +73,11 @@ class DeviceMirror:
         self.zeros = np.zeros(2)
         self.host_guard = cuda.pinned_array(2)
         self.host_status = cuda.pinned_array(2, dtype=np.int64)
+        # the contact kernel's status, copied back behind the step's later kernels and read
+        # when they are done (read_status_later, check_status): (step, rank) while unread
+        self._stream = cuda.default_stream()
+        self._status_copied = cuda.event()
+        self.status_due = None
         self.real = real
         self.arrays: dict = {}
         self.neighbours: DeviceNeighbours | None = None
@@ -187,6 +192,8 @@ class DeviceMirror:
 
     # -- the pipeline's hooks -----------------------------------------------------------------
     def before(self, stage, state) -> None:
+        if self.status_due is not None and stage.key not in self.STATUS_OVERLAPPED:
+            self.check_status()
         if getattr(stage, "on_device", False):
             if self.host_dirty:
                 self.upload(state)
@@ -203,6 +210,34 @@ class DeviceMirror:
 
     def synchronize(self) -> None:
         self.cuda.synchronize()
+
+    # the stages that may run between the contact forces and the reading of their status:
+    # the rest of the step's force evaluation and integration, all on the device
+    STATUS_OVERLAPPED = frozenset({"walls", "gravity", "integrate_final"})
+
+    def read_status_later(self, step: int, rank: int) -> None:
+        """Queue the copy of the contact kernel's status word behind its kernels (into
+        page-locked memory, so the copy does not block), to be read by :meth:`check_status`.
+        The walls', gravity's and second Verlet half's launches then overlap the contact
+        kernel instead of waiting for it: a blocking copy empties the device's queue, which
+        costs each later launch's host time in a step bound by its launches."""
+        self.status.copy_to_host(self.host_status, stream=self._stream)
+        self._status_copied.record(self._stream)
+        self.status_due = (step, rank)
+
+    def check_status(self) -> None:
+        """Raise the contact kernel's error (stages.forces.check_contact_status) of a status
+        queued by :meth:`read_status_later`, once its copy has landed; nothing if none is
+        due. Called before any stage outside STATUS_OVERLAPPED and at the end of each step,
+        so no output, guard or collective sees the step of a failed contact evaluation."""
+        if self.status_due is None:
+            return
+        from .stages.forces import check_contact_status
+
+        step, rank = self.status_due
+        self.status_due = None
+        self._status_copied.synchronize()
+        check_contact_status(self.host_status, step, rank)
 
     def block_moved(self, n: int):
         """The first Verlet half's per-block maxima for n rows (grown, never shrunk); the

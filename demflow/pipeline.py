@@ -217,6 +217,7 @@ class Pipeline:
                         self.run_stage(s, state, ctx)
                         if state.device is not None:    # its kernels' time, not the launches'
                             state.device.synchronize()
+                            state.device.check_status()
                         # the balancer weighs a repartition's cost by these seconds before
                         # the first repartition: a first call's compilation (a fresh cache)
                         # is no part of what a repartition costs, and would delay the first
@@ -275,6 +276,7 @@ class Pipeline:
                     timers.add(s.key, dt, dc)
         if clock is not None:
             clock.settle(timers)
+            state.device.check_status()     # (the settle has waited for the status copy)
         ctx.particle_steps += ctx.n_particles
 
     @staticmethod

@@ -14,8 +14,6 @@ from __future__ import annotations
 import numpy as np
 from numba import cuda
 
-from ..errors import PhysicsError
-from ..kernels import cpu
 from ..kernels import cuda as k
 from .flows import Outlets, host_changed, host_current
 from .forces import ContactForces
@@ -317,12 +315,9 @@ class CudaContactForces(_OnDevice, ContactForces):
                 n, a["gid"], a["x"], a["v"], a["omega"], a["radius"], a["mass"], a["material"],
                 nl.offsets, nl.nbr, nl.nbr_gid, d.e_star, d.g_star, self.d_prm, opt, nl.spring,
                 nl.touching, a["force"], a["torque"], d.status)
-        status = d.status.copy_to_host(d.host_status)
-        if status[0] == cpu.STATUS_COINCIDENT:
-            raise PhysicsError(
-                "two particles have coincident centres", step=state.step,
-                particle=int(status[1]), rank=ctx.rank,
-                cause="particles placed at the same position", fix="move one of the particles")
+        # read once the step's last kernels are queued (DeviceMirror.check_status): a
+        # blocking copy here would empty the device's queue before the walls' launch
+        d.read_status_later(state.step, ctx.rank)
 
 
 class CudaWalls(_OnDevice, Walls):

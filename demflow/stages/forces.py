@@ -58,8 +58,15 @@ class ContactForces(Stage):
                                 nl.offsets, nl.nbr, nl.nbr_gid, t.e_star, t.g_star, self.prm, opt,
                                 nl.spring, nl.touching, p.force, p.torque, state.status)
         nl.touching_step = state.step
-        if state.status[0] == cpu.STATUS_COINCIDENT:
-            raise PhysicsError(
-                "two particles have coincident centres", step=state.step,
-                particle=int(state.status[1]), rank=ctx.rank,
-                cause="particles placed at the same position", fix="move one of the particles")
+        check_contact_status(state.status, state.step, ctx.rank)
+
+
+def check_contact_status(status, step: int, rank: int) -> None:
+    """The contact kernel's status word (code, particle id) as the run's error: two centres at
+    one point have no contact normal, and the kernel skipped the pair rather than divide by
+    zero."""
+    if status[0] == cpu.STATUS_COINCIDENT:
+        raise PhysicsError(
+            "two particles have coincident centres", step=step, particle=int(status[1]),
+            rank=rank, cause="particles placed at the same position",
+            fix="move one of the particles")

@@ -2,7 +2,7 @@
 simulator, ``NUMBA_ENABLE_CUDASIM=1``, which numba reads at import) is chosen before numba
 loads. Each case prints one JSON object; ``test_cuda_backend.py`` asserts on it.
 
-    python tests/gpu/cases.py compare|scan|neighbours|rows|ghost_selection|walls|periodic|flows|stage_times|shared
+    python tests/gpu/cases.py compare|scan|coincident|neighbours|rows|ghost_selection|walls|periodic|flows|stage_times|shared
 """
 
 from __future__ import annotations
@@ -222,6 +222,39 @@ def case_scan():
         want = np.concatenate([[0], np.cumsum(a[:n])])
         ok[str(n)] = bool(np.array_equal(got, want))
     return ok
+
+
+def case_coincident():
+    """Two coincident centres on a GPU rank: the contact kernel's status is read behind the
+    step's later kernels (DeviceMirror.read_status_later), yet the run stops in that step
+    with the CPU backend's error, before its thermo line (thermo every step), with finite
+    forces and velocities."""
+    from demflow.errors import PhysicsError
+    from helpers import particle, steps
+
+    sim = make_sim(scene_dict(output={"thermo": 1},
+                              particles=[{"list": [particle((-0.1, 0, 0), 0.05),
+                                                   particle((0.1, 0, 0), 0.05)]}]),
+                   device="cuda")
+    lines = []
+    steps(sim, 1)
+    sim.ctx.echo = lines.append
+    state, d = sim.state, sim.state.device
+    sim.pipeline.sync_host(state)
+    p = state.particles
+    p.x[1] = p.x[0]
+    d.upload(state)
+    out = {"raised": False}
+    try:
+        steps(sim, 1)
+    except PhysicsError as exc:
+        out.update(raised=True, message=str(exc))
+    sim.pipeline.sync_host(state)
+    out["step"] = state.step
+    out["thermo_lines"] = [ln for ln in lines if ln.split()[1:2] == [str(state.step)]]
+    out["finite"] = bool(np.isfinite(p.force[:2]).all() and np.isfinite(p.v[:2]).all())
+    out["status_due"] = d.status_due is not None
+    return out
 
 
 def case_thermo():

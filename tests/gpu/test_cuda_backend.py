@@ -73,6 +73,17 @@ def test_block_reductions_equal_numpy():
     assert all(r.values()), [k for k, ok in r.items() if not ok]
 
 
+def test_coincident_centres_on_the_device_stop_the_step_before_its_output():
+    """The contact kernel's status travels back without a wait and is read at the end of the
+    step's force evaluation: the error is the CPU backend's (step, particle), and the step's
+    thermo line is never written."""
+    r = case("coincident")
+    assert r["raised"], r
+    assert "coincident centres" in r["message"] and "particle id 0" in r["message"]
+    assert f"step {r['step']}" in r["message"] and r["step"] == 2
+    assert r["thermo_lines"] == [] and r["finite"] and not r["status_due"]
+
+
 def test_thermo_terms_on_the_device_equal_the_host_terms():
     """Tolerance: the device sums the energies in another order (and fuses multiply-adds):
     a few ulps of each of ~50 terms, far below 1e-12 of the sum; counts and maxima exact
