@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .state import NeighbourList, packed_fields, rows_2d
+from .state import NeighbourList, bit_view, packed_fields, rows_2d
 
 # the state fields whose data live on the device while device stages run
 DEVICE_FIELDS = frozenset({"gid", "x", "v", "omega", "force", "torque", "radius", "mass",
@@ -402,6 +402,39 @@ class DeviceRows:
         for _, a, col in packed_fields(self.d.arrays, names):
             k.unpack_column[k.blocks(n_rows), k.THREADS](
                 n_rows, src_int if a.dtype.kind in "iu" else src, col, start, a)
+        self.d.device_dirty = True
+
+    def rows_with_bits(self, rows: np.ndarray, names) -> np.ndarray:
+        """``Particles.rows_with_bits`` on the device: a kernel per field flags the rows,
+        and only the flags cross."""
+        from .kernels import cuda as k
+
+        rows = np.ascontiguousarray(rows, dtype=np.int64)
+        n_rows = len(rows)
+        if n_rows == 0:
+            return np.zeros(0, dtype=bool)
+        cuda = self.d.cuda
+        rows_dev = cuda.to_device(rows)
+        flags = cuda.to_device(np.zeros(n_rows, dtype=np.int8))
+        for _, a, _ in packed_fields(self.d.arrays, names):
+            k.flag_set_rows[k.blocks(n_rows), k.THREADS](n_rows, rows_dev, bit_view(a), flags)
+        return flags.copy_to_host().astype(bool)
+
+    def unpack_at(self, buf: np.ndarray, rows: np.ndarray, names) -> None:
+        """``Particles.unpack_at`` on the device: the rows and their indices cross in a copy
+        each, a kernel per field scatters its columns."""
+        from .kernels import cuda as k
+
+        n_rows = buf.shape[0]
+        if n_rows == 0:
+            return
+        cuda = self.d.cuda
+        src = cuda.to_device(np.ascontiguousarray(buf, dtype=np.float64))
+        src_int = src.view(np.int64)
+        rows_dev = cuda.to_device(np.ascontiguousarray(rows, dtype=np.int64))
+        for _, a, col in packed_fields(self.d.arrays, names):
+            k.unpack_column_at[k.blocks(n_rows), k.THREADS](
+                n_rows, src_int if a.dtype.kind in "iu" else src, col, rows_dev, a)
         self.d.device_dirty = True
 
     def resize(self, n_owned: int, n_ghost: int) -> None:

@@ -66,6 +66,11 @@ def rows_2d(a):
     return a.reshape(a.shape[0], width) if a.ndim != 2 else a
 
 
+def bit_view(a):
+    """The same memory as integers of the same width (a float's bits; host or device)."""
+    return a if a.dtype.kind in "iu" else a.view(np.dtype(f"i{a.dtype.itemsize}"))
+
+
 def packed_fields(arrays, names):
     """(name, the field as a (rows, width) view, its first column in a packed row) of each
     named field with a column, ``arrays`` giving the fields by name (host or device): the
@@ -133,6 +138,11 @@ class Particles:
     # the fields a migrating particle carries (x_ref is reset by the rebuild that follows)
     MIGRATING = ("gid", "x", "v", "omega", "force", "torque", "radius", "mass", "inv_mass",
                  "inv_inertia", "material", "wall_spring", "wall_touch", "mesh_hist", "mesh_tag")
+    # the walls' and meshes' contact state of a particle: most of a migrating row where the
+    # scene has meshes (60 of 82 columns in the hopper) and zero for a particle touching no
+    # wall, so that a migration sends it only for the rows with a bit set in it
+    CONTACT_STATE = ("wall_spring", "mesh_hist", "mesh_tag")
+    MIGRATING_DENSE = MIGRATING[:MIGRATING.index("wall_spring")] + ("wall_touch",)
     # the fields a ghost carries at a rebuild (on every other step: x, v, omega, packed by
     # kernels.cells.pack_motion)
     GHOST_FULL = ("gid", "x", "v", "omega", "radius", "mass", "material")
@@ -172,6 +182,32 @@ class Particles:
             arr = getattr(self, k)      # (assigned as it is shaped: a view or not)
             src = (as_int if arr.dtype.kind in "iu" else buf)[:, col:col + a.shape[1]]
             arr[start:start + n] = src.reshape((n,) + arr.shape[1:])
+
+    def rows_with_bits(self, rows: np.ndarray, names) -> np.ndarray:
+        """Whether each of ``rows`` has a bit set in any of the named fields (a -0.0 is set:
+        the sparse rows of a migration keep every bit)."""
+        from .kernels.cells import flag_set_rows
+
+        rows = np.ascontiguousarray(rows, dtype=np.int64)
+        flags = np.zeros(len(rows), dtype=np.int8)
+        if len(rows):
+            for _, a, _ in packed_fields(self._fields(names), names):
+                flag_set_rows(rows, bit_view(a), flags)
+        return flags.astype(bool)
+
+    def unpack_at(self, buf: np.ndarray, rows: np.ndarray, names) -> None:
+        """Write packed rows into the rows ``rows`` (one each, in order), as
+        :meth:`unpack_into` writes consecutive ones."""
+        buf = np.ascontiguousarray(buf, dtype=np.float64)
+        rows = np.asarray(rows, dtype=np.int64)
+        as_int = buf.view(np.int64)
+        n = buf.shape[0]
+        if n == 0:
+            return
+        for k, a, col in packed_fields(self._fields(names), names):
+            arr = getattr(self, k)
+            src = (as_int if arr.dtype.kind in "iu" else buf)[:, col:col + a.shape[1]]
+            arr[rows] = src.reshape((n,) + arr.shape[1:])
 
     def _fields(self, names) -> dict:
         return {k: getattr(self, k) for k in names}

@@ -358,6 +358,20 @@ def pack_field(rows, src, col, out):
 
 
 @jit
+def flag_set_rows(rows, bits, flags):
+    """flags[t] = 1 where row rows[t] of ``bits`` (a field's (rows, width) integer view of
+    its bits) has a bit set; other flags are left as they are (one call per field)."""
+    for t in range(rows.shape[0]):
+        if flags[t]:
+            continue
+        i = rows[t]
+        for c in range(bits.shape[1]):
+            if bits[i, c] != 0:
+                flags[t] = 1
+                break
+
+
+@jit
 def pack_motion(rows, x, v, w, out):
     """out[t] = (x, v, omega) of row rows[t], widened to float64 (exact)."""
     for t in range(rows.shape[0]):

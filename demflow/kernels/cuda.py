@@ -323,6 +323,28 @@ def unpack_column(n, src, col, start, dst):
 
 
 @cuda.jit(cache=True)
+def unpack_column_at(n, src, col, rows, dst):
+    """dst[rows[r], c] = src[r, col + c]: ``unpack_column`` into given rows."""
+    r = cuda.grid(1)
+    if r < n:
+        i = rows[r]
+        for c in range(dst.shape[1]):
+            dst[i, c] = src[r, col + c]
+
+
+@cuda.jit(cache=True)
+def flag_set_rows(n, rows, bits, flags):
+    """flags[t] = 1 where row rows[t] of ``bits`` (a field's integer view of its bits) has a
+    bit set (``kernels.cells.flag_set_rows``)."""
+    t = cuda.grid(1)
+    if t < n:
+        i = rows[t]
+        for c in range(bits.shape[1]):
+            if bits[i, c] != 0:
+                flags[t] = 1
+
+
+@cuda.jit(cache=True)
 def zero_flat(n, a):
     i = cuda.grid(1)
     if i < n:

@@ -1,9 +1,11 @@
 """Migration of particles and their contact history at repartitioning.
 
-One ``Alltoallv`` carries, for each destination, the packed rows of the leaving particles
-followed by their history entries (the owner's place among the rows sent there, partner
-id, tangential spring); the particles that stay are only compacted where they live (host or
-device). Afterwards the history is laid out as the "previous" neighbour list of the new
+One ``Alltoallv`` carries, for each destination, the packed rows of the leaving particles,
+their history entries (the owner's place among the rows sent there, partner id, tangential
+spring), then the walls' and meshes' contact state of those of them that have any (their
+place, the state's columns: ``Particles.CONTACT_STATE``, most of a row in a scene with
+meshes and zero for a particle that touches no wall); the particles that stay are only
+compacted where they live (host or device). Afterwards the history is laid out as the "previous" neighbour list of the new
 owned set, so that the rebuild that follows remaps it by partner id exactly as on a single
 rank. Each entry's new row follows from where its owner lands (a staying row keeps its
 order, an arrival follows its source's block), with no search by id: a GPU rank that takes
@@ -54,8 +56,9 @@ def migrate(comm, rows, springs, dest: np.ndarray, history: bool, step: int,
     dest = np.asarray(dest, dtype=np.int64)
     gid = rows.owned("gid")
     before = id_checksum(comm, gid)
-    names = Particles.MIGRATING
+    names, sparse = Particles.MIGRATING_DENSE, Particles.CONTACT_STATE
     width = rows.row_width(names)
+    c_width = rows.row_width(sparse)
     stays = dest == rank
     leave = np.nonzero(~stays)[0]
     order = leave[np.argsort(dest[leave], kind="stable")]
@@ -75,21 +78,33 @@ def migrate(comm, rows, springs, dest: np.ndarray, history: bool, step: int,
     hist[:, 1] = partner[h_order]
     hist[:, 2:] = spring[h_order]
     packed = rows.pack(order, names)
-    # one buffer: per destination its rows, then its history entries
-    send_sizes = counts * width + h_counts * HISTORY_WIDTH
+    # the leaving rows with a contact state (in send order, so by destination): their place
+    # in their destination's block, then the state
+    touched = (order[rows.rows_with_bits(order, sparse)] if c_width
+               else np.zeros(0, dtype=np.int64))
+    c_counts = np.bincount(dest[touched], minlength=size)
+    contact = np.empty((len(touched), 1 + c_width))
+    contact[:, 0] = slot[touched]
+    contact[:, 1:] = rows.pack(touched, sparse)
+    c_entry = 1 + c_width
+    # one buffer: per destination its rows, its history entries, its contact states
+    send_sizes = counts * width + h_counts * HISTORY_WIDTH + c_counts * c_entry
     chunks = []
-    r0 = h0 = 0
+    r0 = h0 = c0 = 0
     for q in range(size):
         chunks.append(packed[r0:r0 + counts[q]].ravel())
         chunks.append(hist[h0:h0 + h_counts[q]].ravel())
+        chunks.append(contact[c0:c0 + c_counts[q]].ravel())
         r0 += counts[q]
         h0 += h_counts[q]
+        c0 += c_counts[q]
     sendbuf = np.concatenate(chunks) if chunks else np.zeros(0)
     clock("pack")
-    meta = np.stack([counts, h_counts], axis=1).astype(np.int64)
+    meta = np.stack([counts, h_counts, c_counts], axis=1).astype(np.int64)
     recv_meta = np.empty_like(meta)
     comm.Alltoall(meta, recv_meta)
-    recv_sizes = recv_meta[:, 0] * width + recv_meta[:, 1] * HISTORY_WIDTH
+    recv_sizes = (recv_meta[:, 0] * width + recv_meta[:, 1] * HISTORY_WIDTH
+                  + recv_meta[:, 2] * c_entry)
     recvbuf = np.empty(int(recv_sizes.sum()))
     comm.Alltoallv([sendbuf, (send_sizes, _displ(send_sizes)), MPI.DOUBLE],
                    [recvbuf, (recv_sizes, _displ(recv_sizes)), MPI.DOUBLE])
@@ -106,8 +121,10 @@ def migrate(comm, rows, springs, dest: np.ndarray, history: bool, step: int,
     rows.compact(keep, n_new)
     # each source's rows go into place from the receive buffer (no joined copy of them)
     pos, first = 0, len(keep)
+    # (the arrivals' contact state is zero after the compaction: only the sent ones land)
+    c_rows, c_blocks = [], []
     for q in range(size):
-        k, h = recv_meta[q]
+        k, h, c = recv_meta[q]
         rows.unpack_into(recvbuf[pos:pos + k * width].reshape(k, width), first, names)
         pos += k * width
         if h:       # (a rank that receives no history keeps its own entries uncopied)
@@ -116,7 +133,14 @@ def migrate(comm, rows, springs, dest: np.ndarray, history: bool, step: int,
             h_partner.append(block[:, 1].astype(np.int64))
             h_spring.append(block[:, 2:])
         pos += h * HISTORY_WIDTH
+        if c:
+            block = recvbuf[pos:pos + c * c_entry].reshape(c, c_entry)
+            c_rows.append(first + block[:, 0].astype(np.int64))
+            c_blocks.append(block[:, 1:])
+        pos += c * c_entry
         first += k
+    if c_rows:      # every source's contact states in one scatter
+        rows.unpack_at(_joined(c_blocks), _joined(c_rows), sparse)
     clock("place")
     gid = rows.owned("gid")
     verify_checksum(comm, gid, before, "migration", step)

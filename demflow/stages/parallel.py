@@ -417,12 +417,22 @@ class RcbMigrate(Stage):
         return _parallel_only(ctx)
 
     def warm_device(self, state, ctx):
-        """Compile the kernels that gather the stored springs (the only device kernels a
-        migration launches that the set-up's list build and ghost exchange do not): else the
-        first repartition would carry their compilation, on every rank that waits for it."""
+        """Compile the kernels that flag and scatter the contact states and gather the stored
+        springs (the device kernels a migration launches that the set-up's list build and
+        ghost exchange do not): else the first repartition would carry their compilation,
+        on every rank that waits for it."""
         from ..kernels import cuda as k
+        from ..state import Particles, bit_view, packed_fields
 
         d = state.device
+        # the contact states' flags and scatter, per field type, on no rows
+        none = d.cuda.device_array(1, dtype=np.int64)
+        flags = d.cuda.device_array(1, dtype=np.int8)
+        src = d.cuda.device_array((1, 1))
+        for _, a, _ in packed_fields(d.arrays, Particles.CONTACT_STATE):
+            k.flag_set_rows[1, k.THREADS](0, none, bit_view(a), flags)
+            k.unpack_column_at[1, k.THREADS](0, src.view(np.int64) if a.dtype.kind in "iu"
+                                             else src, 0, none, a)
         nl = d.neighbours
         if nl is None:
             return

@@ -478,11 +478,19 @@ def case_rows():
     want, got = stored_springs(state.neighbours), d.stored_springs()
     res["springs"] = len(want[0])
     res["springs_equal"] = all(bool(np.array_equal(a, b)) for a, b in zip(want, got))
-    arrivals = host.pack(rng.permutation(n)[:7], Particles.MIGRATING)
+    contact = Particles.CONTACT_STATE
+    flags = host.rows_with_bits(rows, contact)
+    res["flags"] = [int(flags.sum()), len(rows)]
+    res["flags_equal"] = bool(np.array_equal(dev.rows_with_bits(rows, contact), flags))
+    arrivals = host.pack(rng.permutation(n)[:7], Particles.MIGRATING_DENSE)
+    touched = rows[flags][:5]
+    states = host.pack(touched, contact)
     keep = np.sort(rng.permutation(n)[: n // 2])
     for r in (host, dev):
         r.compact(keep, len(keep) + 7)
-        r.unpack_into(arrivals, len(keep), Particles.MIGRATING)
+        r.unpack_into(arrivals, len(keep), Particles.MIGRATING_DENSE)
+        # a migration's sparse contact states, into arrivals out of order
+        r.unpack_at(states, len(keep) + np.array([6, 0, 3, 5, 1])[:len(states)], contact)
     ghosts = host.pack(rng.permutation(host.n_owned)[:5], Particles.GHOST_FULL)
     for r in (host, dev):
         r.resize(r.n_owned, 5)

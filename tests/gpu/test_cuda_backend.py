@@ -194,6 +194,8 @@ def test_device_rows_match_the_host_rows():
     reallocation left (which both backends did, as the storage they kept shows)."""
     res = case("rows")
     assert res["pack"]
+    # some rows touch the floor, most do not: both kinds of flag are compared
+    assert 0 < res["flags"][0] < res["flags"][1] and res["flags_equal"], res["flags"]
     assert res["springs"] > 0 and res["springs_equal"]
     assert res["sizes"][:2] == res["sizes"][2:]
     assert all(res["arrays_equal"].values()), res["arrays_equal"]

@@ -52,3 +52,44 @@ def test_unpacked_rows_are_the_column_casts_and_touch_no_other_row(real, layout)
     for k in Particles.per_particle_arrays(got):
         a, b = getattr(got, k), getattr(want, k)
         assert a.shape == b.shape and np.array_equal(a.view(np.uint8), b.view(np.uint8)), k
+
+
+@pytest.mark.parametrize("real", [np.float64, np.float32])
+def test_rows_with_bits_flag_any_set_bit_of_the_contact_state(real):
+    """A migration sends the walls' and meshes' contact state only for the rows that have
+    one: every bit counts (a -0.0 spring and a tag alone included), a row of zeros none."""
+    layout = LAYOUTS[1]
+    p = Particles(8, real=real, **layout)
+    p.wall_spring[1, 1, 2] = -0.0
+    p.mesh_hist[3, 2, 5] = 1e-30
+    p.mesh_tag[4, 0] = 1
+    p.gid[:] = 99          # a dense field: not asked about
+    rows = np.array([7, 1, 2, 3, 4, 0])
+    got = p.rows_with_bits(rows, Particles.CONTACT_STATE)
+    assert got.tolist() == [False, True, False, True, True, False]
+    assert not Particles(3, real=real).rows_with_bits(np.arange(3), Particles.CONTACT_STATE).any()
+
+
+@pytest.mark.parametrize("real", [np.float64, np.float32])
+def test_unpacked_at_rows_equal_unpacked_in_order(real):
+    """unpack_at(rows) writes what unpack_into writes at consecutive rows, row by row, and no
+    other row."""
+    names = Particles.CONTACT_STATE
+    src = filled(real, LAYOUTS[1], seed=4)
+    buf = src.pack(np.arange(10, 16), names)
+    at = np.array([5, 0, 9, 2, 7, 3])
+    got, want = filled(real, LAYOUTS[1], seed=5), filled(real, LAYOUTS[1], seed=5)
+    got.unpack_at(buf, at, names)
+    for t, row in enumerate(at):
+        want.unpack_into(buf[t:t + 1], int(row), names)
+    for k in Particles.per_particle_arrays(got):
+        a, b = getattr(got, k), getattr(want, k)
+        assert np.array_equal(a.view(np.uint8), b.view(np.uint8)), k
+    assert not np.array_equal(got.mesh_hist, filled(real, LAYOUTS[1], seed=5).mesh_hist)
+
+
+def test_a_migrating_row_is_its_dense_fields_and_its_contact_state():
+    """Migration sends the dense fields of every row and the contact state of some: a field
+    in neither would be lost in a migration."""
+    dense, sparse = set(Particles.MIGRATING_DENSE), set(Particles.CONTACT_STATE)
+    assert dense | sparse == set(Particles.MIGRATING) and not dense & sparse
