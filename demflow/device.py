@@ -323,10 +323,14 @@ class DeviceRows:
         return box.copy_to_host().reshape(2, 3)
 
     def select_ghosts(self, bounds: np.ndarray, rank: int, halo: float, shifts=None):
-        """:func:`demflow.parallel.ghosts.select_ghosts` on the device copy: each box's
-        flags, prefix sum and compaction there, so that only the chosen rows' indices
-        cross, where the host selection needs every owned position (17 MB for 718,000
-        rows in float64) and a pass over them per box (22-33 ms for 7 boxes)."""
+        """:func:`demflow.parallel.ghosts.select_ghosts` on the device copy, so that only the
+        chosen rows' indices cross, where the host selection needs every owned position (17
+        MB for 718,000 rows in float64) and a pass over them per box (22-33 ms for 7
+        boxes). The (shift, box) pairs together: one kernel flags each row for each pair
+        (a matrix of pairs by rows), one prefix sum over the matrix, one compaction, and
+        two copies back (each pair's first place and the chosen rows), where a pass per
+        pair made those launches and waited for its count each time; pairs are taken in
+        chunks of at most SELECTION_ENTRIES flags."""
         from .kernels import cuda as k
         from .parallel.ghosts import joined_selection
 
@@ -335,29 +339,43 @@ class DeviceRows:
         bounds = np.ascontiguousarray(bounds, dtype=np.float64)
         shifts = np.zeros((1, 3)) if shifts is None else np.asarray(shifts, dtype=np.float64)
         picked = [[] for _ in range(bounds.shape[0])]
-        if n:
-            x = self.d.arrays["x"]
-            flags = cuda.device_array(n, dtype=np.int64)
-            offsets = cuda.device_array(n + 1, dtype=np.int64)
-            chosen = cuda.device_array(n, dtype=np.int64)
-            boxes = {q: (cuda.to_device(bounds[q, 0]), cuda.to_device(bounds[q, 1]))
-                     for q in range(bounds.shape[0]) if np.all(np.isfinite(bounds[q]))}
-            for t, s in enumerate(shifts):
-                shift = cuda.to_device(np.ascontiguousarray(s))
-                for q in range(bounds.shape[0]):
-                    # the zero shift skips this rank's box (its own particles); an image may not
-                    if (t == 0 and q == rank) or q not in boxes:
-                        continue
-                    lo, hi = boxes[q]
-                    k.halo_flags[k.blocks(n), k.THREADS](n, x, lo, hi, float(halo), shift,
-                                                         flags)
-                    k.exclusive_scan(flags, n, offsets)
-                    # launched even where none is flagged: the priming rebuild compiles it
-                    k.compact_flagged[k.blocks(n), k.THREADS](n, flags, offsets, chosen)
-                    count = int(offsets[n:n + 1].copy_to_host()[0])
-                    if count:
-                        picked[q].append((chosen[:count].copy_to_host(),
-                                          np.broadcast_to(s, (count, 3))))
+        # the pairs in the host's order: shift by shift, box by box; the zero shift skips
+        # this rank's box (its own particles), an image may not; a rank with no particle
+        # has no finite box
+        pairs = [(t, q) for t in range(len(shifts)) for q in range(bounds.shape[0])
+                 if not (t == 0 and q == rank) and np.all(np.isfinite(bounds[q]))]
+        if n == 0 or not pairs:
+            return joined_selection(picked)
+        x = self.d.arrays["x"]
+        # the pairs in chunks of at most SELECTION_ENTRIES flags (three int64 arrays of that
+        # many: flags, their prefix sum, the compaction), so that a rank holding millions of
+        # particles with a periodic scene's many images stays within bounded memory
+        per_chunk = max(1, SELECTION_ENTRIES // n)
+        for c0 in range(0, len(pairs), per_chunk):
+            chunk = pairs[c0:c0 + per_chunk]
+            n_pairs = len(chunk)
+            boxes = cuda.to_device(np.ascontiguousarray(
+                [bounds[q].ravel() for _, q in chunk], dtype=np.float64))
+            pair_shift = cuda.to_device(np.ascontiguousarray([shifts[t] for t, _ in chunk],
+                                                             dtype=np.float64))
+            m = n_pairs * n
+            flags = cuda.device_array(m, dtype=np.int64)
+            offsets = cuda.device_array(m + 1, dtype=np.int64)
+            chosen = cuda.device_array(m, dtype=np.int64)
+            k.halo_flags_pairs[k.blocks(n), k.THREADS](n, x, boxes, pair_shift, float(halo),
+                                                       flags)
+            k.exclusive_scan(flags, m, offsets)
+            # launched even where none is flagged: the priming rebuild compiles it
+            k.compact_flagged_pairs[k.blocks(m), k.THREADS](m, n, flags, offsets, chosen)
+            firsts = cuda.device_array(n_pairs + 1, dtype=np.int64)
+            k.every_nth[k.blocks(n_pairs + 1), k.THREADS](n_pairs + 1, n, offsets, firsts)
+            first = firsts.copy_to_host()
+            total = int(first[-1])
+            rows = chosen[:total].copy_to_host() if total else np.zeros(0, dtype=np.int64)
+            for p, (t, q) in enumerate(chunk):
+                a, b = int(first[p]), int(first[p + 1])
+                if b > a:
+                    picked[q].append((rows[a:b], np.broadcast_to(shifts[t], (b - a, 3))))
         return joined_selection(picked)
 
     def _gather(self, a, rows_dev, k_rows: int):
@@ -512,6 +530,10 @@ class DeviceRows:
         self.p.n_owned, self.p.n_ghost = n_owned, n_ghost
         self.d.device_dirty = True
         self.d.host_dirty = False
+
+
+# the most (row, box) flags a GPU rank's ghost selection holds at once (DeviceRows.select_ghosts)
+SELECTION_ENTRIES = 1 << 24
 
 
 def _first_rows(store, rows: int):

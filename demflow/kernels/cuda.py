@@ -413,29 +413,40 @@ def copy_images(n, rows, shift, start, x, v, w):
 
 
 @cuda.jit(cache=True)
-def halo_flags(n, x, lo, hi, halo, shift, flags):
-    """flags[i] = 1 where the image x[i] + shift (m, float64) lies within ``halo`` (m) of the
-    box [lo, hi], else 0: the Euclidean distance from the point to the box, max(lo - x,
+def halo_flags_pairs(n, x, boxes, shifts, halo, flags):
+    """flags[p * n + i] = 1 where the image x[i] + shifts[p] (m, float64) lies within
+    ``halo`` (m) of the box boxes[p] = (lo, hi) (m), else 0, for every (shift, box) pair p
+    of a ghost selection: the Euclidean distance from the point to the box, max(lo - x,
     x - hi, 0) per axis, as cells.halo_mask computes it on the host. A point within rounding
     of the halo may be chosen differently there (this device contracts a*b + c); such a
     point is a whole cutoff from the box's particles, so it enters no pair either way."""
     i = cuda.grid(1)
     if i < n:
-        d2 = 0.0
-        for a in range(3):
-            xa = float(x[i, a]) + shift[a]
-            d = max(max(lo[a] - xa, xa - hi[a]), 0.0)
-            d2 += d * d
-        flags[i] = 1 if d2 <= halo * halo else 0
+        for p in range(boxes.shape[0]):
+            d2 = 0.0
+            for a in range(3):
+                xa = float(x[i, a]) + shifts[p, a]
+                d = max(max(boxes[p, a] - xa, xa - boxes[p, 3 + a]), 0.0)
+                d2 += d * d
+            flags[p * n + i] = 1 if d2 <= halo * halo else 0
 
 
 @cuda.jit(cache=True)
-def compact_flagged(n, flags, offsets, out):
-    """out[offsets[i]] = i for every flagged i (offsets: the flags' exclusive prefix sum):
-    the flagged indices in ascending order."""
-    i = cuda.grid(1)
-    if i < n and flags[i]:
-        out[offsets[i]] = i
+def compact_flagged_pairs(m, n, flags, offsets, out):
+    """out[offsets[j]] = j mod n for every flagged j < m (offsets: the flags' exclusive
+    prefix sum; the flags of several pairs laid end to end, n rows each): each pair's
+    flagged rows ascending, the pairs in order."""
+    j = cuda.grid(1)
+    if j < m and flags[j]:
+        out[offsets[j]] = j % n
+
+
+@cuda.jit(cache=True)
+def every_nth(count, n, src, out):
+    """out[p] = src[p * n] for p < count: each pair's first place in a compaction."""
+    p = cuda.grid(1)
+    if p < count:
+        out[p] = src[p * n]
 
 
 @cuda.jit(cache=True)

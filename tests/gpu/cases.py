@@ -530,6 +530,7 @@ def case_ghost_selection():
 
     from numba import cuda
 
+    from demflow import device
     from demflow.device import DeviceRows
     from demflow.parallel.ghosts import _bounds_of, select_ghosts
 
@@ -552,9 +553,14 @@ def case_ghost_selection():
                           [[0.01, 0.01, 0.01], [0.03, 0.03, 0.02]]])
         period = np.diag([0.04, 0.04, 0.0])
         shifts = np.array([[0, 0, 0], period[0], period[0] + period[1]])
-        for name, sh in (("open", None), ("periodic", shifts)):
+        for name, sh, entries in (("open", None, None), ("periodic", shifts, None),
+                                  ("periodic, 2 pairs a chunk", shifts, 2 * n)):
             want = select_ghosts(x, boxes, 0, 0.004, sh)
+            if entries is not None:         # the pairs taken two at a time, not all at once
+                device.SELECTION_ENTRIES, whole = entries, device.SELECTION_ENTRIES
             got = rows.select_ghosts(boxes, 0, 0.004, sh)
+            if entries is not None:
+                device.SELECTION_ENTRIES = whole
             key = f"{precision} {name}"
             res["equal"][key] = all(
                 a.dtype == b.dtype and np.array_equal(a, b)
