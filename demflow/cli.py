@@ -498,7 +498,9 @@ def _report_compilation(sim, comm, say):
 def migration_summary(migrations) -> str:
     """One line on the repartitions' migrations from every rank's ``migration_log``: the
     share of the particles that changed rank, the time of the slowest rank (its cuts, then
-    its exchange, waits included), and each phase's longest time on any rank."""
+    its exchange, waits included), each phase's longest time on any rank, and the most
+    bytes a rank sent (with the share of the rows sent that carried a wall or mesh contact
+    state, which travels only for those)."""
     from .parallel.migrate import migration_costs
 
     costs = migration_costs(migrations)
@@ -510,11 +512,16 @@ def migration_summary(migrations) -> str:
         for m in rank:
             for name, sec in m.get("phases", {}).items():
                 phases[name] = max(phases.get(name, 0.0), sec)
+    most = max(m.get("sent_bytes", 0) for rank in migrations for m in rank)
+    rows = sum(m["sent"] for rank in migrations for m in rank)
+    touched = sum(m.get("contact_rows", 0) for rank in migrations for m in rank)
     return (f"migrations: {len(moved)}; particles that changed rank "
             f"{100 * min(moved):.3g}-{100 * max(moved):.3g} % "
             f"(mean {100 * sum(moved) / len(moved):.3g} %); slowest rank "
             f"{min(took):.3g}-{max(took):.3g} s a migration (cuts at most {cuts:.3g} s"
-            + "".join(f"; {name} at most {sec:.3g} s" for name, sec in phases.items()) + ")")
+            + "".join(f"; {name} at most {sec:.3g} s" for name, sec in phases.items())
+            + f"); at most {most / 1e6:.3g} MB sent by a rank, "
+            f"{100 * touched / max(rows, 1):.3g} % of the rows sent with a contact state")
 
 
 def _report_balance(sim, comm, say):

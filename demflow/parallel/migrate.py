@@ -40,7 +40,7 @@ def stored_springs(nl: NeighbourList | None):
 
 
 def migrate(comm, rows, springs, dest: np.ndarray, history: bool, step: int,
-            skin: float, phases: dict | None = None) -> NeighbourList:
+            skin: float, phases: dict | None = None, sent: dict | None = None) -> NeighbourList:
     """Send every owned particle i with ``dest[i]`` != this rank there; the others stay where
     they are. ``rows`` holds the particle rows (a host :class:`Particles`, or a GPU rank's
     :class:`demflow.device.DeviceRows`); ``springs`` is the stored history as
@@ -50,7 +50,8 @@ def migrate(comm, rows, springs, dest: np.ndarray, history: bool, step: int,
     ``pack`` (the ids' checksum before, the leaving rows and history), ``exchange`` (the
     two collectives, waits included), ``place`` (the compaction and the arrivals' rows put
     in place), ``check`` (the id checksum after) and ``history`` (the new rows' history
-    laid out)."""
+    laid out). ``sent``, where given, takes the bytes this rank sent (``bytes``) and how
+    many of the rows it sent carried a contact state (``contact_rows``)."""
     clock = _PhaseClock(phases)
     size, rank = comm.size, comm.rank
     dest = np.asarray(dest, dtype=np.int64)
@@ -99,6 +100,8 @@ def migrate(comm, rows, springs, dest: np.ndarray, history: bool, step: int,
         h0 += h_counts[q]
         c0 += c_counts[q]
     sendbuf = np.concatenate(chunks) if chunks else np.zeros(0)
+    if sent is not None:
+        sent.update(bytes=int(sendbuf.nbytes), contact_rows=len(touched))
     clock("pack")
     meta = np.stack([counts, h_counts, c_counts], axis=1).astype(np.int64)
     recv_meta = np.empty_like(meta)

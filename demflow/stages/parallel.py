@@ -463,9 +463,9 @@ class RcbMigrate(Stage):
         ctx.boxes, ctx.rcb_axes = part.boxes, part.axes
         t1 = time.perf_counter()
         sent = int(np.count_nonzero(part.dest != ctx.rank))
-        phases = {}
+        phases, volume = {}, {}
         state.neighbours = migrate(ctx.comm, rows, springs, part.dest, ctx.history, state.step,
-                                   skin, phases)
+                                   skin, phases, volume)
         t2 = time.perf_counter()
         if d is not None:
             d.set_neighbours(state.neighbours)
@@ -475,7 +475,9 @@ class RcbMigrate(Stage):
         # it are timed apart
         ctx.migration_log.append({"step": state.step, "cuts_s": t1 - t0,
                                   "migrate_s": time.perf_counter() - t1, "sent": sent,
-                                  "owned": rows.n_owned, "phases": phases})
+                                  "owned": rows.n_owned, "phases": phases,
+                                  "sent_bytes": volume["bytes"],
+                                  "contact_rows": volume["contact_rows"]})
 
 
 class GhostExchange(Stage):

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from demflow.state import Particles
 from mpirun import mpi_python, mpiexec, write_scene
 
 SCRIPTS = Path(__file__).parent / "scripts"
@@ -83,6 +84,14 @@ def test_each_migration_is_recorded_on_every_rank(slowed):
     for i in range(len(steps)):
         assert sum(rank[i]["owned"] for rank in migrations) == 40 * 40 * 20
     assert sum(rank[0]["sent"] for rank in migrations) > 0
+    # every row sent carries its 22 dense float64 columns (Particles.MIGRATING_DENSE); the
+    # contact state goes with some of them only
+    dense = Particles(1).row_width(Particles.MIGRATING_DENSE)
+    for rank in migrations:
+        for m in rank:
+            assert m["sent_bytes"] >= 8 * dense * m["sent"]
+            assert 0 <= m["contact_rows"] <= m["sent"]
+            assert (m["sent_bytes"] > 0) == (m["sent"] > 0)
 
 
 def test_ghost_exchange_time_is_split_into_its_parts(slowed):
