@@ -468,11 +468,14 @@ class DeviceRows:
         the old rows ``keep``, in that order; the others are zero."""
         from .state import is_prefix
 
-        if is_prefix(keep, self.d.n_owned) and self._in_place(len(keep), n_owned, 0):
+        prefix = is_prefix(keep, self.d.n_owned)
+        if prefix and self._in_place(len(keep), n_owned, 0):
             return
         keep = np.ascontiguousarray(keep, dtype=np.int64)
-        rows_dev = self.d.cuda.to_device(keep) if len(keep) else None
-        self._reallocate(rows_dev, len(keep), n_owned, 0)
+        # a prefix is copied as one block; new storage keeps room for the ghosts the rank
+        # held (``Particles.compact``)
+        rows_dev = self.d.cuda.to_device(keep) if len(keep) and not prefix else None
+        self._reallocate(rows_dev, len(keep), n_owned, 0, ghost_room=self.d.n_ghost)
 
     def _in_place(self, n_kept: int, n_owned: int, n_ghost: int) -> bool:
         """As ``Particles._in_place``, on the device: rows [0, n_kept) kept where they are,
@@ -505,12 +508,13 @@ class DeviceRows:
         d.host_dirty = False
         return True
 
-    def _reallocate(self, rows_dev, n_kept: int, n_owned: int, n_ghost: int) -> None:
+    def _reallocate(self, rows_dev, n_kept: int, n_owned: int, n_ghost: int,
+                    ghost_room: int = 0) -> None:
         from .kernels import cuda as k
         from .state import rows_with_room
 
         total = n_owned + n_ghost
-        room = rows_with_room(total, n_ghost)
+        room = rows_with_room(total + ghost_room, n_ghost + ghost_room)
         storage = {}
         for name, a in list(self.d.arrays.items()):
             if rows_dev is not None:

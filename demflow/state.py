@@ -222,10 +222,15 @@ class Particles:
 
     def compact(self, keep: np.ndarray, n_owned: int) -> None:
         """Reallocate for ``n_owned`` owned rows (no ghosts) whose first ``len(keep)`` are the
-        old rows ``keep``, in that order; the others are zero."""
-        if is_prefix(keep, self.n_owned) and self._in_place(len(keep), n_owned, 0):
+        old rows ``keep``, in that order; the others are zero. New storage keeps room for
+        as many ghosts as the rank held, so that the ghost rebuild after a migration fits
+        in place instead of copying every array once more; kept rows that are a prefix are
+        copied as one block (an index array's gather took two to five times as long)."""
+        prefix = is_prefix(keep, self.n_owned)
+        if prefix and self._in_place(len(keep), n_owned, 0):
             return
-        self._reallocate(keep, len(keep), n_owned, 0)
+        self._reallocate(slice(0, len(keep)) if prefix else keep, len(keep), n_owned, 0,
+                         ghost_room=self.n_ghost)
 
     def _in_place(self, n_kept: int, n_owned: int, n_ghost: int) -> bool:
         """Rows [0, n_kept) kept where they are and rows [n_kept, n_owned + n_ghost) zeroed,
@@ -254,10 +259,12 @@ class Particles:
         self.n_owned, self.n_ghost = n_owned, n_ghost
         return True
 
-    def _reallocate(self, rows, n_kept: int, n_owned: int, n_ghost: int) -> None:
-        """New zeroed arrays of n_owned + n_ghost rows; the first n_kept are the old ``rows``."""
+    def _reallocate(self, rows, n_kept: int, n_owned: int, n_ghost: int,
+                    ghost_room: int = 0) -> None:
+        """New zeroed arrays of n_owned + n_ghost rows; the first n_kept are the old ``rows``;
+        their storage has room for ``ghost_room`` ghosts more (see ``rows_with_room``)."""
         total = n_owned + n_ghost
-        room = rows_with_room(total, n_ghost)
+        room = rows_with_room(total + ghost_room, n_ghost + ghost_room)
         self._storage = {}
         for name, arr in self.per_particle_arrays().items():
             store = np.zeros((room,) + arr.shape[1:], dtype=arr.dtype)
