@@ -573,7 +573,9 @@ class GhostExchange(Stage):
             k.unpack_ghost_rows[k.blocks(n_recv), k.THREADS](
                 n_recv, d.n_owned, self._recv_dev, a["x"], a["v"], a["omega"])
         d.device_dirty = True
-        d.synchronize()
+        # no synchronisation: the contact kernel queues behind the unpack (the copies from
+        # and into page-locked memory return when done; the unpack kernel's time falls to
+        # the next device stage's clock)
         # the download waits for the kernels queued before it (the first half-step's)
         ex.seconds["refresh_download"] += t1 - t0
         ex.seconds["refresh_collective"] += t2 - t1
