@@ -91,6 +91,9 @@ def weighted_rcb(comm, x, cost, gid, capacities, domain_lo, domain_hi, tol=1e-3,
     cuts = []
     lo0 = np.asarray(domain_lo, dtype=np.float64)
     hi0 = np.asarray(domain_hi, dtype=np.float64)
+    # a group's particles by index (ascending), gathered with np.take and split with
+    # np.compress: numpy's fancy and boolean indexing took 3-8 times as long on the (n, 3)
+    # positions of a rank holding most particles, where the cuts wait for that rank
     stack = [(0, size, np.arange(x.shape[0]), lo0, hi0)]
     while stack:
         a, b, idx, lo, hi = stack.pop()
@@ -107,7 +110,10 @@ def weighted_rcb(comm, x, cost, gid, capacities, domain_lo, domain_hi, tol=1e-3,
             lower = np.full(idx.shape[0], left)
             cut = float(hi[axis] if left else lo[axis])
         else:
-            lower, cut, axis = _cut(comm, x[idx], cost[idx], gid[idx], lo, hi,
+            whole = len(idx) == x.shape[0]       # the first cut: every particle, in order
+            group = ((x, cost, gid) if whole else
+                     (np.take(x, idx, axis=0), np.take(cost, idx), np.take(gid, idx)))
+            lower, cut, axis = _cut(comm, *group, lo, hi,
                                     capacities[a:m].sum() / capacities[a:b].sum(), tol,
                                     axes.get((a, b)))
         cuts.append((a, b, axis, cut))
@@ -115,8 +121,8 @@ def weighted_rcb(comm, x, cost, gid, capacities, domain_lo, domain_hi, tol=1e-3,
         hi_l[axis] = cut
         lo_r = lo.copy()
         lo_r[axis] = cut
-        stack.append((m, b, idx[~lower], lo_r, hi))
-        stack.append((a, m, idx[lower], lo, hi_l))
+        stack.append((m, b, np.compress(~lower, idx), lo_r, hi))
+        stack.append((a, m, np.compress(lower, idx), lo, hi_l))
     return Partition(dest, boxes, cuts)
 
 
