@@ -1,6 +1,6 @@
 """A GPU rank's ghost selection at a rebuild: on the host (every owned position downloaded,
-then a pass over them per box) against on the device (each box's flags, prefix sum and
-compaction there; only the chosen rows' indices cross).
+then a pass over them per box) against on the device (every box's flags in one kernel, one
+prefix sum and one compaction there; only the chosen rows' indices cross).
 
     python tools/bench_ghost_selection.py [--n 1045000] [--shares 0.687,0.0436,...]
                                           [--repeat 5] [--precision float64]
@@ -94,7 +94,7 @@ def main():
              f"{chosen:,} rows chosen to send.", "",
              f"| selection | seconds (fastest of {args.repeat}) |", "|---|---|",
              f"| host: positions downloaded, a pass per box | {t_host:.4f} |",
-             f"| device: flags, prefix sum, compaction per box | {t_dev:.4f} |", "",
+             f"| device: every box's flags, one prefix sum, one compaction | {t_dev:.4f} |", "",
              f"Device against host: {t_host / t_dev:.1f} times faster. The same rows in the "
              f"same order: {'yes' if same else 'NO'}.", ""]
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
