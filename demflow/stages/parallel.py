@@ -416,6 +416,22 @@ class RcbMigrate(Stage):
     def needed(cls, scene, ctx):
         return _parallel_only(ctx)
 
+    def warm(self, state, ctx):
+        """Compile the host kernels that pack the migrating rows and flag their contact
+        states, on no rows: else the first repartition would carry their compilation (0.1 s
+        and more on a fresh cache), on every rank that waits for it."""
+        from ..kernels.cells import flag_set_rows, pack_field
+        from ..state import Particles, bit_view, packed_fields
+
+        p = state.particles
+        none = np.zeros(0, dtype=np.int64)
+        flags = np.zeros(0, dtype=np.int8)
+        out = np.zeros((0, p.row_width(Particles.MIGRATING)))
+        for _, a, _ in packed_fields(p.per_particle_arrays(), Particles.MIGRATING):
+            pack_field(none, a, 0, out.view(np.int64) if a.dtype.kind in "iu" else out)
+        for _, a, _ in packed_fields(p.per_particle_arrays(), Particles.CONTACT_STATE):
+            flag_set_rows(none, bit_view(a), flags)
+
     def warm_device(self, state, ctx):
         """Compile the kernels that flag and scatter the contact states and gather the stored
         springs (the device kernels a migration launches that the set-up's list build and
