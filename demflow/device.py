@@ -411,16 +411,7 @@ class DeviceRows:
         million-particle bed are hundreds of MB)."""
         from .kernels import cuda as k
 
-        n_rows = buf.shape[0]
-        if n_rows == 0:
-            return
-        cuda = self.d.cuda
-        src = cuda.to_device(np.ascontiguousarray(buf, dtype=np.float64))
-        src_int = src.view(np.int64)
-        for _, a, col in packed_fields(self.d.arrays, names):
-            k.unpack_column[k.blocks(n_rows), k.THREADS](
-                n_rows, src_int if a.dtype.kind in "iu" else src, col, start, a)
-        self.d.device_dirty = True
+        self._unpack(buf, names, k.unpack_column, start)
 
     def rows_with_bits(self, rows: np.ndarray, names) -> np.ndarray:
         """``Particles.rows_with_bits`` on the device: a kernel per field flags the rows,
@@ -443,16 +434,23 @@ class DeviceRows:
         each, a kernel per field scatters its columns."""
         from .kernels import cuda as k
 
+        if buf.shape[0]:
+            rows_dev = self.d.cuda.to_device(np.ascontiguousarray(rows, dtype=np.int64))
+            self._unpack(buf, names, k.unpack_column_at, rows_dev)
+
+    def _unpack(self, buf: np.ndarray, names, kernel, where) -> None:
+        """The buffer up in one copy, then ``kernel(n, src, col, where, field)`` per field
+        (``where``: the first row, or the rows on the device)."""
+        from .kernels import cuda as k
+
         n_rows = buf.shape[0]
         if n_rows == 0:
             return
-        cuda = self.d.cuda
-        src = cuda.to_device(np.ascontiguousarray(buf, dtype=np.float64))
+        src = self.d.cuda.to_device(np.ascontiguousarray(buf, dtype=np.float64))
         src_int = src.view(np.int64)
-        rows_dev = cuda.to_device(np.ascontiguousarray(rows, dtype=np.int64))
         for _, a, col in packed_fields(self.d.arrays, names):
-            k.unpack_column_at[k.blocks(n_rows), k.THREADS](
-                n_rows, src_int if a.dtype.kind in "iu" else src, col, rows_dev, a)
+            kernel[k.blocks(n_rows), k.THREADS](
+                n_rows, src_int if a.dtype.kind in "iu" else src, col, where, a)
         self.d.device_dirty = True
 
     def resize(self, n_owned: int, n_ghost: int) -> None:

@@ -173,15 +173,7 @@ class Particles:
         """Write packed rows into rows [start, start + len(buf)): each field assigned
         straight from its columns of the matrix (``unpack_columns``' casts, without its
         copies of each column first)."""
-        buf = np.ascontiguousarray(buf, dtype=np.float64)
-        as_int = buf.view(np.int64)
-        n = buf.shape[0]
-        if n == 0:
-            return
-        for k, a, col in packed_fields(self._fields(names), names):
-            arr = getattr(self, k)      # (assigned as it is shaped: a view or not)
-            src = (as_int if arr.dtype.kind in "iu" else buf)[:, col:col + a.shape[1]]
-            arr[start:start + n] = src.reshape((n,) + arr.shape[1:])
+        self._unpack(buf, slice(start, start + buf.shape[0]), names)
 
     def rows_with_bits(self, rows: np.ndarray, names) -> np.ndarray:
         """Whether each of ``rows`` has a bit set in any of the named fields (a -0.0 is set:
@@ -198,16 +190,19 @@ class Particles:
     def unpack_at(self, buf: np.ndarray, rows: np.ndarray, names) -> None:
         """Write packed rows into the rows ``rows`` (one each, in order), as
         :meth:`unpack_into` writes consecutive ones."""
+        self._unpack(buf, np.asarray(rows, dtype=np.int64), names)
+
+    def _unpack(self, buf: np.ndarray, where, names) -> None:
+        """Packed rows into the rows ``where`` (a slice or row indices) of each named field."""
         buf = np.ascontiguousarray(buf, dtype=np.float64)
-        rows = np.asarray(rows, dtype=np.int64)
         as_int = buf.view(np.int64)
         n = buf.shape[0]
         if n == 0:
             return
         for k, a, col in packed_fields(self._fields(names), names):
-            arr = getattr(self, k)
+            arr = getattr(self, k)      # (assigned as it is shaped: a view or not)
             src = (as_int if arr.dtype.kind in "iu" else buf)[:, col:col + a.shape[1]]
-            arr[rows] = src.reshape((n,) + arr.shape[1:])
+            arr[where] = src.reshape((n,) + arr.shape[1:])
 
     def _fields(self, names) -> dict:
         return {k: getattr(self, k) for k in names}
