@@ -606,10 +606,12 @@ class Repartition(Strict):
     fastest_alone: Literal["warn", "take", "try", "off"] = Field(
         default="warn",
         description="when the measured speeds say that one rank alone would run the whole "
-                    "scene faster than the mix runs it (waits and exchanges included): warn "
-                    "says so in the run's output and balance.json; take (weighted only) also "
-                    "gives that rank every particle, the others none, from the next "
-                    "repartition on; try (weighted only) gives it every particle for one "
+                    "scene faster than the mix runs it (waits and exchanges included), "
+                    "judged from the first check on (first_check steps after a "
+                    "repartition): warn says so in the run's output and balance.json; take "
+                    "(weighted only) also gives that rank every particle, the others none, at "
+                    "once, where the estimated saving over the steps left repays the last "
+                    "repartition's cost; try (weighted only) gives it every particle for one "
                     "check interval already where its estimate is below try_factor times the "
                     "mix's step, measures its step alone, and keeps it alone only where that "
                     "beats the mix's, else restores the mix (a GPU rank's speed grows with its "

@@ -235,7 +235,11 @@ class DecideRepartition(Stage):
         early = (step == self.first_check
                  or (0 <= self.first_check < step < self.early_end and cfg.weighted
                      and self.since < self.first_check and not self.balanced))
-        if not (due_period or due_rebuild or step % cfg.check_every == 0 or early):
+        # a trial alone (fastest_alone: try) ends a check interval after it began, also
+        # where it began between regular checks
+        trial_end = self.trial is not None and step == self.trial["end"]
+        if not (due_period or due_rebuild or step % cfg.check_every == 0 or early
+                or trial_end):
             return
         affine = cfg.weighted and cfg.cost_model == "affine"
         # the wall seconds of the window, and this rank's compilation inside it (a rank
@@ -245,8 +249,8 @@ class DecideRepartition(Stage):
                compile_clock.clock().seconds - self.wall_mark[2])
         gathered = np.array(ctx.comm.allgather(own))
         loads = gathered[:, 0]
-        solo_now = self._fastest_alone(state, ctx, gathered)
         self.cost = float(gathered[:, 1].max())      # the last repartition's, slowest rank
+        solo_now = self._fastest_alone(state, ctx, gathered)
         lam = imbalance(loads)
         ctx.lam, ctx.loads = lam, loads
         ctx.lambda_log.append((step, lam))
@@ -305,13 +309,22 @@ class DecideRepartition(Stage):
         """Whether the mix is slower than its fastest rank alone would be (on the gathered
         loads, particles and wall seconds, the same on every rank, so the same answer):
         said once, on rank 0; with ``fastest_alone: take`` (weighted) that rank is given
-        every particle now; with ``try`` it is given them for a check interval already where
-        its estimate is within ``try_factor`` of the mix's step, and the check after that
-        ends the trial (:meth:`_end_trial`). True where a repartition for it is due."""
+        every particle now, where the estimated saving over the steps left repays the last
+        repartition's cost; with ``try`` it is given them for a check interval already where
+        its estimate is within ``try_factor`` of the mix's step, and the step a check
+        interval later ends the trial (:meth:`_end_trial`). Judged at every check from
+        ``first_check`` steps after the last repartition on (``check_every`` without early
+        checks). True where a repartition for it is due."""
         cfg = self.cfg
         steps = state.step - self.wall_mark[1]
+        # judged from the first check on (first_check steps), not only after check_every: a
+        # GPU rank beside a few CPU cores waits for them at every mixed step (the hopper's
+        # 100 mixed steps cost a take 1.4 s of a 7 s run on an H200); a trial, though, is
+        # measured over a whole check interval
+        early = 0 < cfg.first_check < cfg.check_every and self.trial is None
+        window = cfg.first_check if early else cfg.check_every
         if (cfg.fastest_alone == "off" or self.clock == "work" or steps < 1
-                or state.step - self.since < cfg.check_every):
+                or state.step - self.since < window):
             return False
         # the present partition's wall step; the ranks move in step, so one rank's
         # compilation is every rank's wait: the longest is no step's work
@@ -328,8 +341,12 @@ class DecideRepartition(Stage):
         rank, alone = found
         self.advised = True
         # a trial needs the steps to measure the rank alone and to gain from it after
-        serves = (ctx.last_step - state.step > 2 * cfg.check_every if trying
-                  else state.step < ctx.last_step)
+        # and taking must repay the move: the estimated saving over the steps left, (mix -
+        # alone) a step, at least the last repartition's cost (before the first, the set-up's
+        # ghost exchange, list build and remap: less than a move of most particles costs)
+        left = ctx.last_step - state.step
+        serves = (left > 2 * cfg.check_every if trying
+                  else left > 0 and (step_s - alone) * left >= self.cost)
         take = cfg.fastest_alone in ("take", "try") and cfg.weighted and serves
         n_total = int(gathered[:, 2].sum())
         ctx.advice = {"step": state.step, "rank": rank, "alone_step_s": alone,
@@ -340,7 +357,8 @@ class DecideRepartition(Stage):
             affine = cfg.cost_model == "affine"
             weights = self._weights(ctx, gathered[:, 0], gathered[:, 2] if affine else None,
                                     state.step - self.since)
-            self.trial = {"rank": rank, "mix_step_s": step_s, "weights": weights}
+            self.trial = {"rank": rank, "mix_step_s": step_s, "weights": weights,
+                          "end": state.step + cfg.check_every}
         if ctx.rank == 0 and ctx.echo is not None:
             head = (f"parallel: at step {state.step:,} rank {rank} alone would take about "
                     f"{alone * 1e3:.3g} ms a step for all {n_total:,} particles at its "

@@ -318,3 +318,47 @@ def test_fastest_alone_try_leaves_compilation_out_of_the_trial():
     # (0.04 + 1.0) - 1.0 rounds: equal to 1e-12
     assert ctx.advice["kept"]
     assert ctx.advice["trial_step_s"] == pytest.approx(20 * 0.002 / 19, rel=1e-12)
+
+
+def test_fastest_alone_is_judged_at_the_first_check():
+    """With early checks (first_check 5) the same ranks are judged at step 5, not after a
+    check interval: take gives rank 0 everything there, after 4 steps on the mix's wall
+    clock (the 95 mixed steps more that a judgment at check_every would cost are what
+    made a GPU rank's take slower than the GPU alone over a whole run)."""
+    ctx, repartitions, said = _run_decisions({"first_check": 5, "fastest_alone": "take"},
+                                             (0.001, 0.04, 0.04, 0.04), 0.0, 80)
+    assert repartitions == [(5, [1.0, 0.0, 0.0, 0.0])]
+    assert ctx.advice["step"] == 5 and ctx.advice["mix_step_s"] == 5 * 0.04 / 4
+    assert len(said) == 1
+
+
+def test_fastest_alone_take_only_where_the_saving_repays_the_move():
+    """take at step 20 of 80: the mix takes 20 x 0.04 / 19 s a step, rank 0 alone an
+    estimated 0.004 s, so the 60 steps left would save 60 (0.8 / 19 - 0.004) = 2.286 s.
+    A last repartition cost of 2.2 s is repaid (taken); 2.4 s is not: the finding is only
+    said, and balance.json's record says it was not taken."""
+    saving = 60 * (0.8 / 19 - 0.004)
+    assert 2.2 < saving < 2.4
+    taken, repartitions, _ = _run_decisions({"first_check": 0, "fastest_alone": "take"},
+                                            (0.001, 0.04, 0.04, 0.04), 2.2, 80)
+    assert taken.advice["taken"] and repartitions == [(20, [1.0, 0.0, 0.0, 0.0])]
+    kept, repartitions, said = _run_decisions({"first_check": 0, "fastest_alone": "take"},
+                                              (0.001, 0.04, 0.04, 0.04), 2.4, 80)
+    assert not kept.advice["taken"] and kept.advice["step"] == 20
+    assert all(w != [1.0, 0.0, 0.0, 0.0] for _, w in repartitions)
+    assert len(said) == 1 and "set parallel.repartition.fastest_alone: take" in said[0]
+
+
+def test_fastest_alone_trial_from_the_first_check_lasts_a_check_interval():
+    """try with first_check 5 and check_every 20: the trial begins at step 5 and ends at
+    step 25, a check interval later (not at the regular check at 20, after 15 steps
+    alone); alone rank 0 takes 2 ms a step, below the mix's 50 ms, so it keeps every
+    particle."""
+    ctx, repartitions, said = _run_decisions({"first_check": 5, "fastest_alone": "try"},
+                                             (0.001, 0.04, 0.04, 0.04), 0.0, 120,
+                                             after=(0.002, 0.0, 0.0, 0.0))
+    assert repartitions == [(5, [1.0, 0.0, 0.0, 0.0])]
+    a = ctx.advice
+    assert a["step"] == 5 and a["trial_end"] == 25 and a["kept"]
+    assert a["trial_step_s"] == 20 * 0.002 / 19
+    assert "keeps every particle" in said[1]
