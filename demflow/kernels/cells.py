@@ -42,6 +42,51 @@ def bounding_box(x, n):
     return lo, hi
 
 
+
+@jit
+def row_bounds(x, idx, every):
+    """(lo, hi) of the points x[idx] (every row where ``every``), in one pass and without a
+    gather; +inf and -inf for no point (an RCB group's extent)."""
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    n = x.shape[0] if every else idx.shape[0]
+    for t in range(n):
+        i = t if every else idx[t]
+        for d in range(3):
+            v = x[i, d]
+            if v < lo[d]:
+                lo[d] = v
+            if v > hi[d]:
+                hi[d] = v
+    return lo, hi
+
+
+@jit
+def split_below(src, start, stop, t, dst):
+    """Write src[start:stop] into dst[start:stop], its values below t first (in order) and
+    the others after them (reversed); return the index of the first value >= t. Without a
+    branch on the values (both ends written for every value, the wrong one overwritten
+    later): Hoare's swapping partition mispredicted half its branches on a flow's
+    coordinates."""
+    low, high = start, stop - 1
+    for i in range(start, stop):
+        v = src[i]
+        below = v < t
+        dst[low] = v
+        dst[high] = v
+        low += below
+        high -= 1 - below
+    return low
+
+
+@jit
+def column_at(x, idx, axis):
+    """x[idx, axis] as a new contiguous array, in one pass (an RCB group's coordinates)."""
+    out = np.empty(idx.shape[0], dtype=x.dtype)
+    for t in range(idx.shape[0]):
+        out[t] = x[idx[t], axis]
+    return out
+
 def grid_for_bounds(lo, hi, n, cell_size):
     """The grid of n points within [lo, hi] (m), cells of edge >= ``cell_size``.
 

@@ -5,10 +5,13 @@ ranks [a, b) is split at m = (a + b) // 2; the cut is placed across the longest 
 group's particles so that the cost below the cut is (c_a + ... + c_{m-1}) / (c_a + ... + c_{b-1})
 of the group's cost, found by bisection of the cut coordinate with one ``Allreduce`` per
 iteration until the cost below is within ``tol`` (1e-3) of that target (Berger and Bokhari,
-IEEE Trans. Comput. 36 (1987) 570). Where many particles share the cut coordinate (a lattice
-plane), the plane is split by global id with a second bisection, so the target is met on
-lattices too; the box cut lies on that plane. Every rank takes part in every cut, so the sequence of
-collectives is the same everywhere; the particles stay where they are while the cuts are
+IEEE Trans. Comput. 36 (1987) 570). With unit costs each rank counts its coordinates below a
+trial cut among those still inside the bracket, split off at each step as quickselect does,
+so that a cut reads a group's coordinates about twice, sorts nothing and gathers no row.
+Where many particles share the cut coordinate (a lattice plane), the plane is split by global
+id with a second bisection, so the target is met on lattices too; the box cut lies on that
+plane. Every rank takes part in every cut, so the sequence of collectives is the same
+everywhere; the particles stay where they are while the cuts are
 found. The same input gives the same cuts; a small change of capacities moves each cut a
 little, so repartitioning moves few particles. A repartition keeps each group's cut axis
 of the partition before it (``axes``) while that axis's extent is at least ``KEEP_AXIS`` of
@@ -86,34 +89,34 @@ def weighted_rcb(comm, x, cost, gid, capacities, domain_lo, domain_hi, tol=1e-3,
     x = np.asarray(x, dtype=np.float64).reshape(-1, 3)
     cost = np.asarray(cost, dtype=np.float64)
     gid = np.asarray(gid, dtype=np.int64)
+    # unit costs (a repartition's): the cost below a cut is a count, and no cost is gathered
+    unit = bool(np.all(cost == 1.0))
     dest = np.zeros(x.shape[0], dtype=np.int64)
     boxes = np.zeros((size, 2, 3))
     cuts = []
     lo0 = np.asarray(domain_lo, dtype=np.float64)
     hi0 = np.asarray(domain_hi, dtype=np.float64)
-    # a group's particles by index (ascending), gathered with np.take and split with
-    # np.compress: numpy's fancy and boolean indexing took 3-8 times as long on the (n, 3)
-    # positions of a rank holding most particles, where the cuts wait for that rank
-    stack = [(0, size, np.arange(x.shape[0]), lo0, hi0)]
+    # a group's particles by index (ascending; None: every particle), split with
+    # np.compress; a cut reads the positions through the indices (no gather of the group's
+    # rows: on a rank holding most particles the cuts wait for it)
+    stack = [(0, size, None, lo0, hi0)]
     while stack:
         a, b, idx, lo, hi = stack.pop()
         if b - a == 1:
-            dest[idx] = a
+            dest[slice(None) if idx is None else idx] = a
             boxes[a, 0], boxes[a, 1] = lo, hi
             continue
         m = (a + b) // 2
+        n_group = x.shape[0] if idx is None else idx.shape[0]
         if capacities[a:m].sum() == 0.0 or capacities[m:b].sum() == 0.0:
             # a half of zero capacity holds nothing: the cut at its face of the box (the
             # same on every rank: no collective)
             axis = int(np.argmax(hi - lo))
             left = bool(capacities[a:m].sum() > 0.0)      # all below the cut
-            lower = np.full(idx.shape[0], left)
+            lower = np.full(n_group, left)
             cut = float(hi[axis] if left else lo[axis])
         else:
-            whole = len(idx) == x.shape[0]       # the first cut: every particle, in order
-            group = ((x, cost, gid) if whole else
-                     (np.take(x, idx, axis=0), np.take(cost, idx), np.take(gid, idx)))
-            lower, cut, axis = _cut(comm, *group, lo, hi,
+            lower, cut, axis = _cut(comm, x, idx, None if unit else cost, gid, lo, hi,
                                     capacities[a:m].sum() / capacities[a:b].sum(), tol,
                                     axes.get((a, b)))
         cuts.append((a, b, axis, cut))
@@ -121,18 +124,51 @@ def weighted_rcb(comm, x, cost, gid, capacities, domain_lo, domain_hi, tol=1e-3,
         hi_l[axis] = cut
         lo_r = lo.copy()
         lo_r[axis] = cut
-        stack.append((m, b, np.compress(~lower, idx), lo_r, hi))
-        stack.append((a, m, np.compress(lower, idx), lo, hi_l))
+        every = np.arange(x.shape[0]) if idx is None else idx
+        stack.append((m, b, np.compress(~lower, every), lo_r, hi))
+        stack.append((a, m, np.compress(lower, every), lo, hi_l))
     return Partition(dest, boxes, cuts)
 
 
-def _cut(comm, pts, c, g, lo, hi, fraction, tol, keep=None):
-    """(below the cut, the cut, its axis) of one bisection of a group of ranks: the plane
-    across the particles' longest extent (or across axis ``keep`` while its extent is at
-    least KEEP_AXIS of that) below which lies ``fraction`` of the group's cost (a plane of
+def _count_bisect(comm, coord, lo, hi, target, tol_cost):
+    """:func:`_bisect` of the count of ``coord`` below a threshold (a collective sum): the
+    same thresholds, each count made over the coordinates still between the bracket's ends
+    (those below its lower end counted once), split between two buffers as quickselect
+    does, so that a cut passes over a group's coordinates about twice in all, not once a
+    bisection step, and sorts nothing (the coordinates themselves are left as they are)."""
+    from ..kernels.cells import split_below
+
+    work, spare = coord, np.empty_like(coord)
+    start, stop = 0, work.shape[0]       # work[start:stop]: the coordinates in [left, right)
+    left, right = lo, hi
+    best = (abs(comm.allreduce(float(stop), op=MPI.SUM) - target), right)
+    for _ in range(MAX_ITERATIONS):
+        cut = 0.5 * (left + right)
+        if not (left < cut < right):
+            break
+        k = split_below(work, start, stop, cut, spare)       # spare[:k] < cut
+        work, spare = spare, (np.empty_like(coord) if work is coord else work)
+        below = comm.allreduce(float(k), op=MPI.SUM)
+        best = min(best, (abs(below - target), cut))
+        if abs(below - target) <= tol_cost:
+            break
+        if below < target:
+            left, start = cut, k
+        else:
+            right, stop = cut, k
+    return best[1]
+
+
+def _cut(comm, x, idx, cost, gid, lo, hi, fraction, tol, keep=None):
+    """(below the cut, the cut, its axis) of one bisection of a group of ranks, whose
+    particles are rows ``idx`` of ``x`` (None: every row; ``cost`` None: unit costs): the
+    plane across the particles' longest extent (or across axis ``keep`` while its extent is
+    at least KEEP_AXIS of that) below which lies ``fraction`` of the group's cost (a plane of
     particles at the cut split by global id)."""
+    from ..kernels.cells import column_at, row_bounds
+
     ext = np.empty(6)
-    ext[:3], hi_pts = point_bounds(pts)
+    ext[:3], hi_pts = row_bounds(x, np.arange(0) if idx is None else idx, idx is None)
     ext[3:] = -hi_pts
     comm.Allreduce(MPI.IN_PLACE, ext, op=MPI.MIN)
     p_lo, p_hi = ext[:3], -ext[3:]
@@ -142,43 +178,44 @@ def _cut(comm, pts, c, g, lo, hi, fraction, tol, keep=None):
     axis = int(np.argmax(extent))
     if keep is not None and extent[keep] >= KEEP_AXIS * extent[axis]:
         axis = int(keep)
-    total = comm.allreduce(float(c.sum()), op=MPI.SUM)
+    coord = (np.ascontiguousarray(x[:, axis]) if idx is None
+             else column_at(x, idx, axis))
+    c = None if cost is None else (cost if idx is None else np.take(cost, idx))
+    total = comm.allreduce(float(coord.shape[0] if c is None else c.sum()), op=MPI.SUM)
     target = total * fraction
-    coord = pts[:, axis]
     tol_cost = tol * total
-    # the local cost below a coordinate from one sort: a binary search per bisection step
-    # instead of a pass over the group's particles (a GPU rank holding most particles makes
-    # the 50 or so steps of each cut otherwise, while the other ranks wait for it)
-    if np.all(c == 1.0):
-        # unit costs (a repartition's): the cost below is the count below, from a sort of
-        # the coordinates alone (a third of an argsort's time, and no gather of the costs)
-        sorted_coord, cost_below = np.sort(coord), None
+    top = float(np.nextafter(p_hi[axis], np.inf))
+    if c is None:
+        cut = _count_bisect(comm, coord, float(p_lo[axis]), top, target, tol_cost)
+
+        def below_coord(t):
+            return comm.allreduce(float(np.count_nonzero(coord < t)), op=MPI.SUM)
     else:
+        # the local cost below a coordinate from one sort: a binary search per bisection
+        # step instead of a pass over the group's particles
         order = np.argsort(coord)
         sorted_coord = coord[order]
         cost_below = np.concatenate(([0.0], np.cumsum(c[order])))
 
-    def below_coord(t):
-        k = int(np.searchsorted(sorted_coord, t, side="left"))      # coord < t
-        return comm.allreduce(float(k) if cost_below is None else float(cost_below[k]),
-                              op=MPI.SUM)
+        def below_coord(t):
+            k = int(np.searchsorted(sorted_coord, t, side="left"))      # coord < t
+            return comm.allreduce(float(cost_below[k]), op=MPI.SUM)
 
-    cut = _bisect(float(p_lo[axis]), float(np.nextafter(p_hi[axis], np.inf)),
-                  below_coord, target, tol_cost)
+        cut = _bisect(float(p_lo[axis]), top, below_coord, target, tol_cost)
     lower = coord < cut
     base = below_coord(cut)
     if total > 0.0 and abs(base - target) > tol_cost:
         # a plane of particles next to the cut holds the target: split it by global id
         if base < target:
-            above = coord >= cut
+            above = ~lower
             plane = comm.allreduce(float(coord[above].min()) if above.any() else np.inf,
                                    op=MPI.MIN)
         else:
-            under = coord < cut
-            plane = comm.allreduce(float(coord[under].max()) if under.any() else -np.inf,
+            plane = comm.allreduce(float(coord[lower].max()) if lower.any() else -np.inf,
                                    op=MPI.MAX)
         base = below_coord(plane)
         tie = coord == plane
+        g = gid if idx is None else np.take(gid, idx)
         g_lo = comm.allreduce(int(g[tie].min()) if tie.any() else np.iinfo(np.int64).max,
                               op=MPI.MIN)
         g_hi = comm.allreduce(int(g[tie].max()) if tie.any() else np.iinfo(np.int64).min,
@@ -187,7 +224,8 @@ def _cut(comm, pts, c, g, lo, hi, fraction, tol, keep=None):
             g_tie = g[tie]
             by_gid = np.argsort(g_tie)
             sorted_gid = g_tie[by_gid]
-            tie_below = np.concatenate(([0.0], np.cumsum(c[tie][by_gid])))
+            c_tie = np.ones(g_tie.shape[0]) if c is None else c[tie]
+            tie_below = np.concatenate(([0.0], np.cumsum(c_tie[by_gid])))
 
             def below_gid(t):
                 k = int(np.searchsorted(sorted_gid, t, side="left"))     # g < t

@@ -434,13 +434,27 @@ class RcbMigrate(Stage):
     def needed(cls, scene, ctx):
         return _parallel_only(ctx)
 
+    @staticmethod
+    def _warm_cuts():
+        """Compile the bisection's host kernels (every rank, a GPU rank too, finds its cuts
+        on the host) for this rank's positions, on no rows."""
+        from ..kernels.cells import column_at, row_bounds, split_below
+
+        none = np.zeros(0, dtype=np.int64)
+        x = np.zeros((0, 3))
+        row_bounds(x, none, True)
+        coord = column_at(x, none, 0)
+        split_below(coord, 0, 0, 0.0, coord)
+
     def warm(self, state, ctx):
         """Compile the host kernels that pack the migrating rows and flag their contact
-        states, on no rows: else the first repartition would carry their compilation (0.1 s
-        and more on a fresh cache), on every rank that waits for it."""
+        states, and those of the cuts, on no rows: else the first repartition would carry
+        their compilation (0.1 s and more on a fresh cache), on every rank that waits for
+        it."""
         from ..kernels.cells import flag_set_rows, pack_field
         from ..state import Particles, bit_view, packed_fields
 
+        self._warm_cuts()
         p = state.particles
         none = np.zeros(0, dtype=np.int64)
         flags = np.zeros(0, dtype=np.int8)
@@ -454,10 +468,11 @@ class RcbMigrate(Stage):
         """Compile the kernels that flag and scatter the contact states and gather the stored
         springs (the device kernels a migration launches that the set-up's list build and
         ghost exchange do not): else the first repartition would carry their compilation,
-        on every rank that waits for it."""
+        on every rank that waits for it; and the cuts' host kernels."""
         from ..kernels import cuda as k
         from ..state import Particles, bit_view, packed_fields
 
+        self._warm_cuts()
         d = state.device
         # the contact states' flags and scatter, per field type, on no rows
         none = d.cuda.device_array(1, dtype=np.int64)
