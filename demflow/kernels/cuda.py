@@ -42,6 +42,8 @@ from .jitable import LAW_FUNCTIONS
 
 THREADS = 128          # threads per block of the particle kernels
 SCAN_BLOCK = 512       # elements per block of the prefix sum (two per thread)
+if _numba_config.ENABLE_CUDASIM:      # a Python thread for each of a block's threads
+    THREADS, SCAN_BLOCK = cudasim.THREADS, cudasim.SCAN_BLOCK
 
 
 def device_functions() -> dict:

@@ -22,6 +22,11 @@ import sys
 import threading
 
 SWITCH_INTERVAL = 1.0e-4     # s, the interpreter's thread switch interval under the simulator
+# blocks of the simulated kernels: a quarter and an eighth of the real ones (128 threads, a
+# scan tile of 512), since the simulator starts a Python thread for each thread of a block
+# however few rows a launch has
+THREADS = 32
+SCAN_BLOCK = 64
 
 _applied = False
 
