@@ -42,7 +42,6 @@ def bounding_box(x, n):
     return lo, hi
 
 
-
 @jit
 def row_bounds(x, idx, every):
     """(lo, hi) of the points x[idx] (every row where ``every``), in one pass and without a
@@ -86,6 +85,7 @@ def column_at(x, idx, axis):
     for t in range(idx.shape[0]):
         out[t] = x[idx[t], axis]
     return out
+
 
 def grid_for_bounds(lo, hi, n, cell_size):
     """The grid of n points within [lo, hi] (m), cells of edge >= ``cell_size``.

@@ -11,9 +11,9 @@ so that a cut reads a group's coordinates about twice, sorts nothing and gathers
 Where many particles share the cut coordinate (a lattice plane), the plane is split by global
 id with a second bisection, so the target is met on lattices too; the box cut lies on that
 plane. Every rank takes part in every cut, so the sequence of collectives is the same
-everywhere; the particles stay where they are while the cuts are
-found. The same input gives the same cuts; a small change of capacities moves each cut a
-little, so repartitioning moves few particles. A repartition keeps each group's cut axis
+everywhere; the particles stay where they are while the cuts are found. The same input
+gives the same cuts; a small change of capacities moves each cut a little, so
+repartitioning moves few particles. A repartition keeps each group's cut axis
 of the partition before it (``axes``) while that axis's extent is at least ``KEEP_AXIS`` of
 the longest: where the extents are alike (a column as wide as it is tall) the longest axis
 otherwise changes with the flow, and a new axis sends most particles to another rank (as

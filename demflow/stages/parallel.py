@@ -437,7 +437,7 @@ class RcbMigrate(Stage):
     @staticmethod
     def _warm_cuts():
         """Compile the bisection's host kernels (every rank, a GPU rank too, finds its cuts
-        on the host) for this rank's positions, on no rows."""
+        on the host) for the float64 positions that the bisection reads, on no rows."""
         from ..kernels.cells import column_at, row_bounds, split_below
 
         none = np.zeros(0, dtype=np.int64)
