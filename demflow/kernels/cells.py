@@ -43,14 +43,13 @@ def bounding_box(x, n):
 
 
 @jit
-def row_bounds(x, idx, every):
-    """(lo, hi) of the points x[idx] (every row where ``every``), in one pass and without a
-    gather; +inf and -inf for no point (an RCB group's extent)."""
+def row_bounds(x, idx):
+    """(lo, hi) of the points x[idx], in one pass and without a gather; +inf and -inf for no
+    point (an RCB group's extent)."""
     lo = np.full(3, np.inf)
     hi = np.full(3, -np.inf)
-    n = x.shape[0] if every else idx.shape[0]
-    for t in range(n):
-        i = t if every else idx[t]
+    for t in range(idx.shape[0]):
+        i = idx[t]
         for d in range(3):
             v = x[i, d]
             if v < lo[d]:

@@ -168,7 +168,7 @@ def _cut(comm, x, idx, cost, gid, lo, hi, fraction, tol, keep=None):
     from ..kernels.cells import column_at, row_bounds
 
     ext = np.empty(6)
-    ext[:3], hi_pts = row_bounds(x, np.arange(0) if idx is None else idx, idx is None)
+    ext[:3], hi_pts = point_bounds(x) if idx is None else row_bounds(x, idx)
     ext[3:] = -hi_pts
     comm.Allreduce(MPI.IN_PLACE, ext, op=MPI.MIN)
     p_lo, p_hi = ext[:3], -ext[3:]

@@ -442,7 +442,7 @@ class RcbMigrate(Stage):
 
         none = np.zeros(0, dtype=np.int64)
         x = np.zeros((0, 3))
-        row_bounds(x, none, True)
+        row_bounds(x, none)
         coord = column_at(x, none, 0)
         split_below(coord, 0, 0, 0.0, coord)
 

@@ -31,11 +31,9 @@ def test_row_bounds_and_column_at_read_through_the_indices():
     rng = np.random.default_rng(4)
     x = rng.normal(size=(500, 3))
     idx = np.sort(rng.choice(500, 123, replace=False))
-    lo, hi = row_bounds(x, idx, False)
+    lo, hi = row_bounds(x, idx)
     assert np.array_equal(lo, x[idx].min(axis=0)) and np.array_equal(hi, x[idx].max(axis=0))
-    lo, hi = row_bounds(x, idx[:0], True)
-    assert np.array_equal(lo, x.min(axis=0)) and np.array_equal(hi, x.max(axis=0))
-    lo, hi = row_bounds(x, idx[:0], False)
+    lo, hi = row_bounds(x, idx[:0])
     assert np.all(lo == np.inf) and np.all(hi == -np.inf)
     assert np.array_equal(column_at(x, idx, 2), x[idx, 2])
 
