@@ -35,6 +35,20 @@ def run_folder_of(path, ck) -> Path:
                       f"resumed run writes with --out")
 
 
+def _resumed_weights(scene, ck, size):
+    """The checkpoint's rank weights where the rank count matches. Weights of 0 (the ranks
+    left empty by fastest_alone: take or try) are kept only where the scene still asks for
+    it, which the resumed balancer then continues (DecideRepartition.setup); else the ranks
+    start equal, since a weight of 0 never grows back."""
+    if size != ck.n_ranks:
+        return None
+    w = np.asarray(ck.weights, dtype=np.float64)
+    r = scene.parallel.repartition
+    if (w > 0).all() or (r.weighted and r.fastest_alone in ("take", "try")):
+        return w
+    return None
+
+
 def check_state(path, ck, scene) -> None:
     """Refuse particle data that no run of ``scene`` could have written (ConfigError naming
     the file and the dataset)."""
@@ -134,7 +148,7 @@ def resume(path, comm=None, out_dir=None, steps: int | None = None, device=None,
         raise ConfigError(f"{path}: the scene gives dt = {scene.time.dt!r} s but the "
                           f"checkpoint was written with dt = {ck.dt!r} s")
     sim = build(scene, ck.scene_text, ck.scene_path, out_dir=out, init=init, comm=comm,
-                weights=ck.weights if size == ck.n_ranks else None, device=device, dt=ck.dt,
+                weights=_resumed_weights(scene, ck, size), device=device, dt=ck.dt,
                 meshes=ck.meshes or None, resumed=True,
                 flows=FlowState.from_dict(ck.flows) if ck.flows is not None else None)
     st, p, mine = sim.state, sim.state.particles, sim.mine

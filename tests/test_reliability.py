@@ -252,6 +252,7 @@ def _edit(name):
         "nan time": set_attr("time", np.nan),
         "zero dt": set_attr("dt", 0.0),
         "weights": set_attr("weights", np.array([-1.0])),
+        "zero weights": set_attr("weights", np.array([0.0])),
         "scene changed": lambda f: f.attrs.__setitem__(
             "scene", f.attrs["scene"].replace("friction: 0.4", "friction: 0.5")),
         "external link": external,
@@ -273,7 +274,7 @@ RESUME_CASES = {"x shape": "particles/x", "x dtype": "particles/x",
                 "partner missing": "contacts/partner", "contacts mismatched": "contacts/partner",
                 "spring shape": "contacts/spring", "negative step": "'step'",
                 "fractional step": "'step'", "nan time": "'time'", "zero dt": "'dt'",
-                "weights": "'weights'", "external link": "particles/x",
+                "weights": "'weights'", "zero weights": "'weights'", "external link": "particles/x",
                 "scene changed": "attributes_checksum",
                 "flipped bit": "checksum", "missing group": "'contacts'",
                 "string radius": "particles/radius"}

@@ -501,9 +501,11 @@ def read_checkpoint(path) -> Checkpoint:
                 _refuse(path, f"attribute 'n_ranks' = {n_ranks}; expected at least 1")
             weights = np.asarray(a.get("weights", np.zeros(0)))
             if (weights.dtype.kind not in "fiu" or weights.shape != (n_ranks,)
-                    or not np.isfinite(weights).all() or not (weights > 0).all()):
-                _refuse(path, f"attribute 'weights' = {weights!r}; expected {n_ranks} positive "
-                              f"numbers (one per rank)")
+                    or not np.isfinite(weights).all() or not (weights >= 0).all()
+                    or not weights.sum() > 0):
+                # (a rank given every particle by fastest_alone: take leaves the others 0)
+                _refuse(path, f"attribute 'weights' = {weights!r}; expected {n_ranks} "
+                              f"numbers >= 0, one per rank, at least one positive")
             scene = _attr(path, a, "scene", str)
             run_id = _attr(path, a, "run_id", str) if "run_id" in a else ""
             if verify and (_attr(path, a, "attributes_checksum", int) != attributes_checksum(
