@@ -524,6 +524,23 @@ def migration_summary(migrations) -> str:
             f"{100 * touched / max(rows, 1):.3g} % of the rows sent with a contact state")
 
 
+def _alone_summary(sim, comm, say):
+    """The steps run by one rank alone (demflow.parallel.alone), with each rank's sleep
+    (collective; rank 0 gets the summary, the others None)."""
+    alone = sim.pipeline.alone
+    if alone is None:
+        return None
+    mine = alone.summary()
+    waited = comm.gather(mine["waited_s"], root=0)
+    if comm.rank != 0:
+        return None
+    if mine["steps"]:
+        say(f"steps alone: {mine['steps']:,} of them in {mine['spans']:,} spans, run by the "
+            f"rank that holds every particle while the others slept (s per rank: "
+            f"{[round(w, 3) for w in waited]})")
+    return dict(mine, waited_s=waited)
+
+
 def _report_balance(sim, comm, say):
     counts = comm.gather(sim.state.particles.n_owned, root=0)
     loads = comm.gather(sim.ctx.load, root=0)
@@ -532,6 +549,7 @@ def _report_balance(sim, comm, say):
     migrations = comm.gather(sim.ctx.migration_log, root=0)
     ghosts = getattr(sim.ctx, "ghosts", None)
     ghost_s = comm.gather(dict(ghosts.seconds) if ghosts is not None else None, root=0)
+    alone = _alone_summary(sim, comm, say)
     say(f"ranks: owned particles {counts}; weights "
         f"{[round(float(w), 4) for w in sim.ctx.weights]}; last lambda {sim.ctx.lam:.4f}; "
         f"{len(sim.ctx.history_log)} repartitions")
@@ -564,6 +582,7 @@ def _report_balance(sim, comm, say):
             "checks": [{"step": s, "lambda": lam} for s, lam in sim.ctx.lambda_log],
             "migrations": migrations,
             "ghost_exchange_s": ghost_s,
+            "alone_steps": alone,
             "repartitions": [{"step": s, "lambda": lam, "loads": ld, "weights": w}
                              for s, lam, ld, w in sim.ctx.history_log]}, indent=1))
 

@@ -45,6 +45,9 @@ class PhysicsError(DemflowError):
         # by all ranks), so the ranks can end together without MPI_Abort
         self.step, self.particle, self.rank = step, particle, rank
         self.collective = collective
+        # what raises the same error on another rank (demflow.parallel.alone)
+        self.fields = dict(message=message, step=step, particle=particle, rank=rank,
+                           cause=cause, fix=fix)
         parts = [message]
         where = []
         if step is not None:

@@ -174,6 +174,7 @@ class Pipeline:
         check_data_flow(self.stages, initial_fields)
         # under MPI the rebuild check's reduction also agrees on a stop (see step)
         self.stop_in_rebuild_check = "rebuild_check" in keys
+        self.alone = None       # demflow.parallel.alone.AloneSteps, set up under MPI
 
     def __getitem__(self, key):
         for s in self.stages:
@@ -200,6 +201,10 @@ class Pipeline:
         for s in self.stages:
             with _output_errors(s, ctx):
                 s.setup(state, ctx)
+        if ctx.size > 1:
+            from .parallel.alone import AloneSteps
+
+            self.alone = AloneSteps(self, ctx)
 
     def prime(self, state, ctx, forces: bool = True) -> None:
         """Build the neighbour list and evaluate the forces at the initial state. A resumed
@@ -243,9 +248,11 @@ class Pipeline:
         timers = ctx.timers
         wall, cpu = time.perf_counter, time.process_time
         if ctx.size > 1:     # a collective decision: a signal to any rank stops every rank
-            if self.stop_in_rebuild_check:
+            if self.stop_in_rebuild_check or ctx.alone:
                 # agreed in the rebuild check's reduction, before any stage reads it (one
-                # collective a step fewer: each is a wait for every rank)
+                # collective a step fewer: each is a wait for every rank); a rank running
+                # steps alone leaves it pending: they end at a signal, and the next step,
+                # run by every rank, agrees on it
                 ctx.stop_pending, ctx.stop_requested = ctx.stop_requested, False
             else:
                 from mpi4py import MPI
@@ -297,12 +304,14 @@ class Pipeline:
         mark = len(compiled)
         t0 = time.perf_counter()
         try:
-            for _ in range(n_steps):
+            while state.step < ctx.last_step:
                 self.step(state, ctx)
                 if progress is not None:
                     progress(state.step)
                 if ctx.stop_requested:   # a signal: the checkpoint stage (if any) has written
                     break
+                if self.alone is not None:   # MPI: steps alone on a rank holding everything
+                    self.alone.after_step(state, ctx, progress)
         finally:
             # the kernels that numba compiled inside the loop, for the run's summary
             ctx.loop_compiled.extend(compiled[mark:])

@@ -476,3 +476,6 @@ class RunContext:
     device: str = "cpu"            # where this rank's kernels run: cpu or cuda:<i>
     stop_requested: bool = False   # a signal arrived: checkpoint (if configured) and stop
     stop_pending: bool = False     # this rank's signal, until the rebuild check agrees on it
+    # this rank holds every particle and runs steps alone, the others asleep
+    # (demflow.parallel.alone): its decisions need no reduction
+    alone: bool = False

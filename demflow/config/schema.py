@@ -616,6 +616,12 @@ class Repartition(Strict):
                     "mix's step, measures its step alone, and keeps it alone only where that "
                     "beats the mix's, else restores the mix (a GPU rank's speed grows with its "
                     "share, which the estimate from a small share misses); off: none of these")
+    alone_steps: Bool = Field(
+        default=True,
+        description="once fastest_alone has given one rank every particle, that rank runs the "
+                    "steps between two that need every rank (a balance check, an output, the "
+                    "last) alone, and the empty ranks sleep instead of waiting in each step's "
+                    "reductions; the same results; false: every rank runs every step")
     try_factor: Annotated[Real, Field(ge=1.0)] = Field(
         default=8.0,
         description="fastest_alone: try tries the fastest rank alone where its estimated step "

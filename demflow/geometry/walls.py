@@ -160,6 +160,11 @@ class WallSet:
         self._built_geo = self.geo.copy()
         self._built_time = self.time
 
+    @property
+    def built_time(self) -> float:
+        """The time (s) of the poses at the last list build."""
+        return self._built_time
+
     def moved(self) -> float:
         """A bound on how far (m) any wall surface has moved, inside the domain, since the last
         list build: a rebuild is due when it passes skin/2, as for particles."""

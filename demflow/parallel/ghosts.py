@@ -111,6 +111,7 @@ class GhostExchanger:
         self.recv_counts = np.zeros(comm.size, dtype=np.int64)
         self.version = 0          # changes whenever the send lists do
         self.idle = False         # no rank has a ghost to send until the next rebuild
+        self.alone = False        # this rank holds every particle and runs steps alone
         self._plan = None         # the step refresh's rows, buffers and layouts, per version
         self.last_selection = 0.0  # s: the last rebuild's selection (the stage books it)
         # where the stage's time goes (s, this rank): the rebuilds, the step refreshes, the
@@ -128,7 +129,9 @@ class GhostExchanger:
         comm = self.comm
         n = p.n_owned
         self.last_selection = 0.0
-        if self.shifts is None and sum(c > 0 for c in comm.allgather(n)) <= 1:
+        # (alone: this rank holds every particle, its partners are asleep)
+        if self.shifts is None and (self.alone or
+                                    sum(c > 0 for c in comm.allgather(n)) <= 1):
             self._none_to_send(p)
             return
         t0 = time.perf_counter()

@@ -139,6 +139,12 @@ class EmulatedSlowdown(Stage):
 REPARTITION_KEYS = ("rcb_migrate", "ghost_exchange", "contact_search", "history_remap")
 
 
+def cfg_takes(cfg) -> bool:
+    """Whether the balancer may give one rank every particle (fastest_alone: take or try,
+    weighted)."""
+    return cfg.weighted and cfg.fastest_alone in ("take", "try")
+
+
 class DecideRepartition(Stage):
     """Repartition when lambda exceeds the threshold (with hysteresis), at a fixed period, or
     (option) whenever the skin is used up; update the weights from the measured loads.
@@ -203,12 +209,47 @@ class DecideRepartition(Stage):
         self.wall_mark = None
         self.advised = False
         self.solo = None            # the rank given every particle (fastest_alone: take)
+        w = np.asarray(ctx.weights, dtype=np.float64)
+        if (ctx.resumed and cfg_takes(self.cfg) and np.count_nonzero(w) == 1
+                and w.shape[0] > 1):
+            # a run resumed from a checkpoint written after a take (its weights 1 and 0):
+            # that rank keeps every particle, as in the run that wrote it
+            self.solo, self.advised = int(np.argmax(w)), True
         # fastest_alone: try: the rank tried alone, the mix's step before and the weights
         # the mix would have had then; those weights, to restore, where the trial lost
         self.trial = None
         self.restore = None
         ctx.advice = None
         state.repartition = False
+
+    def _schedule(self, step: int, last_step: int, rebuild: bool):
+        """(due_period, due_rebuild, early, check) of a step: whether a repartition is due
+        for the period or the list build, whether the step is an early check, and whether
+        this stage gathers the loads at it at all (the same on every rank)."""
+        cfg = self.cfg
+        # no repartition at the last step, for any cause: the partition would serve no step
+        # (a resumed run makes its own for its ranks; lambda's rule sees this as ahead = 0)
+        serves = step < last_step
+        due_period = serves and cfg.period > 0 and step % cfg.period == 0
+        due_rebuild = serves and cfg.on_rebuild and rebuild
+        # early: no repartition yet, lambda not yet below the lower level, and (after the
+        # first) only where a repartition for lambda can change the shares; none while one
+        # rank holds every particle (a resumed take), where lambda measures nothing to mend
+        early = self.solo is None and (
+            step == self.first_check
+            or (0 <= self.first_check < step < self.early_end and cfg.weighted
+                and self.since < self.first_check and not self.balanced))
+        # a trial alone (fastest_alone: try) ends a check interval after it began, also
+        # where it began between regular checks
+        trial_end = self.trial is not None and step == self.trial["end"]
+        check = (due_period or due_rebuild or step % cfg.check_every == 0 or early
+                 or trial_end)
+        return due_period, due_rebuild, early, check
+
+    def checks_at(self, step: int, last_step: int) -> bool:
+        """Whether this stage gathers the loads at ``step`` (a later step, no list build
+        assumed; its schedule changes only at a check): the steps alone end before it."""
+        return self._schedule(step, last_step, False)[3]
 
     def _cost_clock(self, ctx) -> float:
         seconds = clock_seconds(ctx.timers, self.clock)
@@ -217,29 +258,21 @@ class DecideRepartition(Stage):
     def run(self, state, ctx):
         cfg, step = self.cfg, state.step
         if self.wall_mark is None:
-            self.wall_mark = (time.perf_counter(), step, compile_clock.clock().seconds)
+            # the window's first step is the one after the last repartition (or the start)
+            # on every rank, also on one that slept through the steps a rank ran alone and
+            # marks its clock later (the gathered wall seconds take the longest)
+            self.wall_mark = (time.perf_counter(), self.since + 1,
+                              compile_clock.clock().seconds)
         if self.local_cost is None:
             prime = ctx.prime_cpu_seconds if self.clock == "cpu" else ctx.prime_seconds
             self.local_cost = sum(prime.get(k, 0.0) for k in REPARTITION_KEYS)
         if self.cost_mark is not None:      # the repartition step has run since the mark
             self.local_cost = self._cost_clock(ctx) - self.cost_mark
             self.cost_mark = None
-        # no repartition at the last step, for any cause: the partition would serve no step
-        # (a resumed run makes its own for its ranks; lambda's rule sees this as ahead = 0)
-        serves = step < ctx.last_step
-        due_period = serves and cfg.period > 0 and step % cfg.period == 0
-        due_rebuild = serves and cfg.on_rebuild and state.rebuild
+        due_period, due_rebuild, early, check = self._schedule(step, ctx.last_step,
+                                                               state.rebuild)
         state.repartition = False
-        # early: no repartition yet, lambda not yet below the lower level, and (after the
-        # first) only where a repartition for lambda can change the shares
-        early = (step == self.first_check
-                 or (0 <= self.first_check < step < self.early_end and cfg.weighted
-                     and self.since < self.first_check and not self.balanced))
-        # a trial alone (fastest_alone: try) ends a check interval after it began, also
-        # where it began between regular checks
-        trial_end = self.trial is not None and step == self.trial["end"]
-        if not (due_period or due_rebuild or step % cfg.check_every == 0 or early
-                or trial_end):
+        if not check:
             return
         affine = cfg.weighted and cfg.cost_model == "affine"
         # the wall seconds of the window, and this rank's compilation inside it (a rank

@@ -117,12 +117,14 @@ class ScriptedRanks:
         return [(steps * p, self.cost, 1000.0, wall, self.compiled) for p in self.per_step]
 
 
-def _run_decisions(repartition, per_step, cost, steps, after=None, compiled_after=0.0):
+def _run_decisions(repartition, per_step, cost, steps, after=None, compiled_after=0.0,
+                   weights=None, resumed=False):
     """Run DecideRepartition alone for ``steps`` steps on ScriptedRanks (check_every 20, no
     period, unless ``repartition`` says otherwise), the loads growing by ``per_step`` a step
     until the first repartition and by ``after`` (if given) from there, with
-    ``compiled_after`` s of compilation in each window after one; return the context, the
-    (step, weights) of each repartition and what the run said."""
+    ``compiled_after`` s of compilation in each window after one; ``weights`` and ``resumed``
+    those of a run resumed from a checkpoint; return the context (the stage as its
+    ``decide``), the (step, weights) of each repartition and what the run said."""
     from types import SimpleNamespace
 
     from demflow.config.schema import Parallel
@@ -137,9 +139,10 @@ def _run_decisions(repartition, per_step, cost, steps, after=None, compiled_afte
     ctx = SimpleNamespace(scene=SimpleNamespace(parallel=parallel), timers=Timers(),
                           comm=ScriptedRanks(state, list(per_step), cost), load=0.0,
                           lambda_log=[], history_log=[], last_step=steps, work=None,
-                          spin=False, weights=np.full(4, 0.25), prime_seconds={},
-                          prime_cpu_seconds={}, rank=0, size=4, echo=said.append)
-    stage = DecideRepartition()
+                          spin=False, prime_seconds={}, prime_cpu_seconds={}, rank=0, size=4,
+                          echo=said.append, resumed=resumed,
+                          weights=np.full(4, 0.25) if weights is None else np.array(weights))
+    stage = ctx.decide = DecideRepartition()
     stage.setup(state, ctx)
     repartitions = []
     for step in range(1, steps + 1):
@@ -362,3 +365,23 @@ def test_fastest_alone_trial_from_the_first_check_lasts_a_check_interval():
     assert a["step"] == 5 and a["trial_end"] == 25 and a["kept"]
     assert a["trial_step_s"] == 20 * 0.002 / 19
     assert "keeps every particle" in said[1]
+
+
+@pytest.mark.parametrize("resumed", [True, False], ids=["resumed-take", "fresh"])
+def test_a_resumed_take_keeps_its_rank_alone(resumed):
+    """Resumed from a checkpoint written after a take (weights 1, 0, 0, 0), rank 0 keeps
+    every particle: the balancer checks only every check_every steps (no early checks:
+    lambda, 0.75 here, measures nothing the shares could mend) and makes no repartition; the
+    steps alone end at exactly those checks (checks_at). A fresh run with the same loads
+    checks every step from first_check and repartitions for lambda."""
+    per_step, steps = [0.01, 0.0, 0.0, 0.0], 60
+    weights = [1.0, 0.0, 0.0, 0.0] if resumed else None
+    ctx, repartitions, _ = _run_decisions({"first_check": 5, "fastest_alone": "take",
+                                           "cost_aware": False}, per_step, 0.01, steps,
+                                          weights=weights, resumed=resumed)
+    checks = [s for s, _ in ctx.lambda_log]
+    if resumed:
+        assert ctx.decide.solo == 0 and checks == [20, 40, 60] and repartitions == []
+        assert [s for s in range(1, steps + 1) if ctx.decide.checks_at(s, steps)] == checks
+    else:
+        assert ctx.decide.solo is None and checks[0] == 5 and repartitions
