@@ -623,6 +623,11 @@ def describe(scene_path):
                        f"running; repartition {'weighted' if r.weighted else 'unweighted'} "
                        f"every {r.period} steps or when lambda > {r.imbalance_threshold} "
                        f"(checked every {r.check_every} steps{early}; hysteresis {r.hysteresis})")
+            from .parallel.alone import AloneSteps
+
+            usable, why = AloneSteps.usable_in(sim.pipeline, sim.ctx)
+            report += (f"; steps alone {'on' if usable else 'off'}: {why}"
+                       + (" (demflow.parallel.alone)" if usable else ""))
         if comm is None or comm.rank == 0:
             click.echo(report)
     except DemflowError as exc:

@@ -72,13 +72,14 @@ class AloneSteps:
 
     def __init__(self, pipeline, ctx):
         self.pipeline = pipeline
-        self.usable, self.why = self._usable(pipeline, ctx)
+        self.usable, self.why = self.usable_in(pipeline, ctx)
         self.steps = 0             # steps run alone (the same count on every rank)
         self.spans = 0             # spans of steps alone
         self.waited = 0.0          # s this rank slept waiting for the rank alone
 
     @staticmethod
-    def _usable(pipeline, ctx) -> tuple[bool, str]:
+    def usable_in(pipeline, ctx) -> tuple[bool, str]:
+        """Whether a run of this pipeline may run steps alone, and why (or why not)."""
         if ctx.size < 2 or "decide_repartition" not in pipeline:
             return False, "one rank"
         cfg = ctx.scene.parallel.repartition
