@@ -3,8 +3,10 @@
 After ``fastest_alone: take`` (or a ``try`` that kept its rank) one rank holds every particle
 and the others none. Each step would still make that rank wait for all of them: the rebuild
 decision's reduction (which also agrees on a stop), and at every list build the ghost
-rebuild's counts. On the hopper of ``tools/bench_hetero_hopper.py`` these cost a GPU rank
-beside six empty CPU ranks 4-11 % of its speed alone (``benchmarks/balance_flows.md``).
+rebuild's counts. On the hopper of ``tools/bench_hetero_hopper.py`` a GPU rank beside six
+empty CPU ranks ran at 0.89-0.96 of its speed alone, these waits the largest part of the
+difference; where the empty ranks share the working rank's cores, their polling in the
+reductions costs it far more (``benchmarks/balance_flows.md``).
 
 So, between two steps at which every rank has work to share -- a balancer check, a thermo
 line, a snapshot, a checkpoint, a rerun frame, the run's last step -- the rank runs the
@@ -37,6 +39,7 @@ from ..stages.parallel import cfg_takes
 TAG_RELEASE = 7101       # rank alone -> each empty rank: the step reached and what changed
 TAG_STOP = 7102          # an empty rank -> rank alone: a signal arrived here
 POLL_S = 5e-4            # s an empty rank sleeps between looks for the release
+MAX_SPAN = 10_000        # steps alone at most before a joint one (bounds the schedule's scan)
 
 # stages whose runs need every rank (collectives or rank 0's output): the steps alone end
 # before the next step at which any of them runs, found from its trigger
@@ -119,17 +122,18 @@ class AloneSteps:
     def next_joint_step(self, state, ctx) -> int:
         """The first step after this one at which a stage that needs every rank runs (its
         trigger asked at that step, no list build or repartition assumed; the balancer's
-        checks from its schedule), or the run's last step."""
+        checks from its schedule), or the run's last step; at most MAX_SPAN steps on."""
         decide = self.pipeline["decide_repartition"]
         stages = [s for s in self.pipeline.stages
                   if s.key in JOINT_STAGES and s.key != "decide_repartition"]
-        for step in range(state.step + 1, ctx.last_step):
+        last = min(ctx.last_step, state.step + MAX_SPAN)
+        for step in range(state.step + 1, last):
             probe = SimpleNamespace(step=step, rebuild=False, repartition=False)
             if decide.checks_at(step, ctx.last_step):
                 return step
             if any(s.trigger(probe, ctx) for s in stages):
                 return step
-        return ctx.last_step
+        return last
 
     def _lead(self, state, ctx, end, progress) -> None:
         """The rank holding every particle: steps up to ``end`` - 1 alone, then the release."""
