@@ -268,6 +268,9 @@ def build(scene: Scene, scene_text: str = "", scene_path: str = "<scene>",
                             float(init.radius.max()) if init.n else 0.0)
     history = physics.needs_history(scene)
     rotate = physics.needs_rotation(scene)
+    if weights is None and scene.parallel.weights is not None \
+            and len(scene.parallel.weights) == size:
+        weights = scene.parallel.weights    # (a run of another rank count starts equal)
     weights = (np.full(size, 1.0 / size) if weights is None
                else np.asarray(weights, dtype=np.float64) / np.sum(weights))
     boxes = axes = None

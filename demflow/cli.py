@@ -81,6 +81,16 @@ def _rank_threads(scene, threads, comm):
     return threads, "--threads"
 
 
+def _check_rank_weights(scene, comm):
+    """``parallel.weights`` gives one weight per rank of this run."""
+    w = scene.parallel.weights
+    if w is not None and comm is not None and len(w) != comm.size:
+        from .errors import ConfigError
+
+        raise ConfigError(f"in key 'parallel.weights': expected {comm.size} entries (one per "
+                          f"rank), got {len(w)}")
+
+
 def _set_threads(threads, source="--threads"):
     if threads is None:
         return
@@ -200,6 +210,7 @@ def run(scene_path, steps, out_dir, threads, quiet, device, overwrite):
 
         scene, text = _load(scene_path)
         _set_threads(*_rank_threads(scene, threads, comm))
+        _check_rank_weights(scene, comm)
         return scene, text, generate(scene, Path(scene_path).parent, scene_path)
 
     # the scene and its particles are read and checked by every rank alone (no collective)

@@ -2,8 +2,9 @@
 sliding down an incline and out through an open face) where ``fastest_alone: take`` gives
 rank 0 every particle at step 5 (ranks 1 and 2 are slowed 20x by the sleeping test aid, so
 the mix is far slower than rank 0 alone), run with the steps alone (the default) and with
-``alone_steps: false``, beside the same scene on one rank: the fastest rank alone. The runs
-alternate, ``--repeat`` times; each prints its particle-steps/s.
+``alone_steps: false``, and started on rank 0 alone (``parallel.weights: [1, 0, 0]``: no
+steps in the mix, no move), beside the same scene on one rank: the fastest rank alone. The
+runs alternate, ``--repeat`` times; each prints its particle-steps/s.
 
     python tools/bench_alone_steps.py [--ranks 3] [--cells 30] [--steps 2000] [--repeat 3]
 
@@ -45,9 +46,10 @@ SCENE = {
 }
 
 
-def scene(work: Path, cells: int, steps: int, ranks: int, alone: bool | None) -> Path:
+def scene(work: Path, cells: int, steps: int, ranks: int, alone: bool | str | None) -> Path:
     """The scene file: ``cells`` x (cells*0.6) x (cells*0.5) lattice spheres; ``alone``
-    None for one rank, else the take with steps alone (True) or together (False)."""
+    None for one rank, else the take with steps alone (True) or together (False), or
+    "started": rank 0 given every particle by the first partition."""
     d = copy.deepcopy(SCENE)
     d["time"]["steps"] = steps
     spacing = 0.066 / cells
@@ -55,11 +57,13 @@ def scene(work: Path, cells: int, steps: int, ranks: int, alone: bool | None) ->
         "region": {"lo": [0.0, 0.0, 0.03], "hi": [0.066, 0.04, 0.06]},
         "cells": [cells, int(0.04 / spacing), int(0.03 / spacing)],
         "diameter_fraction": 0.9, "speed": [0.2, 0.5], "seed": 3, "material": "m"}}]
-    name = "one" if alone is None else ("alone" if alone else "together")
+    name = {None: "one", True: "alone", False: "together", "started": "started"}[alone]
     if alone is not None:
         d["parallel"] = {"repartition": {"period": 0, "fastest_alone": "take",
-                                         "alone_steps": alone},
+                                         "alone_steps": alone is not False},
                          "slow": {r: 20.0 for r in range(1, ranks)}}
+    if alone == "started":
+        d["parallel"]["weights"] = [1] + [0] * (ranks - 1)
     path = work / f"{name}.yaml"
     path.write_text(yaml.safe_dump(d, sort_keys=False))
     return path
@@ -83,7 +87,7 @@ def main():
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
     kinds = {"one rank": (None, None), "steps alone": (True, args.ranks),
-             "steps together": (False, args.ranks)}
+             "steps together": (False, args.ranks), "started alone": ("started", args.ranks)}
     runs = {k: [] for k in kinds}
     states = set()
     for i in range(args.repeat):
@@ -114,7 +118,7 @@ def main():
         loops = ", ".join("%.3f" % r["seconds"] for r in rs)
         rates = ", ".join("%.3g" % r["rate"] for r in rs)
         lines.append(f"| {kind} | {loops} | {rates} | {one / mean:.2f} | "
-                     f"{rs[0].get('taken_at', '-')} | {rs[0].get('alone_steps', '-')} |")
+                     f"{rs[0].get('taken_at') or '-'} | {rs[0].get('alone_steps', '-')} |")
     text = "\n".join(lines) + "\n"
     print(text)
     Path(args.out).write_text(text)

@@ -667,6 +667,29 @@ class Parallel(Strict):
                                     "waiting for a core); work: owned rows plus list entries "
                                     "per step, times the slow factor (a test aid: the "
                                     "balancer without timing noise)")
+    weights: Optional[List[Annotated[Real, Field(ge=0.0)]]] = Field(
+        default=None, description="the first partition's rank weights, one per rank (rank "
+                                  "order; default: equal), in proportion to which the ranks "
+                                  "share the particles at the start; 0 leaves a rank empty, "
+                                  "which needs fastest_alone: take or try (the weighted rule "
+                                  "never grows a weight of 0): a single positive weight "
+                                  "starts that rank with every particle, as after a take "
+                                  "(for a scene that an earlier run found faster on it "
+                                  "alone)")
+
+    @model_validator(mode="after")
+    def _weights_usable(self):
+        w = self.weights
+        if w is None:
+            return self
+        if not sum(w) > 0:
+            raise ValueError("weights: at least one rank's weight must be positive")
+        r = self.repartition
+        if min(w) == 0 and not (r.weighted and r.fastest_alone in ("take", "try")):
+            raise ValueError("weights: a weight of 0 leaves its rank empty for good under "
+                             "the weighted rule; give every rank a positive weight, or set "
+                             "repartition.fastest_alone: take (or try)")
+        return self
 
 
 class Checks(Strict):

@@ -210,10 +210,9 @@ class DecideRepartition(Stage):
         self.advised = False
         self.solo = None            # the rank given every particle (fastest_alone: take)
         w = np.asarray(ctx.weights, dtype=np.float64)
-        if (ctx.resumed and cfg_takes(self.cfg) and np.count_nonzero(w) == 1
-                and w.shape[0] > 1):
-            # a run resumed from a checkpoint written after a take (its weights 1 and 0):
-            # that rank keeps every particle, as in the run that wrote it
+        if cfg_takes(self.cfg) and np.count_nonzero(w) == 1 and w.shape[0] > 1:
+            # the run starts with one rank holding every particle (parallel.weights, or a
+            # run resumed from a checkpoint written after a take): that rank keeps them
             self.solo, self.advised = int(np.argmax(w)), True
         # fastest_alone: try: the rank tried alone, the mix's step before and the weights
         # the mix would have had then; those weights, to restore, where the trial lost
@@ -404,7 +403,9 @@ class DecideRepartition(Stage):
                 tail = (f"Rank {rank} now holds every particle (parallel.repartition."
                         "fastest_alone: take).")
             else:
-                tail = (f"Run the scene on rank {rank}'s device alone, or set "
+                start = [1 if r == rank else 0 for r in range(ctx.size)]
+                tail = (f"Run the scene on rank {rank}'s device alone, start it there "
+                        f"(parallel.weights: {start} with fastest_alone: take), or set "
                         "parallel.repartition.fastest_alone: take.")
             ctx.echo(head + tail)
         if take:

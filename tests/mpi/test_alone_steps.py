@@ -166,3 +166,30 @@ def test_a_guard_failure_during_steps_alone_ends_every_rank(tmp_path):
     step = int(message.split("at step ")[1].split(",")[0])
     assert step > 5 and step % 100, step     # after the take, between two joint steps
     assert list((tmp_path / "o" / "ckpt").glob("failure_step_*.h5")), "failure checkpoint"
+
+
+def test_a_run_started_on_one_rank_runs_alone_from_its_first_step(tmp_path):
+    """``parallel.weights: [1, 0, 0]`` with ``fastest_alone: take`` (no rank slowed): rank 0
+    starts with every particle, no repartition moves any, and every step after the first is
+    run alone but the joint ones (the checks every 100 steps, which include the thermo lines
+    and the last step): 2,000 - 1 - 20. The run ends bit for bit where one rank's does."""
+    d = copy.deepcopy(DRAIN)
+    d["parallel"] = {"repartition": {"period": 0, "fastest_alone": "take"},
+                     "weights": [1, 0, 0]}
+    alone, _, out = _run(tmp_path, "started", d, 3)
+    data = json.loads((out / "balance.json").read_text())
+    assert data["repartitions"] == [] and data["owned"][1:] == [0, 0], data
+    assert data["alone_steps"]["steps"] == 2000 - 1 - 20, data["alone_steps"]
+    one, _, _ = _run(tmp_path, "one", {**DRAIN, "parallel": {}}, 1)
+    for k in ("id", "x", "v", "omega"):
+        assert alone[k].tobytes() == one[k].tobytes(), k
+
+
+def test_initial_weights_need_one_per_rank(tmp_path):
+    d = copy.deepcopy(DRAIN)
+    d["parallel"] = {"repartition": {"fastest_alone": "take"}, "weights": [1, 0, 0]}
+    scene = write_scene(tmp_path / "s.yaml", d)
+    res = mpiexec(2, "run", scene, "--out", tmp_path / "o", "--quiet", timeout=120)
+    assert res.returncode == 2, res.stderr[-2000:]
+    assert "parallel.weights" in res.stderr and "expected 2 entries" in res.stderr
+    assert not (tmp_path / "o").exists()

@@ -59,3 +59,29 @@ def test_a_collective_while_alone_raises_at_once():
     assert (comm.rank, comm.size) == (2, 7)
     with pytest.raises(RuntimeError, match="steps alone"):
         comm.allreduce(1.0)
+
+
+@pytest.mark.parametrize("weights, fastest_alone, refused", [
+    ([1, 0, 0], "take", None), ([1, 0, 0], "try", None), ([2, 1, 1], "warn", None),
+    ([1, 0, 0], "warn", "a weight of 0"), ([0, 0], "take", "must be positive")])
+def test_initial_weights_of_zero_need_a_take(weights, fastest_alone, refused):
+    """parallel.weights: a weight of 0 never grows under the weighted rule, so it is
+    accepted only where fastest_alone may give one rank every particle."""
+    import yaml
+
+    from demflow.config import parse_scene
+    from demflow.errors import ConfigError
+
+    scene = {"domain": {"lo": [0, 0, 0], "hi": [1, 1, 1]},
+             "materials": {"m": {"density": 2500.0, "youngs_modulus": 5e6,
+                                 "poisson_ratio": 0.25}},
+             "time": {"dt": 1e-5, "steps": 10},
+             "particles": [{"list": [{"position": [0.5, 0.5, 0.5], "radius": 0.01,
+                                      "material": "m"}]}],
+             "parallel": {"weights": weights,
+                          "repartition": {"fastest_alone": fastest_alone}}}
+    if refused is None:
+        assert parse_scene(yaml.safe_dump(scene)).parallel.weights == weights
+    else:
+        with pytest.raises(ConfigError, match=refused):
+            parse_scene(yaml.safe_dump(scene))
