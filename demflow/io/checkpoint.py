@@ -40,7 +40,7 @@ import numpy as np
 from .. import __version__
 from ..errors import ConfigError, OutputError
 from .checksum import combine, slab_checksum
-from .slabs import backend, by_id_range, id_slab
+from .slabs import backend, by_id_range, every_rank_has_rows, id_slab, write_slab
 from .space import ensure_room, shortfall
 
 SCHEMA_VERSION = 2
@@ -259,9 +259,9 @@ def _write_mpio(path: Path, state, ctx, cols, hist) -> Path:
     comm = ctx.comm
     rank = comm.rank
     checksum = id_checksum(comm, cols["id"].astype(np.int64))
-    mine, start, n_total = id_slab(comm, {k: cols[k] for k in PARTICLE_KEYS})
+    mine, start, n_total, end = id_slab(comm, {k: cols[k] for k in PARTICLE_KEYS})
     h_owner, h_partner, h_spring = by_id_range(comm, list(hist), hist[0].astype(np.int64),
-                                               n_total)
+                                               end)
     h_order = np.lexsort((h_partner, h_owner))
     h_owner, h_partner, h_spring = h_owner[h_order], h_partner[h_order], h_spring[h_order]
     m_local = h_owner.shape[0]
@@ -285,19 +285,19 @@ def _write_mpio(path: Path, state, ctx, cols, hist) -> Path:
         with h5py.File(tmp, "w", driver="mpio", comm=comm) as f:
             _attributes(f, state, ctx, checksum)
             g = f.create_group("particles")
+            rows_everywhere = every_rank_has_rows(comm, n_local)
             for k, total in zip(PARTICLE_KEYS, sums):
                 arr = mine[k]
                 ds = _dataset(g, k, arr, total, shape=(n_total,) + arr.shape[1:])
-                with ds.collective:
-                    ds[start:start + n_local] = arr
+                write_slab(ds, arr, start, rows_everywhere)
                 if k == "x":
                     _test_pause(f, state)
             c = f.create_group("contacts")
+            contacts_everywhere = every_rank_has_rows(comm, m_local)
             for name, arr, total in zip(CONTACT_KEYS, (h_owner, h_partner, h_spring),
                                         sums[len(PARTICLE_KEYS):]):
                 ds = _dataset(c, name, arr, total, shape=(m_total,) + arr.shape[1:])
-                with ds.collective:
-                    ds[m_start:m_start + m_local] = arr
+                write_slab(ds, arr, m_start, contacts_everywhere)
             _write_meshes(f, ctx, collective=True)
             f.attrs["complete"] = True
         comm.Barrier()

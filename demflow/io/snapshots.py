@@ -29,7 +29,7 @@ import numpy as np
 
 from .. import __version__
 from .append import AppendableDocument
-from .slabs import id_slab
+from .slabs import every_rank_has_rows, id_slab, write_slab
 
 MDC_BYTES = 2 * 2**20       # the metadata cache of the snapshot file, at most
 # optional per-particle fields (output.snapshots.fields)
@@ -143,13 +143,12 @@ class SnapshotWriter:
                 g.create_dataset(k, data=arr[order]).attrs["units"] = UNITS[k]
             n_total = int(gid.shape[0])
         else:
-            mine, start, n_total = id_slab(self.comm, columns)
-            n_local = mine["id"].shape[0]
+            mine, start, n_total, _ = id_slab(self.comm, columns)
+            rows_everywhere = every_rank_has_rows(self.comm, mine["id"].shape[0])
             for k, arr in mine.items():
                 ds = g.create_dataset(k, shape=(n_total,) + arr.shape[1:], dtype=arr.dtype)
                 ds.attrs["units"] = UNITS[k]
-                with ds.collective:
-                    ds[start:start + n_local] = arr
+                write_slab(ds, arr, start, rows_everywhere)
         m = 0
         if network is not None:
             m = self._network(g, network)
