@@ -320,7 +320,12 @@ def _execute(make_sim, steps, quiet, comm):
                             enabled=not quiet and rank == 0, extra=extra)
         try:
             sim.run(n, progress)
-        except BaseException:
+        except BaseException as exc:
+            # an error of this rank alone: the teardown makes no collective call, which the
+            # other ranks, inside the step's own, would never answer (the abort hook ends
+            # them); a guard's error is every rank's at once, and they tear down together
+            shared = isinstance(exc, PhysicsError) and exc.collective
+            sim.ctx.failed_here = comm is not None and not shared
             try:
                 sim.close()
             except Exception:     # the error in flight is the one to report

@@ -479,3 +479,6 @@ class RunContext:
     # this rank holds every particle and runs steps alone, the others asleep
     # (demflow.parallel.alone): its decisions need no reduction
     alone: bool = False
+    # this rank failed alone (not a guard's failure, which every rank raises together): the
+    # others may wait in a collective, so the teardown makes none; the abort hook ends them
+    failed_here: bool = False

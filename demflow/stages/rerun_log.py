@@ -220,7 +220,7 @@ class RerunLog(Stage):
             self.rec.close()
         if self.timing is not None:
             self.timing.close()
-        if self.merge:
+        if self.merge and not ctx.failed_here:   # (a rank's own failure: no collective)
             ctx.comm.Barrier()      # every part is complete
             if ctx.rank == 0:
                 from ..io.rerun_log import merge

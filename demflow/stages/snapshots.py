@@ -108,7 +108,9 @@ class Snapshots(Stage):
                            dict(zip(names, gathered[5:])), network)
 
     def teardown(self, state, ctx):
-        if self.writer is not None:
+        # a collective (mpio) file is closed by every rank together: not after this rank's
+        # own failure, which the abort hook ends (see RunContext.failed_here)
+        if self.writer is not None and not (ctx.failed_here and self.writer.comm is not None):
             self.writer.close()
         if self.vtk is not None:
             self.vtk.close()

@@ -187,6 +187,26 @@ def test_exception_on_one_rank_ends_the_job(tmp_path):
     assert "rank 2" in res.stderr and "deliberate failure" in res.stderr
 
 
+@pytest.mark.parametrize("output", ["rerun", "snapshots"])
+def test_a_failure_on_one_rank_ends_the_run_with_collective_outputs(tmp_path, output):
+    """``demflow run`` on three ranks, rank 1 failing at step 5, with an output whose
+    teardown is collective (the rerun recording's merge; snapshots, collective under a
+    parallel h5py): the job ends within seconds with the failing rank's message, instead of
+    that rank waiting in the teardown for ranks that wait in the step."""
+    from test_decomposition import SCENE
+
+    d = json.loads(json.dumps(SCENE))
+    d["time"]["steps"] = 100_000
+    d["output"] = ({"rerun": {"every": 50, "ranks": "merge"}} if output == "rerun"
+                   else {"snapshots": {"every": 50}})
+    scene = write_scene(tmp_path / "s.yaml", d)
+    t0 = time.perf_counter()
+    res = mpi_python(3, SCRIPTS / "fail_in_cli_run.py", 1, scene, tmp_path / "o", timeout=120)
+    assert res.returncode != 0
+    assert time.perf_counter() - t0 < 60
+    assert "rank 1" in res.stderr and "deliberate failure" in res.stderr, res.stderr[-2000:]
+
+
 def test_more_ranks_than_occupied_regions(tmp_path):
     """Three particles on four ranks: at least one rank owns nothing; same bits as 1 rank."""
     from mpirun import last_snapshot
