@@ -78,6 +78,8 @@ def by_id_range(comm, columns, key, end):
 def id_slab(comm, columns: dict, id_key: str = "id"):
     """This rank's contiguous block of rows in id order: (columns, first row, total rows,
     the ranges' end E for :func:`by_id_range` of rows that go with them); collective."""
+    from mpi4py import MPI
+
     ids = columns[id_key].astype(np.int64)
     end = id_end(comm, ids)
     keys = list(columns)
@@ -88,9 +90,13 @@ def id_slab(comm, columns: dict, id_key: str = "id"):
     start = comm.exscan(n_local)            # None on rank 0
     start = 0 if comm.rank == 0 else int(start)
     n_total = int(comm.allreduce(n_local))
-    # (a duplicated id would break the layout; the id checksum names it where it is taken)
-    if n_local > 1 and not (np.diff(got[id_key].astype(np.int64)) > 0).all():
-        raise RuntimeError("two rows of this rank's id range carry the same id")
+    # a duplicated id would break the layout: every rank learns it and raises alike (one
+    # rank's error here would leave the others in the collective writes)
+    dup = n_local > 1 and not bool((np.diff(got[id_key].astype(np.int64)) > 0).all())
+    if comm.allreduce(dup, op=MPI.LOR):
+        from ..parallel.comm import ParticlesLost
+
+        raise ParticlesLost("particles duplicated: two rows to be written carry the same id")
     return got, start, n_total, end
 
 
