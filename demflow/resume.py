@@ -43,8 +43,7 @@ def _resumed_weights(scene, ck, size):
     if size != ck.n_ranks:
         return None
     w = np.asarray(ck.weights, dtype=np.float64)
-    r = scene.parallel.repartition
-    if (w > 0).all() or (r.weighted and r.fastest_alone in ("take", "try")):
+    if (w > 0).all() or scene.parallel.repartition.may_take:
         return w
     return None
 

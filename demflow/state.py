@@ -482,3 +482,9 @@ class RunContext:
     # this rank failed alone (not a guard's failure, which every rank raises together): the
     # others may wait in a collective, so the teardown makes none; the abort hook ends them
     failed_here: bool = False
+
+    @property
+    def reduces(self) -> bool:
+        """Whether this step's decisions are reduced over the ranks: several ranks, and
+        this one not running steps alone (whose partners, holding nothing, are asleep)."""
+        return self.size > 1 and not self.alone

@@ -639,6 +639,13 @@ class Repartition(Strict):
                                   "L_max - L_avg itself too (Nicol and Saltz 1988)")
 
 
+    @property
+    def may_take(self) -> bool:
+        """Whether the balancer may give one rank every particle (fastest_alone: take or
+        try, weighted)."""
+        return self.weighted and self.fastest_alone in ("take", "try")
+
+
 class Parallel(Strict):
     """MPI settings; ignored on one rank."""
 
@@ -684,8 +691,7 @@ class Parallel(Strict):
             return self
         if not sum(w) > 0:
             raise ValueError("weights: at least one rank's weight must be positive")
-        r = self.repartition
-        if min(w) == 0 and not (r.weighted and r.fastest_alone in ("take", "try")):
+        if min(w) == 0 and not self.repartition.may_take:
             raise ValueError("weights: a weight of 0 leaves its rank empty for good under "
                              "the weighted rule; give every rank a positive weight, or set "
                              "repartition.fastest_alone: take (or try)")

@@ -34,7 +34,6 @@ from types import SimpleNamespace
 
 from .. import signals
 from ..errors import DemflowError, PhysicsError
-from ..stages.parallel import cfg_takes
 
 TAG_RELEASE = 7101       # rank alone -> each empty rank: the step reached and what changed
 TAG_STOP = 7102          # an empty rank -> rank alone: a signal arrived here
@@ -86,7 +85,7 @@ class AloneSteps:
         if ctx.size < 2 or "decide_repartition" not in pipeline:
             return False, "one rank"
         cfg = ctx.scene.parallel.repartition
-        if not cfg_takes(cfg):
+        if not cfg.may_take:
             return False, "no rank is given every particle (fastest_alone: take or try)"
         if not cfg.alone_steps:
             return False, "parallel.repartition.alone_steps: false"

@@ -315,7 +315,7 @@ class OutletCount(Stage):
         f = ctx.flows
         rows = np.concatenate(f.pending) if f.pending else np.zeros((0, 2))
         f.pending = []
-        if ctx.size > 1 and not ctx.alone:     # (alone: the other ranks hold none)
+        if ctx.reduces:     # (alone: the other ranks hold none)
             rows = np.concatenate(ctx.comm.allgather(rows))
         if rows.shape[0] == 0:
             return

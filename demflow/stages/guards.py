@@ -141,7 +141,7 @@ def raise_agreed(ctx, failure: dict | None) -> None:
     PhysicsError, so that all ranks end together and rank 0 reports it (no MPI_Abort, whose
     teardown can swallow the message). One reduction of a flag when nothing is wrong; none on
     a rank that runs steps alone (demflow.parallel.alone passes its failure on)."""
-    if ctx.size > 1 and not ctx.alone:
+    if ctx.reduces:
         from mpi4py import MPI
 
         if not ctx.comm.allreduce(failure is not None, op=MPI.LOR):

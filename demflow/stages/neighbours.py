@@ -54,7 +54,7 @@ class RebuildCheck(Stage):
             walls = ctx.walls
             walls.pose(state.time)
             moved = max(moved, walls.moved() ** 2)
-        if ctx.size > 1 and not ctx.alone:   # collective: every rank rebuilds together
+        if ctx.reduces:      # a collective decision: every rank rebuilds together
             from mpi4py import MPI
 
             # the same reduction agrees on a stop (a signal to any rank stops every rank;
@@ -76,7 +76,7 @@ class RebuildCheck(Stage):
         from .guards import StateScan, raise_agreed
 
         bad = not self._positions_inside(state, ctx)
-        if ctx.size > 1 and not ctx.alone:
+        if ctx.reduces:
             from mpi4py import MPI
 
             bad = ctx.comm.allreduce(bad, op=MPI.LOR)

@@ -139,12 +139,6 @@ class EmulatedSlowdown(Stage):
 REPARTITION_KEYS = ("rcb_migrate", "ghost_exchange", "contact_search", "history_remap")
 
 
-def cfg_takes(cfg) -> bool:
-    """Whether the balancer may give one rank every particle (fastest_alone: take or try,
-    weighted)."""
-    return cfg.weighted and cfg.fastest_alone in ("take", "try")
-
-
 class DecideRepartition(Stage):
     """Repartition when lambda exceeds the threshold (with hysteresis), at a fixed period, or
     (option) whenever the skin is used up; update the weights from the measured loads.
@@ -210,7 +204,7 @@ class DecideRepartition(Stage):
         self.advised = False
         self.solo = None            # the rank given every particle (fastest_alone: take)
         w = np.asarray(ctx.weights, dtype=np.float64)
-        if cfg_takes(self.cfg) and np.count_nonzero(w) == 1 and w.shape[0] > 1:
+        if self.cfg.may_take and np.count_nonzero(w) == 1 and w.shape[0] > 1:
             # the run starts with one rank holding every particle (parallel.weights, or a
             # run resumed from a checkpoint written after a take): that rank keeps them
             self.solo, self.advised = int(np.argmax(w)), True
@@ -379,7 +373,7 @@ class DecideRepartition(Stage):
         left = ctx.last_step - state.step
         serves = (left > 2 * cfg.check_every if trying
                   else left > 0 and (step_s - alone) * left >= self.cost)
-        take = cfg.fastest_alone in ("take", "try") and cfg.weighted and serves
+        take = cfg.may_take and serves
         n_total = int(gathered[:, 2].sum())
         ctx.advice = {"step": state.step, "rank": rank, "alone_step_s": alone,
                       "mix_step_s": step_s, "taken": take}
