@@ -16,7 +16,7 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from ..errors import ConfigError
-from .schema import Scene
+from .schema import BRANCH_TAGS, Scene
 from .yaml_safe import compose_bounded, construct, decode_scene
 
 
@@ -95,7 +95,7 @@ def _model_at(loc) -> type[BaseModel] | None:
 
 
 def _describe_error(err: dict) -> tuple[tuple, str]:
-    loc = tuple(p for p in err["loc"])
+    loc = tuple(p for p in err["loc"] if p not in BRANCH_TAGS)
     kind = err["type"]
     got = err.get("input")
     if kind == "extra_forbidden":
@@ -112,6 +112,10 @@ def _describe_error(err: dict) -> tuple[tuple, str]:
     if msg.startswith("Value error, "):
         msg = msg[len("Value error, "):]
     msg = msg.replace("Input should be ", "").replace("input should be ", "")
+    if kind == "value_error" and isinstance(got, dict):
+        # a rule across the keys of a mapping: its message says what is wrong, and the
+        # whole mapping repeated after it would bury that
+        return loc, msg
     return loc, f"expected: {msg}; got {got!r}"
 
 
@@ -134,14 +138,13 @@ def parse_scene(text: str, source: str = "<scene>") -> Scene:
         problems = []
         for err in exc.errors():
             loc, what = _describe_error(err)
-            line = lines.get(tuple(loc))
-            while line is None and loc:
-                loc_try = loc[:-1]
-                line = lines.get(tuple(loc_try))
-                loc = loc_try if line is None else loc
-            line = lines.get(tuple(err["loc"]), line)
+            # the line of the key, or of the nearest key above it that the file has
+            line, up = None, loc
+            while line is None and up:
+                line = lines.get(tuple(up))
+                up = up[:-1]
             where = f"{source}:{line}" if line else source
-            problems.append(f"{where}: in key '{format_path(err['loc'])}': {what}")
+            problems.append(f"{where}: in key '{format_path(loc)}': {what}")
         raise ConfigError(problems) from None
     _check_references(scene, source, lines)
     return scene
@@ -169,6 +172,8 @@ def _check_references(scene: Scene, source: str, lines: dict) -> None:
             check(src.file.material, ("particles", i, "file", "material"))
         for k, p in enumerate(src.list or []):
             check(p.material, ("particles", i, "list", k, "material"))
+        if src.insert is not None:
+            check(src.insert.material, ("particles", i, "insert", "material"))
     if problems:
         raise ConfigError(problems)
 

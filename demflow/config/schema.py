@@ -9,8 +9,8 @@ from __future__ import annotations
 import math
 from typing import Annotated, List, Literal, Optional, Union
 
-from pydantic import BaseModel, ConfigDict, Field, Strict as _Exact, field_validator, \
-    model_validator
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Strict as _Exact, Tag, \
+    field_validator, model_validator
 
 # scalars as YAML gives them, never converted: "100" or true is not a number, 1 is not a
 # boolean; every real number finite (.inf and .nan are refused wherever a number is expected)
@@ -24,6 +24,23 @@ FiniteFloat = Real
 FiniteVec3 = tuple[FiniteFloat, FiniteFloat, FiniteFloat]
 # a scene name becomes a folder name under out/: one plain path component
 SceneName = Annotated[str, _Exact(), Field(pattern=r"^[A-Za-z0-9_][A-Za-z0-9_.+-]{0,127}$")]
+
+# The branches of a key that takes a number or something else are chosen from the value's
+# kind, so that a wrong value is reported against the branch it was meant for, not against
+# every branch; load.py leaves these tags out of the key paths it reports.
+BRANCH_TAGS = ("(number)", "(word)", "(distribution)")
+
+
+def _number_or(other: str):
+    def kind(value):
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return "(number)"
+        return other
+    return Discriminator(kind)
+
+
+SecondsOrAuto = Annotated[Union[Annotated[PositiveFloat, Tag("(number)")],
+                                Annotated[Literal["auto"], Tag("(word)")]], _number_or("(word)")]
 
 
 class Strict(BaseModel):
@@ -279,7 +296,7 @@ class Time(Strict):
     """The time step: in seconds, as a fraction of the Rayleigh time, or ``auto``; the run
     length in steps or seconds."""
 
-    dt: Optional[Union[PositiveFloat, Literal["auto"]]] = Field(default=None, description="s")
+    dt: Optional[SecondsOrAuto] = Field(default=None, description="s")
     rayleigh_fraction: Optional[Annotated[Real, Field(gt=0.0, le=1.0)]] = None
     auto: AutoStep = Field(default_factory=AutoStep)
     steps: Optional[Annotated[Int, Field(ge=0)]] = None
@@ -421,12 +438,40 @@ class Region(Strict):
             raise ValueError("a region is exactly one of 'box' and 'cylinder'")
         return self
 
+    def bounds(self) -> tuple[list[float], list[float]]:
+        """(lo, hi) of the region's bounding box (m)."""
+        if self.box is not None:
+            return list(self.box.lo), list(self.box.hi)
+        c = self.cylinder
+        ends = [[p + t * a for p, a in zip(c.point, c.axis)] for t in c.length]
+        # a disc of radius R about the unit axis a spans R sqrt(1 - a_d^2) along axis d
+        reach = [c.radius * math.sqrt(max(1.0 - a * a, 0.0)) for a in c.axis]
+        return ([min(e0, e1) - r for e0, e1, r in zip(*ends, reach)],
+                [max(e0, e1) + r for e0, e1, r in zip(*ends, reach)])
+
+    def misfit(self, radius: float) -> str | None:
+        """Why a sphere of ``radius`` (m) cannot lie whole inside the region, or None."""
+        if self.box is not None:
+            for axis, (a, b) in enumerate(zip(self.box.lo, self.box.hi)):
+                if b - a < 2.0 * radius:
+                    return (f"the box is {b - a:g} m wide along {'xyz'[axis]}, less than the "
+                            f"diameter {2.0 * radius:g} m")
+            return None
+        c = self.cylinder
+        if c.radius < radius:
+            return f"the cylinder's radius {c.radius:g} m is less than {radius:g} m"
+        if c.length[1] - c.length[0] < 2.0 * radius:
+            return (f"the cylinder is {c.length[1] - c.length[0]:g} m long, less than the "
+                    f"diameter {2.0 * radius:g} m")
+        return None
+
 
 class Insertion(Strict):
     """Particles added while the run goes (:mod:`demflow.scenes.insertion`): every
     ``interval`` seconds from ``start``, an insertion places its share of ``rate``
-    (particles/s) or ``mass_rate`` (kg/s) in ``region``, each sphere whole inside it and
-    overlapping no particle and no wall, with ``velocity`` (m/s) and radii of ``radius`` (m,
+    (particles/s) or ``mass_rate`` (kg/s) in ``region`` (inside the domain, large enough
+    for the largest sphere), each sphere whole inside it and overlapping no particle (nor
+    its periodic images) and no wall, with ``velocity`` (m/s) and radii of ``radius`` (m,
     or a distribution); it stops at ``count`` particles, ``mass`` (kg) or time ``until``
     (s), whichever comes first (none given: at the end of the run). Candidates come from a
     stream seeded with (``seed``, insertion number), the same on every rank; at most
@@ -442,7 +487,9 @@ class Insertion(Strict):
     start: NonNegativeFloat = Field(default=0.0, description="s")
     interval: PositiveFloat = Field(default=0.01, description="s between insertions")
     velocity: FiniteVec3 = (0.0, 0.0, 0.0)
-    radius: Union[PositiveFloat, SizeDistribution]
+    radius: Annotated[Union[Annotated[PositiveFloat, Tag("(number)")],
+                            Annotated[SizeDistribution, Tag("(distribution)")]],
+                      _number_or("(distribution)")]
     material: Text
     seed: Annotated[Int, Field(ge=0)] = 0
     attempts: Annotated[Int, Field(ge=1)] = 20
@@ -453,6 +500,12 @@ class Insertion(Strict):
             raise ValueError("give exactly one of 'rate' (particles/s) and 'mass_rate' (kg/s)")
         if self.until is not None and not self.until > self.start:
             raise ValueError(f"until = {self.until} s must be after start = {self.start} s")
+        # each sphere is placed whole inside the region: one that can never fit would leave
+        # every insertion empty
+        why = self.region.misfit(self.largest)
+        if why is not None:
+            raise ValueError(f"the region cannot hold a sphere of the largest radius "
+                             f"{self.largest:g} m: {why}")
         return self
 
     @property

@@ -174,9 +174,29 @@ def _raise(problems, extra):
     raise ConfigError(problems)
 
 
+def _check_region_inside(scene: Scene, region, where: str) -> None:
+    """An insertion region lies inside the domain: its candidates outside it would all be
+    refused, and the insertions would stay empty or short of their rate."""
+    lo, hi = region.bounds()
+    d_lo, d_hi = scene.domain.lo, scene.domain.hi
+    for axis in range(3):
+        # (a cylinder's bounds come through a square root: one that touches a face may
+        # pass it by rounding)
+        slack = 1e-9 * (d_hi[axis] - d_lo[axis])
+        if lo[axis] < d_lo[axis] - slack or hi[axis] > d_hi[axis] + slack:
+            raise ConfigError(
+                f"{where}: the region reaches outside the domain along {'xyz'[axis]}: it "
+                f"spans [{lo[axis]:g}, {hi[axis]:g}] m, the domain [{d_lo[axis]:g}, "
+                f"{d_hi[axis]:g}] m; move or shrink the region")
+
+
 def check(scene: Scene, init: InitialParticles, source_name: str) -> None:
     """Reject non-physical initial states; every message names the offending source."""
     problems = []
+    for s, src in enumerate(scene.particles):
+        if src.insert is not None:
+            _check_region_inside(scene, src.insert.region,
+                                 f"{source_name}: in key 'particles[{s}].insert.region'")
     if init.n == 0:
         if any(src.insert is not None for src in scene.particles):
             return       # a run that starts empty and fills by insertion

@@ -10,9 +10,9 @@ the ``count`` or ``mass`` still to go. Its candidates come from a PCG64 stream s
 (seed, 2, k), identical on every rank: a radius for each sphere wanted, then ``attempts``
 centres for each, uniform in the part of the region where the whole sphere fits (as LAMMPS'
 ``fix pour``: the radius is drawn once, so that crowding does not favour small spheres). A
-candidate is refused where it overlaps a particle (each rank tests its own; the refusals
-are combined over ranks, so every rank knows them all), a wall, or a sphere accepted
-before it; each sphere takes its first candidate left, in order, or is not placed, and the
+candidate is refused where it overlaps a particle or, across a periodic face, a particle's
+image (each rank tests its own; the refusals are combined over ranks, so every rank knows
+them all), a wall, or a sphere accepted before it; each sphere takes its first candidate left, in order, or is not placed, and the
 placed ones take the next global ids. Nothing here depends on the number of ranks.
 """
 
@@ -29,16 +29,9 @@ STREAM = 2           # the second word of the candidates' seed
 
 
 def region_bounds(region):
-    """(lo, hi) of the region's bounding box (m)."""
-    if region.box is not None:
-        return np.asarray(region.box.lo, dtype=np.float64), np.asarray(region.box.hi,
-                                                                        dtype=np.float64)
-    c = region.cylinder
-    p, a = np.asarray(c.point), np.asarray(c.axis)
-    ends = np.array([p + c.length[0] * a, p + c.length[1] * a])
-    # a disc of radius R about the axis a spans R sqrt(1 - a_d^2) along axis d
-    reach = c.radius * np.sqrt(np.maximum(1.0 - a * a, 0.0))
-    return ends.min(axis=0) - reach, ends.max(axis=0) + reach
+    """(lo, hi) of the region's bounding box (m), as arrays."""
+    lo, hi = region.bounds()
+    return np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
 
 
 def _frame(axis):
@@ -197,7 +190,9 @@ def _blocked_on_grid(cx, cr, x, r, lo, inv_h, dims, start, order):
 def accept_in_order(cx, cr, blocked, attempts):
     """For each sphere (its ``attempts`` consecutive candidates), in order, the first of its
     candidates that is not blocked and overlaps no sphere accepted before it, if any: the
-    accepted candidates' indices."""
+    accepted candidates' indices. (No periodic image is needed here: every candidate lies
+    whole inside its region, and the region inside the domain, so two candidates on either
+    side of a periodic face are at least their radii apart through it.)"""
     n_spheres = cx.shape[0] // attempts if attempts > 0 else 0
     out = np.empty(n_spheres, dtype=np.int64)
     m = 0

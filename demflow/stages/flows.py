@@ -203,6 +203,11 @@ class Insert(Stage):
         hi = np.asarray(ctx.scene.domain.hi)
         blocked = ~(np.isfinite(cx).all(axis=1) & (cx >= lo).all(axis=1) & (cx <= hi).all(axis=1))
         cx = np.where(np.isfinite(cx), cx, 0.0)
+        box = ctx.periodic
+        if box is not None:
+            # on the periodic quantum, as every position along a periodic axis (the
+            # fixed-point rule of geometry.periodic), before any test
+            box.snap(cx, cx.shape[0])
         walls = ctx.walls
         if walls.any:
             if walls.moving:
@@ -210,12 +215,17 @@ class Insert(Stage):
             blocked |= walls.overlapping(cx, cr)
         p = state.particles
         n = p.n_owned
-        # only this rank's spheres near the candidates can touch them
-        reach = float(cr.max()) + ctx.r_max
-        c_lo, c_hi = cx.min(axis=0) - reach, cx.max(axis=0) + reach
         x = p.x[:n]
-        near = np.flatnonzero(((x >= c_lo) & (x <= c_hi)).all(axis=1))
-        hit = overlapping_any(cx, cr, x[near], p.radius[:n][near], len(near))
+        hit = np.zeros(cx.shape[0], dtype=np.int8)
+        # only this rank's spheres near the candidates can touch them; across a periodic
+        # face they meet the candidates' images
+        reach = float(cr.max()) + ctx.r_max
+        for shift in (box.shifts() if box is not None else np.zeros((1, 3))):
+            cs = cx + shift
+            c_lo, c_hi = cs.min(axis=0) - reach, cs.max(axis=0) + reach
+            near = np.flatnonzero(((x >= c_lo) & (x <= c_hi)).all(axis=1))
+            if len(near):
+                hit |= overlapping_any(cs, cr, x[near], p.radius[:n][near], len(near))
         blocked = blocked.astype(np.int8) | hit
         if ctx.size > 1:
             from mpi4py import MPI

@@ -1,8 +1,9 @@
-"""Insertion and outlets under real mpiexec: spheres poured into a box (an insertion source)
-slide down an incline and leave through an open face, and a region at the bottom takes the
-rest: the same ids, trajectories and removed counts and masses, to the bit, at 1, 2, 3 and
-4 ranks (DESIGN 2.1, 10); a run resumed mid-insertion at 2 ranks from the one-rank run's
-checkpoint ends with the same bits."""
+"""Insertion and outlets under real mpiexec: spheres poured into a slice periodic along y
+(an insertion source whose region spans the period, so that candidates near one face meet
+the images of spheres near the other) slide down an incline and leave through an open
+face, and a region at the bottom takes the rest: the same ids, trajectories and removed
+counts and masses, to the bit, at 1, 2, 3 and 4 ranks (DESIGN 2.1, 10); a run resumed
+mid-insertion at 2 ranks from the one-rank run's checkpoint ends with the same bits."""
 
 import h5py
 import numpy as np
@@ -12,7 +13,7 @@ from mpirun import last_snapshot, mpiexec, write_scene
 
 SCENE = {
     "name": "pour-drain",
-    "domain": {"lo": [0.0, 0.0, 0.0], "hi": [0.03, 0.02, 0.04]},
+    "domain": {"lo": [0.0, 0.0, 0.0], "hi": [0.03, 0.02, 0.04], "periodic": ["y"]},
     "materials": {"m": {"density": 2500.0, "youngs_modulus": 5e6, "poisson_ratio": 0.25}},
     "contact": {"restitution": 0.5, "friction": 0.5},
     "walls": {"box": True, "planes": [{"point": [0.0, 0.0, 0.012],
@@ -23,8 +24,8 @@ SCENE = {
     "outlets": {"faces": ["x-hi"],
                 "regions": [{"box": {"lo": [0.0, 0.0, 0.0], "hi": [0.03, 0.02, 0.004]}}]},
     # 10,000 spheres/s (100 every 10 ms) of radius 0.8 .. 1.1 mm into the top, falling
-    "particles": [{"insert": {"region": {"box": {"lo": [0.002, 0.002, 0.025],
-                                                 "hi": [0.02, 0.018, 0.038]}},
+    "particles": [{"insert": {"region": {"box": {"lo": [0.002, 0.0, 0.025],
+                                                 "hi": [0.02, 0.02, 0.038]}},
                               "rate": 10000.0, "count": 600, "interval": 0.01,
                               "velocity": [0.0, 0.0, -0.5], "seed": 5, "material": "m",
                               "radius": {"kind": "uniform", "min": 0.0008, "max": 0.0011}}}],

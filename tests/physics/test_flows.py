@@ -117,6 +117,65 @@ def test_outlets_count_what_leaves_and_its_mass():
     assert (sim.owned_sorted()["x"][:, 2] >= 0).all()
 
 
+def test_insertion_across_a_periodic_face_overlaps_no_image(report):
+    """A pour into a slice periodic along x, the region its whole period, beside a row of
+    fixed spheres that reach through the far face: a candidate near the near face meets
+    their images. No new sphere overlaps the nearest image of any other (1e-6 of a radius;
+    before the images were tested, new spheres overlapped them by up to 0.4 of a radius),
+    and every new position lies on the periodic quantum along x, as the initial ones do
+    (geometry.periodic: the two sides of a pair across the face then compute the same
+    bits)."""
+    fixed = [{"position": [0.0194, y, z], "radius": 0.0008, "material": "m"}
+             for y in (0.004, 0.008, 0.012, 0.016) for z in (0.004, 0.008, 0.012)]
+    d = pour(region={"box": {"lo": [0.0, 0.001, 0.001], "hi": [0.02, 0.019, 0.016]}},
+             rate=4.0e6, count=2000, interval=0.005, velocity=[0.0, 0.0, 0.0])
+    d["domain"] = {"lo": [0, 0, 0], "hi": [0.02, 0.02, 0.02], "periodic": ["x"]}
+    d["gravity"] = [0.0, 0.0, 0.0]
+    d["particles"] = [{"list": fixed, "fixed": True}] + d["particles"]
+    sim = make_sim(d)
+    steps(sim, 1)
+    p = sim.state.particles
+    n = p.n_owned
+    x, r, gid = p.x[:n].astype(float), p.radius[:n].astype(float), p.gid[:n]
+    new = gid >= len(fixed)
+    assert new.sum() > 100
+    # nearest-image gaps of each new sphere to every other sphere
+    e = x[new][:, None] - x[None]
+    e[..., 0] -= 0.02 * np.round(e[..., 0] / 0.02)
+    gap = np.linalg.norm(e, axis=2) - r[new][:, None] - r[None]
+    gap[np.arange(new.sum()), np.flatnonzero(new)] = np.inf
+    worst = float((gap.min(axis=1) / r[new]).min())
+    # some of them sit where the fixed row's images reach (within 0.0006 + 2 r_max of the
+    # near face), where only the images' test keeps them clear
+    near_images = (x[new, 0] < 0.003) & (np.abs(x[new, 1] - 0.01) < 0.007) & (x[new, 2] < 0.013)
+    assert near_images.sum() >= 10
+    report("periodic insertion: smallest gap to a nearest image / radius", worst, 0.0, 1e-6,
+           ">")
+    assert worst > -1e-6, worst
+    q = sim.ctx.periodic.q[0]
+    assert np.array_equal(x[new, 0] / q, np.round(x[new, 0] / q))
+
+
+def test_bad_insertions_fail_at_load_not_in_the_run():
+    """An insertion whose spheres can never be placed (a region smaller than its largest
+    sphere, or outside the domain) or whose material is not defined ends the run before
+    it starts (ConfigError, status 2), naming the key; the run would otherwise insert
+    nothing, step after step."""
+    small = {"box": {"lo": [0.01, 0.01, 0.04], "hi": [0.03, 0.03, 0.041]}}
+    outside = {"box": {"lo": [0.01, 0.01, 0.05], "hi": [0.03, 0.03, 0.07]}}
+    cases = [(pour(region=small), "cannot hold a sphere of the largest radius 0.0012 m"),
+             (pour(region=outside), "particles[0].insert.region': the region reaches "
+                                    "outside the domain along z"),
+             (pour(material="steel"), "particles[0].insert.material': unknown material"),
+             (pour(radius={"kind": "uniform", "min": 0.001, "max": -1.0}),
+              "in key 'particles[0].insert.radius.max': expected: greater than 0")]
+    for d, message in cases:
+        with pytest.raises(ConfigError) as exc:
+            make_sim(d)
+        assert message in str(exc.value), str(exc.value)
+        assert "function-after" not in str(exc.value)
+
+
 @pytest.mark.parametrize("insert, message", [
     ({"rate": 10.0, "mass_rate": 1.0}, "exactly one of 'rate'"),
     ({"until": 0.0}, "greater than 0"),
