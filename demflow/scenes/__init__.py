@@ -190,6 +190,19 @@ def _check_region_inside(scene: Scene, region, where: str) -> None:
                 f"{d_hi[axis]:g}] m; move or shrink the region")
 
 
+def _check_region_meets(scene: Scene, region, where: str) -> None:
+    """An outlet region shares some volume with the domain: one wholly outside it (lengths
+    in mm where the scene is in m, say) would take no particle, silently."""
+    lo, hi = region.bounds()
+    d_lo, d_hi = scene.domain.lo, scene.domain.hi
+    for axis in range(3):
+        if not (lo[axis] < d_hi[axis] and hi[axis] > d_lo[axis]):
+            raise ConfigError(
+                f"{where}: the region lies outside the domain along {'xyz'[axis]}: it spans "
+                f"[{lo[axis]:g}, {hi[axis]:g}] m, the domain [{d_lo[axis]:g}, "
+                f"{d_hi[axis]:g}] m, so it would take no particle")
+
+
 def check(scene: Scene, init: InitialParticles, source_name: str) -> None:
     """Reject non-physical initial states; every message names the offending source."""
     problems = []
@@ -197,6 +210,8 @@ def check(scene: Scene, init: InitialParticles, source_name: str) -> None:
         if src.insert is not None:
             _check_region_inside(scene, src.insert.region,
                                  f"{source_name}: in key 'particles[{s}].insert.region'")
+    for k, region in enumerate(scene.outlets.regions):
+        _check_region_meets(scene, region, f"{source_name}: in key 'outlets.regions[{k}]'")
     if init.n == 0:
         if any(src.insert is not None for src in scene.particles):
             return       # a run that starts empty and fills by insertion

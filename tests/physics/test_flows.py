@@ -158,9 +158,10 @@ def test_insertion_across_a_periodic_face_overlaps_no_image(report):
 
 def test_bad_insertions_fail_at_load_not_in_the_run():
     """An insertion whose spheres can never be placed (a region smaller than its largest
-    sphere, or outside the domain) or whose material is not defined ends the run before
-    it starts (ConfigError, status 2), naming the key; the run would otherwise insert
-    nothing, step after step."""
+    sphere, or outside the domain) or whose material is not defined, or an outlet region
+    that lies wholly outside the domain, ends the run before it starts (ConfigError,
+    status 2), naming the key; the run would otherwise insert or remove nothing, step
+    after step."""
     small = {"box": {"lo": [0.01, 0.01, 0.04], "hi": [0.03, 0.03, 0.041]}}
     outside = {"box": {"lo": [0.01, 0.01, 0.05], "hi": [0.03, 0.03, 0.07]}}
     cases = [(pour(region=small), "cannot hold a sphere of the largest radius 0.0012 m"),
@@ -168,7 +169,9 @@ def test_bad_insertions_fail_at_load_not_in_the_run():
                                     "outside the domain along z"),
              (pour(material="steel"), "particles[0].insert.material': unknown material"),
              (pour(radius={"kind": "uniform", "min": 0.001, "max": -1.0}),
-              "in key 'particles[0].insert.radius.max': expected: greater than 0")]
+              "in key 'particles[0].insert.radius.max': expected: greater than 0"),
+             (dict(pour(), outlets={"regions": [{"box": {"lo": [1, 1, 1], "hi": [2, 2, 2]}}]}),
+              "outlets.regions[0]': the region lies outside the domain along x")]
     for d, message in cases:
         with pytest.raises(ConfigError) as exc:
             make_sim(d)
