@@ -140,11 +140,13 @@ def _echo_error(message: str, where: str = "") -> None:
 
 
 class Progress:
-    """A one-line progress bar on stderr: steps/s, particle-steps/s, ETA."""
+    """A one-line progress bar on stderr: steps/s, particle-steps/s, ETA. ``particle_steps``
+    gives the run's particle-steps so far (the particles of each step: insertion and outlets
+    change their number)."""
 
-    def __init__(self, first: int, last: int, n_particles: int, enabled: bool = True,
+    def __init__(self, first: int, last: int, particle_steps, enabled: bool = True,
                  extra=None):
-        self.first, self.last, self.n = first, last, n_particles
+        self.first, self.last, self.particle_steps = first, last, particle_steps
         self.extra = extra
         self.t0 = time.perf_counter()
         self.next = self.t0 + 0.5
@@ -161,6 +163,7 @@ class Progress:
             # off a terminal the first line waits as long as the others (a rate over half a
             # second of a short run is noise: it showed "ETA 806 s" for a 7 s run)
             self.t0, self.first_timed = now, step
+            self.first_particle_steps = self.particle_steps()
             self.next = now + (0.5 if self.tty else 10.0)
             return
         if now < self.next and step != self.last:
@@ -168,12 +171,14 @@ class Progress:
         self.next = now + (0.5 if self.tty else 10.0)
         done = step - self.first
         total = max(self.last - self.first, 1)
-        rate = (step - getattr(self, "first_timed", self.first)) / max(now - self.t0, 1e-9)
+        elapsed = max(now - self.t0, 1e-9)
+        rate = (step - getattr(self, "first_timed", self.first)) / elapsed
+        p_rate = (self.particle_steps() - getattr(self, "first_particle_steps", 0)) / elapsed
         eta = (self.last - step) / rate if rate > 0 else float("inf")
         width = 30
         fill = int(width * done / total)
         line = (f"[{'#' * fill}{'.' * (width - fill)}] step {step:,}/{self.last:,}  "
-                f"{rate:,.0f} steps/s  {rate * self.n:.3g} particle-steps/s  ETA {eta:,.0f} s"
+                f"{rate:,.0f} steps/s  {p_rate:.3g} particle-steps/s  ETA {eta:,.0f} s"
                 + (self.extra() if self.extra else ""))
         if self.tty:
             click.echo("\r" + line, err=True, nl=(step == self.last))
@@ -316,8 +321,9 @@ def _execute(make_sim, steps, quiet, comm):
         t_setup = time.perf_counter() - t0
         extra = (lambda: f"  lambda {sim.ctx.lam:.3f}  weights "
                  + " ".join(f"{w:.3f}" for w in sim.ctx.weights)) if comm is not None else None
-        progress = Progress(sim.state.step, sim.state.step + n, n_all,
-                            enabled=not quiet and rank == 0, extra=extra)
+        progress = Progress(sim.state.step, sim.state.step + n,
+                            lambda: sim.ctx.particle_steps, enabled=not quiet and rank == 0,
+                            extra=extra)
         try:
             sim.run(n, progress)
         except BaseException as exc:

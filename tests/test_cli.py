@@ -69,6 +69,30 @@ def test_run_steps_flag_and_threads(tmp_path):
     assert not (tmp_path / "o2").exists()
 
 
+def test_the_progress_bar_counts_the_particles_of_each_step(tmp_path):
+    """A run that starts empty and fills by insertion: the progress bar's particle-steps/s
+    are the particles present at each step over the time (they read 0, from the empty
+    start's count, before)."""
+    import re
+
+    pour = scene_dict(
+        domain={"lo": [0, 0, 0], "hi": [0.04, 0.04, 0.06]}, walls={"box": True},
+        contact={"restitution": 0.5, "friction": 0.5}, gravity=[0.0, 0.0, -9.81],
+        time={"dt": 2e-5, "steps": 200},
+        particles=[{"insert": {"region": {"box": {"lo": [0.002, 0.002, 0.04],
+                                                  "hi": [0.038, 0.038, 0.058]}},
+                               "rate": 1.0e5, "interval": 0.001, "radius": 0.001,
+                               "material": "m", "seed": 1}}])
+    res = invoke("run", write(tmp_path, pour), "--out", tmp_path / "o")
+    assert res.exit_code == 0, res.output
+    bar = [line for line in res.output.splitlines() if line.startswith("[") and "ETA" in line]
+    rate = float(re.search(r"steps/s\s+(\S+) particle-steps/s", bar[-1]).group(1))
+    done = float(re.search(r"\(([\d.e+]+) particle-steps/s", res.output).group(1))
+    # the bar's rate leaves out the first step (it may compile): of the same order as the
+    # run's own
+    assert 0.2 * done < rate < 5.0 * done, (rate, done, bar[-1])
+
+
 def test_describe_prints_pipeline_and_derived_numbers(tmp_path):
     res = invoke("describe", write(tmp_path, GOOD))
     assert res.exit_code == 0, res.output
