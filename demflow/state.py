@@ -450,6 +450,7 @@ class RunContext:
     weights: np.ndarray = None
     load: float = 0.0
     load_base: float = 0.0
+    held: float = 0.0      # this rank's particle-steps since the last repartition
     work: float = 0.0           # the work clock's count (parallel.load_clock: work)
     spin: bool = False          # slowed ranks spin (parallel.slow_wait: spin)
     lam: float = 0.0

@@ -3,11 +3,17 @@
 L_i is the compute time of rank i's kernels since the last repartition (MPI waits excluded);
 the imbalance is lambda = (L_max - L_avg) / L_max; new weights follow
 
-    W_i(new) = W_i(old) (L_avg / L_i)^alpha,  normalised to sum 1,
+    W_i(new) = Q_i (L_avg / L_i)^alpha,  normalised to sum 1,
 
 with alpha in (0, 1] a damping exponent (alpha = 1 moves straight to the weights under which
-the measured speeds would balance). A rank's factor is limited to [1/4, 4] per update so that
-a rank with almost no load (an empty rank) cannot take the whole domain at once.
+the measured speeds would balance) and Q_i the share of the window's particle-steps that rank
+i held. Q_i is W_i(old) where the ranks held the shares they were given; where particles
+came or went meanwhile (an insertion adds its spheres to the rank whose box holds them, an
+outlet takes them from the rank at the orifice), W_i(old) would credit a rank with work it
+did not do, or hide work it did, while Q_i / L_i is its measured speed. A rank that held no
+particle has no measured speed and keeps W_i(old). A rank's factor is limited to [1/4, 4] per
+update so that a rank with almost no load (an empty rank) cannot take the whole domain at
+once.
 
 With the affine cost model a rank's time per step is t_r = a_r + b_r n_r (a_r the fixed
 cost of a step's kernel calls, b_r the time per particle), fitted by least squares over its
@@ -54,16 +60,24 @@ def imbalance(loads: np.ndarray) -> float:
     return float((top - loads.mean()) / top) if top > 0 else 0.0
 
 
-def new_weights(weights: np.ndarray, loads: np.ndarray, alpha: float) -> np.ndarray:
-    """W_new = W_old (L_avg / L_i)^alpha, each factor within [1/4, 4], normalised."""
+def new_weights(weights: np.ndarray, loads: np.ndarray, alpha: float,
+                held: np.ndarray | None = None) -> np.ndarray:
+    """W_new = Q (L_avg / L_i)^alpha, each factor within [1/4, 4], normalised; Q is each
+    rank's share of the particle-steps ``held`` over the window where it held some, else
+    its old weight (``held`` None: the old weights)."""
     weights = np.asarray(weights, dtype=np.float64)
     loads = np.asarray(loads, dtype=np.float64)
     if loads.max() <= 0.0:
         return weights / weights.sum()
+    base = weights
+    if held is not None:
+        held = np.asarray(held, dtype=np.float64)
+        if held.sum() > 0.0:
+            base = np.where(held > 0.0, held / held.sum(), weights)
     avg = loads.mean()
     factor = np.where(loads > 0, avg / np.maximum(loads, 1e-300), FACTOR_LIMIT) ** alpha
     factor = np.clip(factor, 1.0 / FACTOR_LIMIT, FACTOR_LIMIT)
-    w = weights * factor
+    w = base * factor
     return w / w.sum()
 
 

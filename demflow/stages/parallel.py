@@ -75,8 +75,12 @@ class MeasureLoad(Stage):
         ctx.spin = ctx.scene.parallel.slow_wait == "spin"
         ctx.work = 0.0
         ctx.load_base = kernel_seconds(ctx.timers, self.clock, ctx.work, ctx.spin)
+        ctx.held = 0.0
 
     def run(self, state, ctx):
+        # the particle-steps of the window: with insertion and outlets a rank's count
+        # drifts from its weight between repartitions (balance.new_weights)
+        ctx.held += state.particles.n_owned
         if self.clock == "work":
             nl = state.neighbours
             entries = nl.n_entries if nl is not None and nl.offsets.shape[0] else 0
@@ -272,7 +276,7 @@ class DecideRepartition(Stage):
         # that has just taken every particle may compile kernels of its new sizes)
         own = (ctx.load, self.local_cost, float(state.particles.n_owned),
                time.perf_counter() - self.wall_mark[0],
-               compile_clock.clock().seconds - self.wall_mark[2])
+               compile_clock.clock().seconds - self.wall_mark[2], float(ctx.held))
         gathered = np.array(ctx.comm.allgather(own))
         loads = gathered[:, 0]
         self.cost = float(gathered[:, 1].max())      # the last repartition's, slowest rank
@@ -319,10 +323,11 @@ class DecideRepartition(Stage):
             ctx.weights, self.restore = self.restore, None
         elif cfg.weighted:
             ctx.weights = self._weights(ctx, loads, gathered[:, 2] if affine else None,
-                                        run_so_far)
+                                        run_so_far, gathered[:, 5])
         ctx.history_log.append((step, lam, loads.tolist(), ctx.weights.tolist()))
         ctx.load_base = kernel_seconds(ctx.timers, self.clock, ctx.work, ctx.spin)
         ctx.load = 0.0
+        ctx.held = 0.0
         self.since = step
         # the next window's wall clock starts at the next step: this step's migration, ghost
         # rebuild and list build are the repartition's cost, no step of the new partition
@@ -382,7 +387,7 @@ class DecideRepartition(Stage):
             # the weights this check would have given the mix, kept for its return
             affine = cfg.cost_model == "affine"
             weights = self._weights(ctx, gathered[:, 0], gathered[:, 2] if affine else None,
-                                    state.step - self.since)
+                                    state.step - self.since, gathered[:, 5])
             self.trial = {"rank": rank, "mix_step_s": step_s, "weights": weights,
                           "end": state.step + cfg.check_every}
         if ctx.rank == 0 and ctx.echo is not None:
@@ -427,9 +432,10 @@ class DecideRepartition(Stage):
         self.restore = trial["weights"]
         return True
 
-    def _weights(self, ctx, loads, owned, steps):
+    def _weights(self, ctx, loads, owned, steps, held):
         """The next weights: the affine cost model's where it can fit (the same samples on
-        every rank, so the same weights), else the proportional rule's."""
+        every rank, so the same weights), else the proportional rule's on the particle-steps
+        each rank ``held``."""
         cfg = self.cfg
         if owned is not None and steps > 0:
             self.samples_n.append(owned)
@@ -438,7 +444,7 @@ class DecideRepartition(Stage):
             w = affine_weights(ctx.weights, np.array(self.samples_n), np.array(self.samples_t))
             if w is not None:
                 return w
-        return new_weights(ctx.weights, loads, cfg.alpha)
+        return new_weights(ctx.weights, loads, cfg.alpha, held)
 
 
 class OnRepartition(Trigger):

@@ -21,6 +21,28 @@ def test_weights_follow_the_measured_speeds():
     assert np.allclose(w, [2 / 3, 1 / 3], rtol=1e-15)
 
 
+def test_weights_follow_the_speeds_of_the_particles_each_rank_held():
+    """Two ranks of equal speed given equal weights, of which rank 0 held 3/4 of the
+    window's particle-steps (an insertion put its spheres in rank 0's box) and so took 3
+    times as long: their speeds are equal, and so are the new weights. From the old weights
+    alone rank 0 would look 3 times slower and get 1/4. A rank that held nothing keeps its
+    old weight (it has no measured speed), times the factor for an idle rank."""
+    w = new_weights(np.array([0.5, 0.5]), np.array([3.0, 1.0]), 1.0,
+                    held=np.array([7500.0, 2500.0]))
+    assert np.allclose(w, [0.5, 0.5], rtol=1e-15)
+    assert np.allclose(new_weights(np.array([0.5, 0.5]), np.array([3.0, 1.0]), 1.0),
+                       [0.25, 0.75], rtol=1e-15)
+    # held as given (every rank its weight's share): the old rule's weights
+    same = new_weights(np.array([0.25, 0.75]), np.array([1.0, 2.0]), 0.5,
+                       held=np.array([250.0, 750.0]))
+    assert np.allclose(same, new_weights(np.array([0.25, 0.75]), np.array([1.0, 2.0]), 0.5),
+                       rtol=1e-14)
+    # rank 1 held nothing and had no load: its old weight 0.2 times the factor limit 4
+    idle = new_weights(np.array([0.8, 0.2]), np.array([2.0, 0.0]), 1.0,
+                       held=np.array([1000.0, 0.0]))
+    assert np.allclose(idle, np.array([1.0 * 0.5, 0.2 * 4.0]) / 1.3, rtol=1e-15)
+
+
 def test_affine_fit_recovers_fixed_and_per_particle_costs():
     """Samples on exact lines t = a + b n (two windows of different shares) give back a and
     b to rounding (1e-12 relative: a least-squares fit of two exact points)."""
@@ -100,12 +122,14 @@ def test_imbalance_trigger_waits_for_steps_that_repay_it():
 
 
 class ScriptedRanks:
-    """Four ranks' gathered (load, cost, particles, wall seconds, compilation seconds) as a
-    function of the step: since the last repartition (``since``) rank i's load has grown by
-    ``per_step[i]`` s a step, every rank reports ``cost`` s as its repartition cost and holds
-    1,000 particles, and the wall clock has run as the slowest rank's load (the others wait
-    for it) plus ``compiled`` s of compilation. Only the decision is under test here; the
-    collective itself is tested under mpiexec."""
+    """Four ranks' gathered (load, cost, particles, wall seconds, compilation seconds,
+    particle-steps held) as a function of the step: since the last repartition (``since``)
+    rank i's load has grown by ``per_step[i]`` s a step, every rank reports ``cost`` s as its
+    repartition cost and holds 1,000 particles, and the wall clock has run as the slowest
+    rank's load (the others wait for it) plus ``compiled`` s of compilation. The
+    particle-steps held are reported as 0, so that the weight update works from the old
+    weights (as where every rank held its weight's share). Only the decision is under test
+    here; the collective itself is tested under mpiexec."""
 
     def __init__(self, state, per_step, cost):
         self.state, self.per_step, self.cost, self.since = state, per_step, cost, 0
@@ -114,7 +138,8 @@ class ScriptedRanks:
     def allgather(self, _own):
         steps = self.state.step - self.since
         wall = steps * max(self.per_step) + self.compiled
-        return [(steps * p, self.cost, 1000.0, wall, self.compiled) for p in self.per_step]
+        return [(steps * p, self.cost, 1000.0, wall, self.compiled, 0.0)
+                for p in self.per_step]
 
 
 def _run_decisions(repartition, per_step, cost, steps, after=None, compiled_after=0.0,
@@ -137,7 +162,7 @@ def _run_decisions(repartition, per_step, cost, steps, after=None, compiled_afte
                             particles=SimpleNamespace(n_owned=1000))
     said = []
     ctx = SimpleNamespace(scene=SimpleNamespace(parallel=parallel), timers=Timers(),
-                          comm=ScriptedRanks(state, list(per_step), cost), load=0.0,
+                          comm=ScriptedRanks(state, list(per_step), cost), load=0.0, held=0.0,
                           lambda_log=[], history_log=[], last_step=steps, work=None,
                           spin=False, prime_seconds={}, prime_cpu_seconds={}, rank=0, size=4,
                           echo=said.append, resumed=resumed,
