@@ -12,8 +12,9 @@ centres for each, uniform in the part of the region where the whole sphere fits 
 ``fix pour``: the radius is drawn once, so that crowding does not favour small spheres). A
 candidate is refused where it overlaps a particle or, across a periodic face, a particle's
 image (each rank tests its own; the refusals are combined over ranks, so every rank knows
-them all), a wall, or a sphere accepted before it; each sphere takes its first candidate left, in order, or is not placed, and the
-placed ones take the next global ids. Nothing here depends on the number of ranks.
+them all), a wall, or a sphere accepted before it; each sphere takes its first candidate
+left, in order, or is not placed, and the placed ones take the next global ids. Nothing
+here depends on the number of ranks.
 """
 
 from __future__ import annotations
@@ -192,7 +193,7 @@ def accept_in_order(cx, cr, blocked, attempts):
     candidates that is not blocked and overlaps no sphere accepted before it, if any: the
     accepted candidates' indices. (No periodic image is needed here: every candidate lies
     whole inside its region, and the region inside the domain, so two candidates on either
-    side of a periodic face are at least their radii apart through it.)"""
+    side of a periodic face are their radii apart through it, to the periodic quantum.)"""
     n_spheres = cx.shape[0] // attempts if attempts > 0 else 0
     out = np.empty(n_spheres, dtype=np.int64)
     m = 0
