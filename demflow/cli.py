@@ -231,7 +231,7 @@ def run(scene_path, steps, out_dir, threads, quiet, device, overwrite):
 
 
 @cli.command()
-@click.argument("checkpoint", metavar="CKPT.h5", type=click.Path(dir_okay=False))
+@click.argument("checkpoint", metavar="CKPT.h5", type=click.Path())
 @click.option("--steps", type=click.IntRange(min=0),
               help="steps to run (default: what remains of the scene's run)")
 @click.option("--out", "out_dir", type=click.Path(),

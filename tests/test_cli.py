@@ -169,6 +169,27 @@ def test_bad_input_is_rejected_with_its_key_path(tmp_path, case):
     assert not out.exists(), "nothing may be written"
 
 
+def test_resume_of_a_run_folder_names_its_latest_checkpoint(tmp_path):
+    """`demflow resume out/run` (the folder, not a file in it): status 2, and the message
+    names the folder's latest checkpoint to resume from; a folder without checkpoints is
+    named as a folder."""
+    from test_reliability import BED
+
+    res = invoke("run", write(tmp_path, BED), "--out", tmp_path / "o", "--quiet",
+                 "--steps", "20")
+    assert res.exit_code == 0, res.output
+    latest = sorted((tmp_path / "o" / "ckpt").glob("step_*.h5"))[-1]
+    res = invoke("resume", tmp_path / "o", "--quiet")
+    assert res.exit_code == 2, res.output
+    assert "is a folder, not a checkpoint file" in res.output and str(latest) in res.output
+    res = invoke("resume", tmp_path / "o" / "ckpt" / "..", "--quiet")
+    assert res.exit_code == 2 and "is a folder" in res.output
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    res = invoke("resume", empty)
+    assert res.exit_code == 2 and "give a checkpoint file" in res.output, res.output
+
+
 def test_missing_scene_and_bad_yaml(tmp_path):
     res = invoke("run", tmp_path / "none.yaml")
     assert res.exit_code == 2 and "none.yaml: scene file not found" in res.output

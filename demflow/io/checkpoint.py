@@ -439,6 +439,11 @@ def read_checkpoint(path) -> Checkpoint:
     path = Path(path)
     if not path.exists():
         raise ConfigError(f"{path}: checkpoint file not found")
+    if path.is_dir():
+        found = sorted((path / "ckpt").glob("step_*.h5")) if (path / "ckpt").is_dir() else []
+        hint = (f"; resume from one of its checkpoints, the latest being {found[-1]}" if found
+                else "; give a checkpoint file (a run folder keeps them in ckpt/)")
+        raise ConfigError(f"{path}: is a folder, not a checkpoint file{hint}")
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
