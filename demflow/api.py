@@ -60,6 +60,15 @@ class Sim:
         self._sim = simulation
         self._callbacks: list[tuple[int, Callable]] = []
         self._changed = False
+        self._closed = False
+
+    def _open(self, what: str) -> None:
+        """A closed simulation's output files are closed and final: no more steps, changes
+        or checkpoints."""
+        if self._closed:
+            raise ConfigError(f"{what}: the simulation is closed (close() or the end of its "
+                              f"with block); load the scene again, or resume from a "
+                              f"checkpoint")
 
     # -- what the state is ------------------------------------------------------------------
     @property
@@ -91,6 +100,7 @@ class Sim:
     # -- running -------------------------------------------------------------------------------
     def run(self, steps: int) -> "Sim":
         """Advance ``steps`` steps, calling the callbacks on their steps."""
+        self._open("run")
         if not isinstance(steps, (int, np.integer)) or isinstance(steps, bool) or steps < 0:
             raise ConfigError(f"run: expected a number of steps >= 0, got {steps!r}")
         sim = self._sim
@@ -109,6 +119,9 @@ class Sim:
         """Call ``callback(sim)`` after every step that is a multiple of ``steps``."""
         if not isinstance(steps, int) or steps < 1:
             raise ConfigError(f"every: expected steps >= 1, got {steps!r}")
+        if not callable(callback):
+            raise ConfigError(f"every: expected a function of the simulation, got "
+                              f"{type(callback).__name__}")
         self._callbacks.append((steps, callback))
         return self
 
@@ -133,6 +146,7 @@ class Sim:
     def set(self, **arrays) -> "Sim":
         """Replace particle arrays (x in m, v in m/s, omega in rad/s), ordered by id; the
         next :meth:`run` rebuilds the list and evaluates the forces at the new state."""
+        self._open("set")
         p, order = self._host()
         n = p.n_owned
         for k, value in arrays.items():
@@ -141,8 +155,10 @@ class Sim:
                                   f"{', '.join(SETTABLE)}")
             a = np.asarray(value, dtype=np.float64)
             if a.shape != (n, 3) or not np.isfinite(a).all():
+                got = (f"shape {a.shape}" if a.shape != (n, 3) else
+                       f"{int((~np.isfinite(a)).any(axis=1).sum())} non-finite rows")
                 raise ConfigError(f"set: '{k}' must be a finite ({n}, 3) array ordered by "
-                                  f"particle id; got shape {a.shape}")
+                                  f"particle id; got {got}")
             if k == "x":
                 lo, hi = (np.asarray(b) for b in (self._sim.ctx.scene.domain.lo,
                                                   self._sim.ctx.scene.domain.hi))
@@ -169,6 +185,7 @@ class Sim:
         resume`` continues from it."""
         from .io.checkpoint import write_checkpoint
 
+        self._open("checkpoint")
         sim = self._sim
         if not sim.claimed:
             sim.claim_output()
@@ -178,8 +195,10 @@ class Sim:
         return write_checkpoint(path, sim.state, sim.ctx)
 
     def close(self) -> None:
-        if self._sim.started:
+        """Finish the output files (a second call does nothing)."""
+        if self._sim.started and not self._closed:
             self._sim.close()
+        self._closed = True
 
     def __enter__(self):
         return self

@@ -55,6 +55,27 @@ def test_changed_velocities_take_effect_and_bad_arrays_are_refused(tmp_path):
             sim.set(x=sim.particles("x")["x"] + 1.0)
 
 
+def test_a_closed_simulation_refuses_more_steps_and_bad_callbacks_are_refused(tmp_path):
+    """After close() (or its with block) the output files are final: run, set and
+    checkpoint say so instead of writing into closed files; a second close does nothing.
+    A callback that is not a function is refused when it is given, not steps later; a
+    non-finite array is named as such."""
+    with demflow.load(BED, out=tmp_path / "o") as sim:
+        with pytest.raises(ConfigError, match="expected a function"):
+            sim.every(5, 5)
+        v = sim.particles("v")["v"]
+        v[0, 0] = np.nan
+        with pytest.raises(ConfigError, match="1 non-finite rows"):
+            sim.set(v=v)
+        sim.run(3)
+    step = sim.step
+    for call in (lambda: sim.run(1), lambda: sim.set(v=v * 0.0), lambda: sim.checkpoint()):
+        with pytest.raises(ConfigError, match="the simulation is closed"):
+            call()
+    sim.close()
+    assert sim.step == step == 3
+
+
 def test_a_scripted_checkpoint_resumes_from_the_command_line(tmp_path):
     out = tmp_path / "o"
     with demflow.load(BED, out=out) as sim:
