@@ -50,11 +50,15 @@ import yaml
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_balance  # noqa: E402
 import bench_beverloo  # noqa: E402
+from bench_gpu import repartition_of  # noqa: E402
 from benchinfo import ROOT, command_line, header, loop_rate  # noqa: E402
 
 WORK = ROOT / "out" / "balance_flows"
 SPEEDS = bench_balance.SPEEDS
 MODES = ("weighted", "affine", "unweighted", "static")
+# with --triggers: weighted, one trigger each (bench_gpu.repartition_of), after the first
+# repartition every mode makes from the first checks
+TRIGGERS = ("period", "imbalance", "skin")
 
 
 def settle(ratio: float) -> Path:
@@ -127,15 +131,9 @@ def pour(seconds, mode=None, slow=None, wait="sleep", pin=False) -> dict:
 
 
 def _parallel(mode, slow, wait, pin) -> dict:
-    """The parallel keys of a mode (weighted, affine, unweighted, static)."""
-    rep = {"weighted": mode != "unweighted", "period": 1000, "check_every": 100,
-           "imbalance_threshold": 0.1, "hysteresis": 0.05}
-    if mode == "static":      # the first repartition only: no period, no later check
-        rep.update(period=0, check_every=10 ** 9)
-    if mode == "affine":      # weighted, each rank's time fitted as a + b n
-        rep["cost_model"] = "affine"
-    return {"repartition": rep, "slow": slow or {}, "slow_wait": wait, "load_clock": "cpu",
-            "pin": pin}
+    """The parallel keys of a mode (MODES and TRIGGERS: bench_gpu.repartition_of)."""
+    return {"repartition": repartition_of(mode), "slow": slow or {}, "slow_wait": wait,
+            "load_clock": "cpu", "pin": pin}
 
 
 def alone(d) -> float:
@@ -170,6 +168,9 @@ def main():
     ap.add_argument("--pin", action="store_true",
                     help="parallel.pin: each rank a core of its own")
     ap.add_argument("--scene", choices=("silo", "pour"), default="silo")
+    ap.add_argument("--triggers", action="store_true",
+                    help="also the weighted runs with one repartition trigger each: "
+                         + ", ".join(TRIGGERS))
     ap.add_argument("--from-json", metavar="RUNS",
                     help="write the report and plot of an earlier run's balance_flows_runs.json "
                          "(measured on another machine, say) instead of running")
@@ -202,7 +203,8 @@ def measure(args, keep: Path) -> dict:
             return discharge(args.ratio, bed, args.time, mode, slow, wait, pin)
     slow = {i: 1.0 / s for i, s in enumerate(SPEEDS) if s < 1.0}
     wait = bench_balance.slow_wait_for(len(SPEEDS), "auto")
-    times = {m: [] for m in MODES}
+    modes = MODES + (TRIGGERS if args.triggers else ())
+    times = {m: [] for m in modes}
     logs = {}
     t_alone = []
     head = header(command_line())
@@ -217,7 +219,7 @@ def measure(args, keep: Path) -> dict:
                 if "weighted" in logs and args.scene == "silo" else []}
 
     for _ in range(args.pairs):
-        for m in MODES:
+        for m in modes:
             d = make(m, slow, wait, args.pin)
             t, _, logs[m] = bench_balance.run(len(SPEEDS), d, f"flows_{args.scene}_{m}")
             times[m].append(t)
@@ -282,6 +284,12 @@ def report(runs: dict, dest: Path, stem: str = "balance_flows") -> None:
     for m in MODES:
         lines.append(f"| {m} | {med[m]:.2f} s | "
                      + ", ".join(f"{t:.2f}" for t in times[m]) + " |")
+    for m in TRIGGERS:
+        if times.get(m):
+            n_rep = len(logs[m]["repartitions"]) if m in logs else 0
+            lines.append(f"| weighted, {m} trigger only ({n_rep} repartitions) | "
+                         f"{statistics.median(times[m]):.2f} s | "
+                         + ", ".join(f"{t:.2f}" for t in times[m]) + " |")
     lines.append(f"| one rank alone (speed 1, own core) | {statistics.median(runs['alone']):.2f}"
                  " s | " + ", ".join(f"{t:.2f}" for t in runs["alone"]) + " |")
     lines += ["", f"Time saved by weighting: {100 * achieved:.1f} %; ideal from the speeds "
