@@ -45,14 +45,12 @@ class InitialParticles:
         """These particles and, for each insertion source, a sphere of its smallest and one
         of its largest radius, at rest at its region's centre: what the time step, the grid
         and the derived numbers must serve, the particles to come included."""
-        from .insertion import region_bounds
-
         extra = []
         names = list(scene.materials)
         for s, src in enumerate(scene.particles):
             if src.insert is None:
                 continue
-            lo, hi = region_bounds(src.insert.region)
+            lo, hi = (np.asarray(b, dtype=np.float64) for b in src.insert.region.bounds())
             for r in (src.insert.smallest, src.insert.largest):
                 extra.append((0.5 * (lo + hi), np.asarray(src.insert.velocity, dtype=float), r,
                               names.index(src.insert.material), s))

@@ -29,12 +29,6 @@ from .distributions import draw_radii
 STREAM = 2           # the second word of the candidates' seed
 
 
-def region_bounds(region):
-    """(lo, hi) of the region's bounding box (m), as arrays."""
-    lo, hi = region.bounds()
-    return np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
-
-
 def _frame(axis):
     """Two unit vectors orthogonal to ``axis`` and to each other."""
     a = np.asarray(axis, dtype=np.float64)

@@ -224,8 +224,7 @@ class Insert(Stage):
             cs = cx + shift
             c_lo, c_hi = cs.min(axis=0) - reach, cs.max(axis=0) + reach
             near = np.flatnonzero(((x >= c_lo) & (x <= c_hi)).all(axis=1))
-            if len(near):
-                hit |= overlapping_any(cs, cr, x[near], p.radius[:n][near], len(near))
+            hit |= overlapping_any(cs, cr, x[near], p.radius[:n][near], len(near))
         blocked = blocked.astype(np.int8) | hit
         if ctx.size > 1:
             from mpi4py import MPI
